@@ -1,0 +1,1 @@
+"""qseg labels package."""

@@ -1,0 +1,1 @@
+"""Click commands of `qseg-pipeline`, one module per stage."""

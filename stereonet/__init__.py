@@ -1,0 +1,1 @@
+"""qseg stereonet package."""

@@ -1,0 +1,1 @@
+"""qseg train package."""
