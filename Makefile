@@ -19,6 +19,10 @@ ENCODER ?= resnet18
 TRAIN_OUT ?= runs/train-$(ARCH)-$(ENCODER)
 TRAIN_ARGS ?=
 
+# The default KITTI_ROOT is rendered on first use; any other root must exist.
+NEED_ROOT = @test -d $(KITTI_ROOT) || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) --no-print-directory synth) \
+	|| (echo "KITTI_ROOT $(KITTI_ROOT) does not exist" >&2; exit 2)
+
 .PHONY: help install test test-fast synth stereonet labels train demo bench clean-demo
 
 help:
@@ -45,14 +49,15 @@ synth:
 	qseg-pipeline synth $(SYNTH_ROOT) --frames $(SYNTH_FRAMES) --size $(SYNTH_SIZE) --layout raw --seed 0
 
 $(STEREONET_CKPT):
-	@test -d $(KITTI_ROOT) || $(MAKE) synth
+	$(NEED_ROOT)
 	qseg-pipeline manifest $(KITTI_ROOT) -o $(STEREONET_DIR)/manifest.csv
-	qseg-pipeline stereonet train $(STEREONET_DIR)/manifest.csv --out $(STEREONET_DIR) $(STEREONET_ARGS)
+	qseg-pipeline stereonet train $(STEREONET_DIR)/manifest.csv --out $(STEREONET_DIR) $(STEREONET_ARGS) \
+		$(if $(wildcard $(STEREONET_DIR)/last.pt),--resume)
 
 stereonet: $(STEREONET_CKPT)
 
 labels:
-	@test -d $(KITTI_ROOT) || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) synth) || (echo "KITTI_ROOT $(KITTI_ROOT) does not exist" >&2; exit 2)
+	$(NEED_ROOT)
 	@if [ "$(DEPTH)" = "stereonet" ]; then $(MAKE) --no-print-directory $(STEREONET_CKPT); fi
 	qseg-pipeline labels $(KITTI_ROOT) --out $(OUT) --depth $(DEPTH) \
 		$(if $(filter stereonet,$(DEPTH)),--checkpoint $(STEREONET_CKPT)) $(LABELS_ARGS)
@@ -61,8 +66,81 @@ train:
 	qseg-train fit --set data.shards=$(SHARDS) --set model.arch=$(ARCH) --set model.encoder=$(ENCODER) \
 		--out $(TRAIN_OUT) $(TRAIN_ARGS)
 
-demo:
-	$(PYTHON) -m pipeline.demo --out demo_out
-
 bench:
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PYTHON) $$b || exit 1; done
+
+# ---------------------------------------------------------------------------------------------
+# make demo: the whole method on synthetic scenes.  Every step is a file target, so a rerun
+# skips what is already there and an interrupted run resumes.  Sizes and budgets are variables
+# (the test suite runs this at a tiny size).
+DEMO_OUT ?= demo_out
+DEMO_FRAMES ?= 240
+DEMO_DRIVES ?= 12
+DEMO_SIZE ?= 640x192
+DEMO_STEREONET_ARGS ?= --minutes 4
+DEMO_TRAIN_STEPS ?= 200
+DEMO_TRAIN_ARGS ?= --set data.batch_size=4 --set run.threads=2 --set data.num_workers=1
+DEMO_EVAL_ARGS ?=
+D := $(DEMO_OUT)
+DEMO_TRAIN = $(MAKE) --no-print-directory train SHARDS=$(D)/shards-stereonet ENCODER=resnet18 \
+	TRAIN_ARGS="--set run.max_steps=$(DEMO_TRAIN_STEPS) --no-progress $(DEMO_TRAIN_ARGS) $(if $(wildcard $(D)/train-$(1)/last.pt),--resume)" \
+	ARCH=$(1) TRAIN_OUT=$(D)/train-$(1)
+
+.PHONY: demo
+demo: $(D)/REPORT.md
+
+$(D)/scenes/.complete:
+	qseg-pipeline synth $(D)/scenes --frames $(DEMO_FRAMES) --drives $(DEMO_DRIVES) --size $(DEMO_SIZE) --seed 0 --overwrite
+	touch $@
+
+$(D)/stereonet/.complete: $(D)/scenes/.complete
+	$(MAKE) --no-print-directory stereonet KITTI_ROOT=$(D)/scenes STEREONET_DIR=$(D)/stereonet \
+		STEREONET_ARGS="$(DEMO_STEREONET_ARGS)"
+	touch $@
+
+$(D)/stereonet-eval.json: $(D)/stereonet/.complete
+	qseg-pipeline stereonet eval $(D)/stereonet/manifest.csv --backend stereonet --checkpoint $(D)/stereonet/stereonet.pt \
+		--split test --json --no-progress > $@.tmp && mv $@.tmp $@
+	qseg-pipeline stereonet eval $(D)/stereonet/manifest.csv --backend sgbm \
+		--split test --json --no-progress > $(D)/sgbm-eval.json.tmp && mv $(D)/sgbm-eval.json.tmp $(D)/sgbm-eval.json
+
+$(D)/shards-stereonet/index.json: $(D)/stereonet/.complete
+	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-stereonet DEPTH=stereonet \
+		STEREONET_DIR=$(D)/stereonet LABELS_ARGS="--frames-per-shard 64 --no-progress"
+
+$(D)/shards-gt/index.json: $(D)/scenes/.complete
+	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-gt DEPTH=gt \
+		LABELS_ARGS="--frames-per-shard 64 --no-progress"
+
+$(D)/stats.json: $(D)/shards-stereonet/index.json $(D)/shards-gt/index.json
+	qseg-pipeline verify $(D)/shards-stereonet $(D)/shards-gt
+	qseg-pipeline stats $(D)/shards-stereonet --by split --plot $(D)/stats.png > $(D)/stats.md
+	qseg-pipeline stats $(D)/shards-stereonet --json > $@.tmp && mv $@.tmp $@
+
+$(D)/label-noise.json: $(D)/shards-stereonet/index.json $(D)/shards-gt/index.json
+	qseg-pipeline compare $(D)/shards-stereonet $(D)/shards-gt --json > $@.tmp && mv $@.tmp $@
+
+$(D)/train-sparse/summary.json: $(D)/shards-stereonet/index.json
+	$(call DEMO_TRAIN,sparse)
+
+$(D)/train-dense/summary.json: $(D)/shards-stereonet/index.json
+	$(call DEMO_TRAIN,dense)
+
+# eval-<arch>.json: against the stereonet reference (as in the paper); -gt: against exact labels.
+$(D)/eval-%.json: $(D)/train-%/summary.json
+	qseg-train eval $(D)/train-$*/last.pt --shards $(D)/shards-stereonet --json $(DEMO_EVAL_ARGS) > $@.tmp && mv $@.tmp $@
+	qseg-train eval $(D)/train-$*/last.pt --shards $(D)/shards-stereonet --structure oracle --json $(DEMO_EVAL_ARGS) \
+		> $(D)/eval-$*-oracle.json.tmp && mv $(D)/eval-$*-oracle.json.tmp $(D)/eval-$*-oracle.json
+	qseg-train eval $(D)/train-$*/last.pt --shards $(D)/shards-gt --json $(DEMO_EVAL_ARGS) \
+		> $(D)/eval-$*-gt.json.tmp && mv $(D)/eval-$*-gt.json.tmp $(D)/eval-$*-gt.json
+
+$(D)/figures/.complete: $(D)/eval-sparse.json $(D)/eval-dense.json
+	$(PYTHON) -m pipeline.demo_report figures $(D)
+	touch $@
+
+$(D)/REPORT.md: $(D)/stereonet-eval.json $(D)/stats.json $(D)/label-noise.json \
+		$(D)/eval-sparse.json $(D)/eval-dense.json $(D)/figures/.complete
+	$(PYTHON) -m pipeline.demo_report report $(D)
+
+clean-demo:
+	rm -rf $(D)

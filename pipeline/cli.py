@@ -9,6 +9,7 @@ from __future__ import annotations
 import click
 
 from pipeline import __version__
+from pipeline.commands.compare import compare
 from pipeline.commands.foundation import manifest, synth
 from pipeline.commands.labels import index, labels
 from pipeline.commands.shards import inspect, stats, verify
@@ -30,10 +31,11 @@ def main() -> None:
       stats      class and quadtree-level distributions of shards
       inspect    structure of a shard, and a picture of one frame
       verify     integrity of shards and their index
+      compare    agreement of two labellings of the same frames (label noise)
     """
 
 
-for command in (manifest, synth, stereonet, labels, index, stats, inspect, verify):
+for command in (manifest, synth, stereonet, labels, index, stats, inspect, verify, compare):
     main.add_command(command)
 
 

@@ -1,8 +1,136 @@
-"""`qseg-train`: placeholder until the trainer lands."""
+"""`qseg-train`: fit, evaluate and run the quadtree segmentation network (a thin shell over train/)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import click
 
+from pipeline import __version__
+from pipeline.shards import ShardError
+from train.checkpoint import CheckpointError
+from train.data import ShardDataError
+from train.fit_config import ConfigError, load_fit_config
 
-@click.group()
+# Library errors a user can cause (bad flags, files, shards); anything else is a bug and keeps its traceback.
+USER_ERRORS = (ConfigError, CheckpointError, ShardDataError, ShardError, ValueError, FileNotFoundError)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="qseg-train")
 def main() -> None:
-    """Train, evaluate and run the quadtree segmentation network."""
+    """Train, evaluate and run the quadtree segmentation network.
+
+    \b
+      fit      train on shards (sparse or dense decoder, ResNet-18/50), single process or torchrun
+      eval     the paper's tables I-IV for a checkpoint on shards
+      predict  colourised maps with the quadtree drawn over them, for images or a folder
+    """
+
+
+@main.command()
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="TOML file with [data] [model] [optim] [run] tables.")
+@click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Override one config value (repeatable), e.g. --set optim.lr=3e-4.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Run directory: checkpoints (last.pt, best.pt), train.csv, val.csv, summary.json.")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt, exactly.")
+@click.option("--no-progress", is_flag=True, help="No progress bar (logs still go to the console and CSV).")
+@click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
+def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
+    """Train the network on shards.
+
+    \b
+    Example:
+      qseg-train fit --set data.shards=data/shards --set model.arch=sparse \\
+          --set model.encoder=resnet18 --set run.epochs=20 --out runs/sparse
+      qseg-train fit --config run.toml --out runs/sparse --resume
+      torchrun --nproc_per_node 4 $(which qseg-train) fit --config run.toml --out runs/ddp
+    """
+    from train.trainer import TrainingDiverged, fit as run_fit
+
+    try:
+        config = load_fit_config(config_file, overrides)
+        summary = run_fit(config, out, resume=resume, progress=not no_progress)
+    except TrainingDiverged as exc:
+        raise click.ClickException(str(exc)) from None
+    except USER_ERRORS as exc:
+        raise click.ClickException(str(exc)) from None
+    if summary["rank"] != 0:  # under torchrun only rank 0 reports
+        return
+    if as_json:
+        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+    else:
+        click.echo(f"{out}: {summary['step']} steps, best val mIoU {100 * summary['best_val_miou']:.1f}% "
+                   f"({summary['seconds']:.0f} s)")
+
+
+@main.command("eval")
+@click.argument("checkpoint", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--shards", "shards", multiple=True, required=True,
+              type=click.Path(exists=True, file_okay=False), help="Shard directory (repeatable).")
+@click.option("--split", default="auto", show_default=True, help="test, val, train, or auto (test, else val).")
+@click.option("--structure", type=click.Choice(["predicted", "oracle"]), default="predicted", show_default=True,
+              help="predicted: structure from the network's argmax; oracle: the reference quadtree's.")
+@click.option("--batch-size", default=4, show_default=True, type=click.IntRange(1))
+@click.option("--max-frames", default=0, show_default=True, type=click.IntRange(0), help="0 = all frames.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write the report as JSON to this file.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of markdown.")
+def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, device, out_file, as_json) -> None:
+    """Tables I-IV (IoU, confusion, level distribution, cost) of CHECKPOINT on shards.
+
+    \b
+    Example:
+      qseg-train eval runs/sparse/best.pt --shards data/shards
+      qseg-train eval runs/sparse/best.pt --shards data/shards --structure oracle --json
+    """
+    from pipeline.io_utils import atomic_write_text
+    from train.evaluate import EvalConfig, evaluate, render_markdown
+
+    try:
+        cfg = EvalConfig(tuple(shards), split, structure, batch_size, 0, max_frames, device=device)
+        report = evaluate(checkpoint, cfg)
+    except USER_ERRORS as exc:
+        raise click.ClickException(str(exc)) from None
+    text = json.dumps(report, indent=1, sort_keys=True)
+    if out_file is not None:
+        atomic_write_text(out_file, text + "\n")
+    click.echo(text if as_json else render_markdown(report))
+
+
+@main.command()
+@click.argument("checkpoint", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("images", type=click.Path(exists=True, path_type=Path))
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for <name>.png (map + quadtree) and <name>.npz (nodes).")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the written files as JSON.")
+def predict(checkpoint, images, out, device, as_json) -> None:
+    """Predict IMAGES (one image file or a folder of .png/.jpg) with CHECKPOINT.
+
+    Each image is cropped as in labelling (bottom rows kept, centred horizontally, to multiples
+    of 32), then written as OUT/<name>.png (colourised map, quadtree cells outlined, beside the
+    input) and OUT/<name>.npz (per level q5..q0: yx (N, 2) int16, value (N,) uint8, 4 = mixed).
+
+    \b
+    Example:
+      qseg-train predict runs/sparse/best.pt data/synth/2011_09_26/.../image_02/data --out pred/
+    """
+    from train.predict import predict_paths
+
+    try:
+        written = predict_paths(checkpoint, images, out, device)
+    except USER_ERRORS as exc:
+        raise click.ClickException(str(exc)) from None
+    if as_json:
+        click.echo(json.dumps([{k: str(v) for k, v in w.items()} for w in written], indent=1))
+    else:
+        click.echo(f"{out}: {len(written)} image(s) predicted")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,19 +1,145 @@
-"""Placeholder: this stage's commands are being written."""
+"""`qseg-pipeline stats | inspect | verify`: look at shards without training on them.
+
+Thin shells over `pipeline.stats`, `pipeline.inspect_shard` and `pipeline.verify`; library errors
+become one-line `click.ClickException`s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
 
 import click
+from tqdm import tqdm
+
+from pipeline import inspect_shard
+from pipeline import stats as stats_lib
+from pipeline.draw import save_png
+from pipeline.io_utils import atomic_write_text
+from pipeline.shards import ShardError
+from pipeline.stats import shard_files
+from pipeline.verify import verify_paths
+
+__all__ = ["stats", "inspect", "verify"]
 
 
 @click.command("stats")
-def stats() -> None:
-    """(not implemented yet)"""
-    raise click.ClickException("stats: not implemented yet")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--by", type=click.Choice(["split", "drive", "shard"]), default=None,
+              help="Also break the numbers down by split, drive or shard file.")
+@click.option("--json", "as_json", is_flag=True, help="Print the numbers as JSON instead of a table.")
+@click.option("--csv", "csv_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write one CSV row per group (and 'all') to this file.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also draw bar charts of both distributions into this PNG.")
+def stats(inputs: tuple[Path, ...], by: str | None, as_json: bool, csv_path: Path | None,
+          plot_path: Path | None) -> None:
+    """Class and quadtree-level distributions of shards (files or directories of them).
+
+    Reads only the small per-frame count datasets, never images or maps, so a whole KITTI-sized
+    output takes seconds. Classes are fractions of valid pixels; ignore is a fraction of all
+    pixels; a level's area is the fraction of pixels whose leaf sits at that level (Q5..Q0 sum to
+    1); nodes and leaves are means per frame. Inputs that are not usable shards are skipped and
+    named on stderr (and under "skipped" in --json).
+
+    \b
+    Example:
+      qseg-pipeline stats data/shards --by split --plot stats.png
+    """
+    lib = stats_lib
+    loaded = lib.load_frames(inputs)
+    for path, reason in loaded.skipped:
+        click.echo(f"skipped {path}: {reason}", err=True)
+    if not loaded.used:
+        raise click.ClickException(f"no usable shard among the {len(inputs)} input(s)")
+    try:
+        overall = lib.summarize(loaded.table)
+        grouped = lib.summarize(loaded.table, by=by) if by else None
+    except lib.StatsError as err:
+        raise click.ClickException(str(err)) from None
+    if csv_path:
+        atomic_write_text(csv_path, lib.summary_to_csv(overall, grouped))
+    if plot_path:
+        save_png(plot_path, lib.plot_summary(overall, grouped))
+    if as_json:
+        doc = lib.summary_to_json(overall, grouped)
+        doc["shards"] = [str(p) for p in loaded.used]
+        doc["skipped"] = [{"path": p, "reason": r} for p, r in loaded.skipped]
+        click.echo(json.dumps(doc, indent=1))
+    else:
+        click.echo(f"{len(loaded.table)} frames in {len(loaded.used)} shard(s)")
+        click.echo(lib.format_summary(overall, grouped))
+
 
 @click.command("inspect")
-def inspect() -> None:
-    """(not implemented yet)"""
-    raise click.ClickException("inspect: not implemented yet")
+@click.argument("shard", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--frame", "frame", default=None, help="Frame id (or index in the shard) to draw.")
+@click.option("--png", "png", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the frame's picture here (needs --frame).")
+@click.option("--scale", type=click.IntRange(1, 16), default=1, show_default=True,
+              help="Enlarge every panel of the picture by this integer factor (for small frames).")
+@click.option("--json", "as_json", is_flag=True, help="Print the structure as JSON.")
+def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_json: bool) -> None:
+    """Structure of a shard: groups, datasets (shape, dtype, chunks, filters), root attributes
+    with the decoded config, and the frame list. With --frame alone, that frame's metadata and
+    quadtree level counts. With --frame and --png, draw the frame like the
+    paper's figures 1-2: input image, reference map with quadtree cell borders, one panel per
+    level Q5..Q0 (ground gray, close red, middle yellow, far green, mixed white, ignore black).
+    The picture has 2 panels per row, each (H*scale) x (W*scale) under a 22 px title, 8 px apart:
+    for a 1216x352 frame, 2456x1536 pixels.
+
+    \b
+    Examples:
+      qseg-pipeline inspect data/shards/shard-00000.h5
+      qseg-pipeline inspect data/shards/shard-00000.h5 --frame stereo2015_training_000005 --png f.png
+    """
+    lib = inspect_shard
+    if png is not None and frame is None:
+        raise click.UsageError("--png needs --frame ID")
+    try:
+        if png is not None:
+            image = lib.render_frame(shard, frame, scale)
+            save_png(png, image)
+            click.echo(f"wrote {png} ({image.shape[1]}x{image.shape[0]} pixels)")
+            return
+        if frame is not None:
+            info = lib.describe_frame(shard, frame)
+            click.echo(json.dumps(info, indent=1) if as_json else lib.format_frame(info))
+            return
+        info = lib.describe(shard)
+    except (ShardError, lib.InspectError) as err:
+        raise click.ClickException(str(err)) from None
+    click.echo(json.dumps(info, indent=1) if as_json else lib.format_description(info))
+
 
 @click.command("verify")
-def verify() -> None:
-    """(not implemented yet)"""
-    raise click.ClickException("verify: not implemented yet")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
+    """Integrity of shards and of each directory's index.json; exits 1 when anything is wrong.
+
+    Checks that every shard opens, is of a known schema and complete, that every dataset reads
+    in full (fletcher32 catches flipped bytes), that offsets, node coordinates and values are in
+    range, that each frame's leaves tile its image exactly once and decode to its stored map on
+    valid pixels, that the per-frame counts match, and that index.json lists every shard with the
+    right frame counts and sha256. Each problem is printed with its shard, frame and dataset.
+
+    \b
+    Example:
+      qseg-pipeline verify data/shards
+    """
+    total = sum(len(shard_files(p)) for p in inputs)
+    bar = tqdm(total=total, desc="verify", unit="shard", disable=as_json, leave=False)
+    report = verify_paths(inputs, progress=lambda _path: bar.update(1))
+    bar.close()
+    if as_json:
+        click.echo(json.dumps({"ok": report.ok, "shards": report.shards, "frames": report.frames,
+                               "problems": [dataclasses.asdict(p) for p in report.problems]}, indent=1))
+    else:
+        for problem in report.problems:
+            click.echo(str(problem))
+        verdict = "OK" if report.ok else f"{len(report.problems)} problem(s)"
+        click.echo(f"{report.shards} shard(s), {report.frames} frame(s): {verdict}")
+    if not report.ok:
+        raise SystemExit(1)

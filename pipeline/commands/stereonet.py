@@ -1,9 +1,193 @@
-"""Placeholder: this stage's commands are being written."""
+"""`qseg-pipeline stereonet train | eval | predict`: the stereo depth stage's command-line shell."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
 
 import click
+import cv2
+import torch
+
+from pipeline import __version__
+from pipeline.frames import FrameError
+from pipeline.manifest import ManifestError, manifest_or_root
+from stereonet.backends import BACKENDS, make_backend
+from stereonet.colorize import colorize_disparity, write_disparity_png
+from stereonet.config import ConfigError, StereoNetConfig
+from stereonet.data import PairBank, load_frames, select_rows
+from stereonet.errors import BackendError
+from stereonet.evaluate import METRICS, evaluate_frames, summarize
+from stereonet.objective import LossConfig
+from stereonet.train import TrainConfig, TrainingDiverged, train
+
+_USER_ERRORS = (ManifestError, FrameError, BackendError, ConfigError, TrainingDiverged, ValueError, OSError)
 
 
-@click.command("stereonet")
+def _crop(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise click.BadParameter(f"{text!r}: expected WIDTHxHEIGHT, e.g. 320x160", param_hint="--crop")
+    return int(parts[1]), int(parts[0])
+
+
+def _threads(n: int) -> None:
+    # One thread by default: on a shared 2-core machine torch's two OpenMP threads are up to 30x
+    # slower than one whenever another process holds a core (measured on this stage's workload).
+    if n < 0:
+        raise click.BadParameter(f"{n}: must be >= 0", param_hint="--threads")
+    if n:
+        torch.set_num_threads(n)
+        cv2.setNumThreads(n)
+
+
+_THREADS = click.option("--threads", default=1, show_default=True,
+                        help="torch CPU threads (0 = torch's default: one per core).")
+
+
+def _rows(manifest, split: str, limit: int | None) -> list[int]:
+    rows = select_rows(manifest.rows["split"], split)
+    if not rows:
+        raise click.ClickException(f"{manifest.root}: no frames in split {split!r}")
+    return rows[:limit] if limit else rows
+
+
+@click.group("stereonet")
 def stereonet() -> None:
-    """(not implemented yet)"""
-    raise click.ClickException("stereonet: not implemented yet")
+    """Self-supervised stereo depth: train the network, evaluate any backend, write disparity pictures.
+
+    \b
+    Example:
+      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --minutes 5
+      qseg-pipeline stereonet eval data/heldout --backend sgbm --json
+    """
+
+
+@stereonet.command("train")
+@click.argument("manifest", type=click.Path(exists=True))
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory (checkpoints, loss.csv).")
+@click.option("--steps", default=TrainConfig.steps, show_default=True, help="Step budget.")
+@click.option("--minutes", default=TrainConfig.minutes, show_default=True, type=float,
+              help="Wall-clock budget; training stops at whichever budget ends first (0 = steps only).")
+@click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
+@click.option("--crop", "crop", default="320x160", show_default=True, help="Random crop WIDTHxHEIGHT.")
+@click.option("--lr", default=TrainConfig.lr, show_default=True, help="Adam learning rate.")
+@click.option("--supervision", type=click.Choice(["none", "gt"]), default="none", show_default=True,
+              help="gt: add a supervised term on frames with GT disparity (off: self-supervised only).")
+@click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
+@click.option("--max-disparity", default=StereoNetConfig.max_disparity, show_default=True,
+              help="Disparity range of the network, px at full resolution (multiple of 8).")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--resume", is_flag=True, help="Continue from OUT/last.pt (its config wins).")
+@click.option("--device", default=None, help="torch device (default: cuda if available, else cpu).")
+@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@_THREADS
+def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, split, max_disparity, seed,
+              resume, device, no_progress, threads) -> None:
+    """Train the stereo network on MANIFEST (a manifest CSV or a KITTI root) without labels.
+
+    Photometric reconstruction (SSIM + L1), edge-aware smoothness and left-right consistency on
+    random crops; OUT/last.pt is written every 50 steps, OUT/stereonet.pt when the budget is spent.
+
+    \b
+    Example:
+      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --minutes 3
+    """
+    _threads(threads)
+    try:
+        cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
+                          supervision=supervision, seed=seed)
+        model_cfg = StereoNetConfig(max_disparity=max_disparity)
+        loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0)
+        man = manifest_or_root(manifest)
+        frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
+        provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
+                      "frames": len(frames), "qseg_version": __version__}
+        final = train(PairBank.from_frames(frames), Path(out), cfg, model_cfg, loss_cfg, provenance,
+                      resume=resume, device=device, show_progress=not no_progress, log=click.echo)
+    except _USER_ERRORS as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(f"checkpoint: {final}")
+
+
+def _table(summary: dict) -> str:
+    head = " ".join(f"{k:>8}" for k in ["frames", *METRICS])
+    vals = " ".join(f"{summary['frames']:>8d}" if k == "frames" else f"{summary[k]:>8.4f}" for k in ["frames", *METRICS])
+    return f"{head}\n{vals}"
+
+
+@stereonet.command("eval")
+@click.argument("manifest", type=click.Path(exists=True))
+@click.option("--backend", "backend_name", required=True, type=click.Choice(sorted(BACKENDS)))
+@click.option("--checkpoint", type=click.Path(dir_okay=False), help="stereonet checkpoint file.")
+@click.option("--split", default="all", show_default=True, help="Manifest split to evaluate (or 'all').")
+@click.option("--limit", type=int, default=None, help="Evaluate only the first N frames of the split.")
+@click.option("--device", default=None, help="torch device for stereonet.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary and per-frame rows as JSON.")
+@click.option("--no-progress", is_flag=True)
+@_THREADS
+def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, no_progress, threads) -> None:
+    """Score a depth backend on every frame of MANIFEST that has GT disparity.
+
+    EPE (px), D1-all, bad-1/2/3, density (fractions), depth abs rel, RMSE (m), delta < 1.25,
+    seconds per frame.  Invalid pixels are filled KITTI-style before scoring.
+
+    \b
+    Example:
+      qseg-pipeline stereonet eval runs/stereonet/manifest.csv --backend stereonet \\
+          --checkpoint runs/stereonet/stereonet.pt --split test --json
+    """
+    _threads(threads)
+    try:
+        backend = make_backend(backend_name, checkpoint, device)
+        man = manifest_or_root(manifest)
+        frames = (man.load_frame(i) for i in _rows(man, split, limit))
+        from tqdm import tqdm
+        rows = evaluate_frames(tqdm(frames, desc=f"eval {backend_name}", unit="frame", disable=no_progress), backend)
+    except _USER_ERRORS as exc:
+        raise click.ClickException(str(exc)) from None
+    if not rows:
+        raise click.ClickException(f"{manifest}: no frame of split {split!r} has GT disparity")
+    summary = summarize(rows)
+    if as_json:
+        clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
+        click.echo(json.dumps({"backend": backend.config(), "manifest": str(manifest), "split": split,
+                               "summary": {k: clean(v) for k, v in summary.items()},
+                               "frames": [{k: clean(v) for k, v in r.items()} for r in rows]}, indent=1))
+    else:
+        click.echo(f"backend {backend_name} on {manifest} (split {split}):")
+        click.echo(_table(summary))
+
+
+@stereonet.command("predict")
+@click.argument("manifest", type=click.Path(exists=True))
+@click.option("--backend", "backend_name", required=True, type=click.Choice(sorted(BACKENDS)))
+@click.option("--checkpoint", type=click.Path(dir_okay=False), help="stereonet checkpoint file.")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Folder for <frame_id>.png.")
+@click.option("--split", default="all", show_default=True)
+@click.option("--limit", type=int, default=8, show_default=True, help="At most N frames (0 = all).")
+@click.option("--max-disp", type=float, default=None, help="Disparity (px) at the top of the colour map.")
+@click.option("--device", default=None)
+@_THREADS
+def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp, device, threads) -> None:
+    """Write colourised disparity PNGs (left image above, disparity below; invalid = black).
+
+    \b
+    Example:
+      qseg-pipeline stereonet predict data/synth --backend sgbm --out /tmp/disp --limit 4
+    """
+    import numpy as np
+
+    _threads(threads)
+    try:
+        backend = make_backend(backend_name, checkpoint, device)
+        man = manifest_or_root(manifest)
+        for i in _rows(man, split, limit or None):
+            frame = man.load_frame(i)
+            res = backend(frame)
+            picture = np.concatenate([frame.left, colorize_disparity(res.disparity, res.valid, max_disp)], 0)
+            write_disparity_png(Path(out) / f"{frame.frame_id}.png", picture)
+            click.echo(f"{Path(out) / (frame.frame_id + '.png')}")
+    except _USER_ERRORS as exc:
+        raise click.ClickException(str(exc)) from None

@@ -1,0 +1,99 @@
+"""The labels stage's configuration: one frozen dataclass, validated on construction."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+__all__ = ["LabelConfig", "ConfigError"]
+
+
+class ConfigError(ValueError):
+    """A labels configuration value out of range (the message names the field and the value)."""
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """How depth becomes the 4-class map (0 ground, 1 close, 2 middle, 3 far, 255 ignore).
+
+    Distances in metres.  Obstacles: close <= close_max < middle <= middle_max < far, measured as
+    the optical-axis depth Z (`distance="z"`) or the Euclidean range (`distance="range"`).
+    Ground: points within `ground_tolerance + camera_height * disparity_tolerance * Z / (fx * baseline)`
+    of the fitted road plane: the second term is the height error a disparity error of
+    disparity_tolerance px causes on the road at depth Z (exact depth wants ~0.1 px, stereo ~1 px),
+    with Z <= ground_max_depth when set (None: the road runs to the horizon; the tolerance is a
+    height, i.e. a relative depth error, so it holds at any distance); valid pixels with no finite
+    depth are too far to resolve and count as far.
+    Road plane: RANSAC over points with Z in [fit_min_depth, fit_max_depth] below the principal
+    row, inlier threshold `fit_threshold` + the same disparity term; the rig prior is a normal
+    along +y (camera y points down) at camera_height; a fit more than max_tilt_deg from that normal
+    or more than max_height_error from that height, or with fewer than min_inliers inliers, is
+    replaced by the prior.  Geometry: crop to multiples of 2**(num_levels-1), or resize to `resize`.
+    """
+
+    num_levels: int = 6
+    close_max: float = 10.0
+    middle_max: float = 20.0
+    distance: str = "z"
+    ground_tolerance: float = 0.05
+    disparity_tolerance: float = 1.0
+    ground_max_depth: float | None = None
+    camera_height: float = 1.65
+    fit_min_depth: float = 3.0
+    fit_max_depth: float = 40.0
+    fit_threshold: float = 0.05
+    fit_iterations: int = 100
+    fit_points: int = 20000
+    fit_sample: int = 1000
+    min_inliers: int = 200
+    max_tilt_deg: float = 10.0
+    max_height_error: float = 0.5
+    resize: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.num_levels <= 10:
+            raise ConfigError(f"num_levels must be in 1..10, got {self.num_levels}")
+        if not 0 < self.close_max < self.middle_max:
+            raise ConfigError(f"need 0 < close_max < middle_max, got {self.close_max}, {self.middle_max}")
+        if self.distance not in ("z", "range"):
+            raise ConfigError(f"distance must be 'z' or 'range', got {self.distance!r}")
+        for name in ("ground_tolerance", "camera_height", "fit_threshold", "ground_max_depth"):
+            value = getattr(self, name)
+            if value is None and name == "ground_max_depth":
+                continue
+            if not (value > 0 and math.isfinite(value)):
+                raise ConfigError(f"{name} must be a positive finite number, got {value}")
+        if not 0 <= self.disparity_tolerance <= 16:
+            raise ConfigError(f"disparity_tolerance must be within 0..16 px, got {self.disparity_tolerance}")
+        if not 0 < self.fit_min_depth < self.fit_max_depth:
+            raise ConfigError(f"need 0 < fit_min_depth < fit_max_depth, got {self.fit_min_depth}, {self.fit_max_depth}")
+        for name in ("fit_iterations", "fit_points", "fit_sample", "min_inliers"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.max_tilt_deg < 90 or not self.max_height_error > 0:
+            raise ConfigError(f"max_tilt_deg must be in (0, 90) and max_height_error > 0, got "
+                              f"{self.max_tilt_deg}, {self.max_height_error}")
+        if self.resize is not None:
+            cell = 1 << (self.num_levels - 1)
+            w, h = self.resize
+            if w <= 0 or h <= 0 or w % cell or h % cell:
+                raise ConfigError(f"resize {w}x{h} must be positive multiples of 2**(num_levels-1) = {cell}")
+            object.__setattr__(self, "resize", (int(w), int(h)))  # tuples survive JSON as lists
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (resize as [W, H] or None): the provenance recorded in every shard."""
+        d = asdict(self)
+        d["resize"] = list(self.resize) if self.resize else None
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "LabelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown labels config keys: {sorted(unknown)}")
+        d = dict(d)
+        if d.get("resize") is not None:
+            d["resize"] = tuple(d["resize"])
+        return cls(**d)

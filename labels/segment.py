@@ -1,0 +1,83 @@
+"""The segmenter: depth + validity + intrinsics + config -> the 4-class reference map.
+
+0 ground (within a tolerance of the road plane), then every other valid pixel by distance:
+1 close (<= close_max), 2 middle (<= middle_max), 3 far; 255 ignore where there is no valid depth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from labels.config import LabelConfig
+from labels.ground import GroundFit, fit_ground, height_slope, rays
+from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
+from pipeline.frames import Calibration
+
+__all__ = ["SegmentError", "segment", "segment_depth"]
+
+
+class SegmentError(ValueError):
+    """Depth, validity and calibration that do not fit together (the message names the shapes)."""
+
+
+def _check(depth: np.ndarray, valid: np.ndarray, calib: Calibration) -> None:
+    if depth.ndim != 2 or valid.shape != depth.shape or valid.dtype != bool:
+        raise SegmentError(f"depth {depth.shape} {depth.dtype} and valid {valid.shape} {valid.dtype} "
+                           "must be (H, W) float and (H, W) bool")
+    if (calib.width, calib.height) != (depth.shape[1], depth.shape[0]):
+        raise SegmentError(f"calibration is for {calib.width}x{calib.height}, depth is "
+                           f"{depth.shape[1]}x{depth.shape[0]}")
+
+
+def segment(depth: np.ndarray, valid: np.ndarray, calib: Calibration, plane: np.ndarray,
+            config: LabelConfig) -> np.ndarray:
+    """Label every pixel given the road plane.
+
+    depth: (H, W) float Z in metres (inf allowed: too far to resolve); valid: (H, W) bool;
+    plane: (4,) n_x, n_y, n_z, d.  Returns (H, W) uint8 in {0, 1, 2, 3, 255}.
+    """
+    _check(depth, valid, calib)
+    # A pixel that is valid but has no finite depth (inf, nan) is too far to resolve: far, never ground.
+    finite = valid & np.isfinite(depth)
+    z = np.where(finite, depth, np.float32(np.inf)).astype(np.float32, copy=False)
+    u, v = rays(calib)
+    dist = z
+    if config.distance == "range":
+        # |X| = Z * sqrt(u^2 + v^2 + 1): a per-pixel factor from the rays alone.
+        dist = z * np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1)
+    # 1 + (dist > close) + (dist > middle): close 1, middle 2, far 3 (uint8 sums of two masks).
+    label = (dist > np.float32(config.close_max)).view(np.uint8) + np.uint8(CLOSE)
+    label += (dist > np.float32(config.middle_max)).view(np.uint8)
+    label[_ground_mask(z, finite, calib, plane, config)] = GROUND
+    label[~valid] = IGNORE
+    return label
+
+
+def _ground_mask(z: np.ndarray, finite: np.ndarray, calib: Calibration, plane: np.ndarray,
+                 config: LabelConfig) -> np.ndarray:
+    """(H, W) bool: finite-depth pixels within the height tolerance of the plane."""
+    u, v = rays(calib)
+    nx, ny, nz, d = (np.float32(x) for x in plane)
+    zn = np.where(finite, z, np.float32(0))
+    # Signed plane distance n . X + d = Z * (n_x u + n_y v + n_z) + d, without building X;
+    # computed in place to keep the number of full-size passes small.
+    height = (nx * u)[None, :] + (ny * v + nz)[:, None]
+    height *= zn
+    height += d
+    np.abs(height, out=height)
+    tol = zn * np.float32(height_slope(calib, config))
+    tol += np.float32(config.ground_tolerance)
+    mask = height <= tol
+    mask &= finite
+    if config.ground_max_depth is not None:
+        mask &= z <= np.float32(config.ground_max_depth)
+    return mask
+
+
+def segment_depth(depth: np.ndarray, valid: np.ndarray, calib: Calibration, config: LabelConfig,
+                  seed: int = 0) -> tuple[np.ndarray, GroundFit]:
+    """Fit the road plane, then label: returns ((H, W) uint8 map, GroundFit)."""
+    _check(depth, valid, calib)
+    finite = valid & np.isfinite(depth)
+    fit = fit_ground(depth, finite, calib, config, seed)
+    return segment(depth, valid, calib, fit.plane, config), fit

@@ -1,0 +1,95 @@
+"""KITTI calibration files: parsing `KEY: v1 v2 ...` text and turning projection matrices into a
+`Calibration`.
+
+KITTI writes every calibration (raw `calib_cam_to_cam.txt`, stereo 2015 `calib_cam_to_cam/<id>.txt`,
+stereo 2012 and object `calib/<id>.txt`) as one key per line, a colon, then numbers.  Some keys hold
+text (`calib_time: 09-Jan-2012 13:57:47`), so values are kept as strings and only the keys a reader
+asks for are converted.  A file that holds only those keys is valid.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.frames import Calibration, FrameError
+
+__all__ = ["read_calib_file", "calib_matrix", "stereo_calibration", "format_calib_line"]
+
+
+def read_calib_file(path: str | os.PathLike) -> dict[str, str]:
+    """Key -> raw value text of a KITTI calibration file.
+
+    Raises FrameError (naming the file) when it cannot be read or a non-empty line has no `key:`.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FrameError(f"{path}: calibration file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FrameError(f"{path}: cannot read calibration ({exc})") from None
+    entries: dict[str, str] = {}
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        key, sep, value = line.partition(":")
+        if not sep or not key.strip():
+            raise FrameError(f"{path}:{lineno}: malformed calibration line (expected 'KEY: values')")
+        entries[key.strip()] = value.strip()
+    return entries
+
+
+def calib_matrix(entries: dict[str, str], key: str, path: str | os.PathLike, shape: tuple[int, ...]) -> np.ndarray:
+    """The numbers of `key` as a float64 array of `shape` (e.g. (3, 4) for P_rect_02).
+
+    Raises FrameError naming the file and key: missing key, non-numeric value, wrong count of numbers.
+    """
+    if key not in entries:
+        raise FrameError(f"{path}: missing calibration key {key}")
+    try:
+        values = np.array([float(tok) for tok in entries[key].split()], dtype=np.float64)
+    except ValueError:
+        raise FrameError(f"{path}: calibration key {key} holds a non-numeric value") from None
+    expected = int(np.prod(shape))
+    if values.size != expected:
+        raise FrameError(f"{path}: calibration key {key} has {values.size} numbers, expected {expected}")
+    if not np.all(np.isfinite(values)):
+        raise FrameError(f"{path}: calibration key {key} holds a non-finite number")
+    return values.reshape(shape)
+
+
+def stereo_calibration(
+    path: str | os.PathLike,
+    left_key: str,
+    right_key: str,
+    width: int,
+    height: int,
+    entries: dict[str, str] | None = None,
+) -> Calibration:
+    """Calibration of the left camera of a rectified pair from its two 3x4 projection matrices.
+
+    fx, fy, cx, cy come from the left matrix; baseline (m) = (P_left[0,3] - P_right[0,3]) / fx, the
+    KITTI convention (P[0,3] = -fx * camera x offset).  width, height: the image size in pixels.
+    Raises FrameError naming the file on a bad key or a baseline that is not positive.
+    """
+    if entries is None:
+        entries = read_calib_file(path)
+    p_left = calib_matrix(entries, left_key, path, (3, 4))
+    p_right = calib_matrix(entries, right_key, path, (3, 4))
+    fx, fy, cx, cy = p_left[0, 0], p_left[1, 1], p_left[0, 2], p_left[1, 2]
+    if not (fx > 0 and fy > 0):
+        raise FrameError(f"{path}: {left_key} focal length must be positive, got fx={fx}, fy={fy}")
+    baseline = (p_left[0, 3] - p_right[0, 3]) / fx
+    if not baseline > 0:
+        raise FrameError(
+            f"{path}: baseline from {left_key}/{right_key} is {baseline:.6g} m, must be positive"
+        )
+    return Calibration(float(fx), float(fy), float(cx), float(cy), float(baseline), int(width), int(height))
+
+
+def format_calib_line(key: str, values: np.ndarray, digits: int = 6) -> str:
+    """One `KEY: v v v` line in KITTI's number format (`%e`; the official files use 6 digits)."""
+    return f"{key}: " + " ".join(f"{v:.{digits}e}" for v in np.asarray(values, dtype=np.float64).ravel())

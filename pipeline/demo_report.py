@@ -1,0 +1,242 @@
+"""The last two steps of `make demo`: figures, then `REPORT.md`, from the artifacts of the run.
+
+    python -m pipeline.demo_report figures DEMO_OUT   # pictures of a few test frames
+    python -m pipeline.demo_report report DEMO_OUT    # DEMO_OUT/REPORT.md
+
+Everything here reads what the earlier steps wrote (JSON from `--json` outputs, shards,
+checkpoints); no number in the report is typed in, except the paper's own, which are labelled so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
+from pipeline.inspect_shard import render_frame
+from pipeline.io_utils import atomic_write_text
+from pipeline.shards import ShardReader, read_index
+from train.evaluate import model_from_checkpoint
+from train.predict import predict_image
+
+__all__ = ["pick_frames", "write_figures", "render_report"]
+
+ARCHS = ("sparse", "dense")
+CLASSES = ("ground", "close", "middle", "far")
+# The paper's own figures (Braun et al.), as quoted in our issues: decoder cost and Table III.
+PAPER = {
+    "gflops": {"resnet18": {"sparse": 10, "dense": 24}, "resnet50": {"sparse": 19, "dense": 56}},
+    "memory_gb": {"sparse": 0.83, "dense": 0.78},
+    "q5_area": "over 40 %",
+}
+
+
+def pick_frames(shard_dir: Path, split: str = "test", count: int = 2) -> list[tuple[Path, int, str]]:
+    """The first `count` frames of `split` (falling back to any split): (shard path, row, frame id)."""
+    found: list[tuple[Path, int, str]] = []
+    fallback: list[tuple[Path, int, str]] = []
+    for entry in read_index(shard_dir)["shards"]:
+        path = shard_dir / entry["file"]
+        with ShardReader(path) as reader:
+            table = reader.frame_table()
+        for row, (frame_id, frame_split) in enumerate(zip(table["frame_id"], table["split"])):
+            (found if frame_split == split else fallback).append((path, row, frame_id))
+    return (found or fallback)[:count]
+
+
+def _reference_panel(shard_dir: Path, frame_id: str) -> np.ndarray | None:
+    """The map of `frame_id` in another labelling (the `gt` shards), with its quadtree; None if absent."""
+    if not (shard_dir / "index.json").exists():
+        return None
+    for entry in read_index(shard_dir)["shards"]:
+        with ShardReader(shard_dir / entry["file"]) as reader:
+            if frame_id in reader.frame_ids:
+                i = reader.frame_ids.index(frame_id)
+                return draw_quadtree_borders(colourise(reader.read_label(i)), reader.read_levels(i))
+    return None
+
+
+def write_figures(out: Path) -> list[Path]:
+    """figures/levels_<id>.png (input, reference, levels) and figures/compare_<id>.png (input,
+    stereonet reference, exact-depth reference, sparse and dense predictions) for test frames."""
+    figures = out / "figures"
+    models = {}
+    for arch in ARCHS:
+        ckpt = out / f"train-{arch}" / "last.pt"
+        if ckpt.exists():
+            model, meta = model_from_checkpoint(ckpt, torch.device("cpu"))
+            models[arch] = (model, meta.fit_config().model.num_levels)
+    written = []
+    for path, row, frame_id in pick_frames(out / "shards-stereonet"):
+        levels_png = figures / f"levels_{frame_id}.png"
+        save_png(levels_png, render_frame(path, row))
+        with ShardReader(path) as reader:
+            image, label, levels = reader.read_image(row), reader.read_label(row), reader.read_levels(row)
+        panels = [titled(image, f"input {frame_id}"),
+                  titled(draw_quadtree_borders(colourise(label), levels), "reference (stereonet depth)")]
+        exact = _reference_panel(out / "shards-gt", frame_id)
+        if exact is not None:
+            panels.append(titled(exact, "reference (exact depth)"))
+        for arch, (model, num_levels) in models.items():
+            with torch.no_grad():
+                _, _, pred, pred_levels = predict_image(model, image, num_levels, torch.device("cpu"))
+            panels.append(titled(draw_quadtree_borders(colourise(pred), pred_levels), f"{arch} prediction"))
+        compare_png = figures / f"compare_{frame_id}.png"
+        save_png(compare_png, tile(panels, cols=2))
+        written += [levels_png, compare_png]
+    return written
+
+
+def _load(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _pct(value: Any) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100 * value:.1f}"
+
+
+def _num(value: Any, digits: int = 3) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def _depth_section(out: Path) -> list[str]:
+    lines = ["## 1. Stereo depth on held-out test frames", "",
+             "| backend | frames | EPE (px) | D1-all (%) | bad-3 (%) | abs rel | RMSE (m) | s/frame |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, file in (("stereonet (self-supervised)", "stereonet-eval.json"), ("sgbm", "sgbm-eval.json")):
+        data = _load(out / file)
+        if data:
+            s = data["summary"]
+            lines.append(f"| {name} | {s['frames']} | {_num(s['epe'], 2)} | {_pct(s['d1_all'])} | {_pct(s['bad3'])} "
+                         f"| {_num(s['abs_rel'])} | {_num(s['rmse'], 2)} | {_num(s['seconds'], 3)} |")
+    return lines + [""]
+
+
+def _labels_section(out: Path) -> list[str]:
+    stats, noise = _load(out / "stats.json"), _load(out / "label-noise.json")
+    lines = ["## 2. Labels made from stereonet depth", ""]
+    if stats:
+        overall = stats.get("overall", stats)
+        lines += [f"{overall['frames']} frames. Class distribution (% of valid pixels), "
+                  f"ignore {_pct(overall['ignore_fraction'])} % of all pixels:", "",
+                  "| " + " | ".join(CLASSES) + " |", "|" + "---|" * len(CLASSES),
+                  "| " + " | ".join(_pct(overall["class_fraction"][c]) for c in CLASSES) + " |", "",
+                  "Image area decided per quadtree level (%), reference maps (paper: Q5 decides "
+                  f"{PAPER['q5_area']} of the image):", "",
+                  "| " + " | ".join(overall["level_area_fraction"]) + " | pixels/leaf |",
+                  "|" + "---|" * (len(overall["level_area_fraction"]) + 1),
+                  "| " + " | ".join(_pct(v) for v in overall["level_area_fraction"].values())
+                  + f" | {_num(overall['pixels_per_leaf'], 1)} |", "", "![stats](stats.png)", ""]
+    if noise:
+        lines += ["**Label noise**: the stereonet labels scored against labels made from the scenes' exact "
+                  f"disparity ({noise['frames']} frames; coverage of the exact labels' valid pixels "
+                  f"{_pct(noise['coverage'])} %):", "",
+                  "| " + " | ".join(CLASSES) + " | mIoU |", "|" + "---|" * (len(CLASSES) + 1),
+                  "| " + " | ".join(_pct(noise["iou"][c]) for c in CLASSES) + f" | {_pct(noise['miou'])} |", ""]
+    return lines
+
+
+def _table1(out: Path) -> list[str]:
+    lines = ["## 3. Table I: IoU (%) on the test split", "",
+             "| model | structure | reference | " + " | ".join(CLASSES) + " | mIoU |",
+             "|---|---|---|" + "---|" * (len(CLASSES) + 1)]
+    for arch in ARCHS:
+        for suffix, structure, reference in (("", "predicted", "stereonet labels"),
+                                             ("-oracle", "oracle", "stereonet labels"),
+                                             ("-gt", "predicted", "exact labels")):
+            data = _load(out / f"eval-{arch}{suffix}.json")
+            if data:
+                t1 = data["table1"]
+                lines.append(f"| {arch} ResNet-18 | {structure} | {reference} | "
+                             + " | ".join(_pct(t1["iou"][c]) for c in CLASSES) + f" | {_pct(t1['miou'])} |")
+    sparse, dense = _load(out / "eval-sparse.json"), _load(out / "eval-dense.json")
+    if sparse and dense and dense["table1"]["miou"]:
+        ratio = sparse["table1"]["miou"] / dense["table1"]["miou"]
+        lines += ["", f"Sparse mIoU is {100 * ratio:.1f} % of dense mIoU (predicted structure, same steps)."]
+    return lines + [""]
+
+
+def _table2(out: Path) -> list[str]:
+    lines = ["## 4. Table II: confusion (% of each predicted row; columns = reference)", ""]
+    for arch in ARCHS:
+        data = _load(out / f"eval-{arch}.json")
+        if not data:
+            continue
+        t2 = data["table2"]
+        lines += [f"{arch}:", "", "| predicted \\ reference | " + " | ".join(t2["cols"]) + " |",
+                  "|---|" + "---|" * len(t2["cols"])]
+        for name, row, counts in zip(t2["rows"], t2["percent"], t2["counts"]):
+            if name != "other" or sum(counts):
+                lines.append(f"| {name} | " + " | ".join(_num(v, 1) for v in row) + " |")
+        lines.append("")
+    return lines
+
+
+def _table3_4(out: Path) -> list[str]:
+    lines = ["## 5. Table III: image area decided per level (%)", ""]
+    rows = []
+    for arch in ARCHS:
+        data = _load(out / f"eval-{arch}.json")
+        if data:
+            t3 = data["table3"]
+            if not rows:
+                lines += ["| | " + " | ".join(t3["levels"]) + " |", "|---|" + "---|" * len(t3["levels"])]
+                rows.append("| reference | " + " | ".join(_num(v, 1) for v in t3["reference_percent"]) + " |")
+            rows.append(f"| {arch} predicted | " + " | ".join(_num(v, 1) for v in t3["predicted_percent"]) + " |")
+    lines += rows + [f"| paper | Q5: {PAPER['q5_area']} | | | | | |", "",
+                     "## 6. Table IV: cost per frame", "",
+                     "| model | params (M) | GFLOPs (this run) | GFLOPs (paper, 1216x352) | peak memory | ms/frame |",
+                     "|---|---|---|---|---|---|"]
+    for arch in ARCHS:
+        data = _load(out / f"eval-{arch}.json")
+        if data:
+            t4 = data["table4"]
+            paper = PAPER["gflops"]["resnet18"][arch]
+            lines.append(f"| {arch} ResNet-18 | {t4['params_m']:.2f} | {t4['gflops_per_frame']:.2f} | {paper} "
+                         f"| {t4['peak_memory_mb']:.0f} MiB ({t4['peak_memory_kind']}; paper "
+                         f"{PAPER['memory_gb'][arch]} GB) | {t4['ms_per_frame']:.1f} ({t4['device']}) |")
+    return lines + [""]
+
+
+def _figures_section(out: Path) -> list[str]:
+    pngs = sorted((out / "figures").glob("compare_*.png")) + sorted((out / "figures").glob("levels_*.png"))
+    lines = ["## 7. Figures", "",
+             "Colours as in the paper: ground gray, close red, middle yellow, far green, mixed white, "
+             "ignore black; blue lines are quadtree cell borders.", ""]
+    return lines + [f"![{p.stem}](figures/{p.name})" for p in pngs] + [""]
+
+
+def render_report(out: Path) -> str:
+    """The markdown of REPORT.md for the demo run in `out`."""
+    index = read_index(out / "shards-stereonet")
+    head = ["# qseg demo report", "",
+            f"Synthetic KITTI-format scenes, {index['num_frames']} frames at "
+            f"{index['image_width']}x{index['image_height']}; self-supervised stereonet depth -> labels -> "
+            "quadtree shards -> sparse and dense ResNet-18 quadtree networks trained for the same steps. "
+            "All numbers below were computed by this run from the files beside this report.", ""]
+    body = _depth_section(out) + _labels_section(out) + _table1(out) + _table2(out) + _table3_4(out)
+    return "\n".join(head + body + _figures_section(out))
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2 or argv[0] not in ("figures", "report"):
+        print("usage: python -m pipeline.demo_report figures|report DEMO_OUT", file=sys.stderr)
+        return 2
+    out = Path(argv[1])
+    if argv[0] == "figures":
+        for path in write_figures(out):
+            print(path)
+    else:
+        atomic_write_text(out / "REPORT.md", render_report(out))
+        print(out / "REPORT.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

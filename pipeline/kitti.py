@@ -1,0 +1,291 @@
+"""KITTI roots in each official layout: detection, scanning into frame records, loading frames.
+
+Layouts (paths relative to the root; `<sub>` is `training` or `testing`):
+
+    raw         <date>/<date>_drive_<NNNN>_sync/image_02|image_03/data/<10 digits>.png
+                calibration <date>/calib_cam_to_cam.txt (P_rect_02, P_rect_03)
+                optional GT <drive>/proj_depth/groundtruth/image_02/<frame>.png (KITTI depth, m * 256)
+    stereo2015  <sub>/image_2|image_3/<6 digits>_10.png, calibration <sub>/calib_cam_to_cam/<id>.txt
+                (P_rect_02, P_rect_03), GT <sub>/disp_occ_0 (else disp_noc_0)/<id>_10.png
+    stereo2012  <sub>/colored_0|colored_1/<6 digits>_10.png, calibration <sub>/calib/<id>.txt (P0, P1:
+                the colour images are rectified onto the grey cameras 0/1, whose GT they share),
+                GT <sub>/disp_occ (else disp_noc)/<id>_10.png
+    object      <sub>/image_2|image_3/<6 digits>.png, calibration <sub>/calib/<id>.txt (P2, P3), no GT
+
+Only this module knows these paths; everything else receives `FrameRecord`s and `StereoFrame`s.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from pipeline.calib import read_calib_file, stereo_calibration
+from pipeline.frames import Calibration, FrameError, StereoFrame
+from pipeline.pngio import png_size, read_rgb, read_uint16_scaled
+
+__all__ = [
+    "LAYOUTS", "LayoutError", "FrameRecord", "detect_layout", "scan", "load_frame", "resolve_inside",
+    "RAW_DATE", "RAW_DRIVE",
+]
+
+LAYOUTS = ("raw", "stereo2015", "stereo2012", "object")
+RAW_DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
+RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_\d{4}_sync$")
+_SUBSETS = ("training", "testing")
+
+
+class LayoutError(ValueError):
+    """A root that is missing or in no known KITTI layout (message names the root and the cause)."""
+
+
+@dataclass(frozen=True)
+class LayoutSpec:
+    """Where one benchmark layout keeps its files, relative to `<sub>`."""
+
+    left: str
+    right: str
+    pattern: re.Pattern
+    calib_dir: str
+    calib_keys: tuple[str, str]
+    gt_dirs: tuple[str, ...]
+
+
+_BENCHMARKS = {
+    "stereo2015": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})_10\.png$"), "calib_cam_to_cam",
+                             ("P_rect_02", "P_rect_03"), ("disp_occ_0", "disp_noc_0")),
+    "stereo2012": LayoutSpec("colored_0", "colored_1", re.compile(r"^(\d{6})_10\.png$"), "calib",
+                             ("P0", "P1"), ("disp_occ", "disp_noc")),
+    "object": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})\.png$"), "calib", ("P2", "P3"), ()),
+}
+_RAW_KEYS = ("P_rect_02", "P_rect_03")
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One stereo frame found in a root: ids, paths relative to the root ('' = none), size, intrinsics.
+
+    `subset` is training/testing for the benchmark layouts ('' for raw); `side` 'l' or 'r' picks the
+    reference camera (`r`: load_frame mirrors the pair so the right camera becomes the left one).
+    """
+
+    frame_id: str
+    layout: str
+    date: str
+    drive: str
+    frame: str
+    subset: str
+    left: str
+    right: str
+    calib: str
+    gt: str
+    width: int
+    height: int
+    fx: float
+    baseline: float
+    side: str = "l"
+
+    @property
+    def has_gt(self) -> bool:
+        return bool(self.gt)
+
+    @property
+    def folder(self) -> str:
+        """The first field of a monodepth2 split-file line: `<date>/<drive>` for raw, else the subset."""
+        return f"{self.date}/{self.drive}" if self.layout == "raw" else self.subset
+
+    def as_row(self) -> dict[str, Any]:
+        row = asdict(self)
+        row["has_gt"] = self.has_gt
+        return row
+
+
+def detect_layout(root: str | os.PathLike) -> str:
+    """The layout of a KITTI root, one of LAYOUTS; LayoutError names the root and what was expected."""
+    root = Path(root)
+    if not root.exists():
+        raise LayoutError(f"{root}: KITTI root does not exist")
+    if not root.is_dir():
+        raise LayoutError(f"{root}: KITTI root is not a directory")
+    for date_dir in _children(root):
+        if RAW_DATE.match(date_dir.name) and any(RAW_DRIVE.match(d.name) for d in _children(date_dir)):
+            return "raw"
+    for sub in (root / s for s in _SUBSETS):
+        if (sub / "colored_0").is_dir():
+            return "stereo2012"
+        if (sub / "image_2").is_dir():
+            names = [p.name for p in (sub / "image_2").iterdir()]
+            if any(_BENCHMARKS["stereo2015"].pattern.match(n) for n in names):
+                return "stereo2015"
+            if any(_BENCHMARKS["object"].pattern.match(n) for n in names):
+                return "object"
+    raise LayoutError(
+        f"{root}: unknown KITTI layout (expected <date>/<date>_drive_NNNN_sync/ for raw, or "
+        "training|testing/ with image_2 (stereo 2015, object) or colored_0 (stereo 2012))"
+    )
+
+
+def scan(root: str | os.PathLike, decode: bool = False) -> tuple[list[FrameRecord], list[tuple[str, str]]]:
+    """Every stereo frame of a root, sorted by frame id, and every frame skipped, as (path, reason).
+
+    Files are checked without decoding (PNG header and end, sizes, calibration), or with `decode`
+    also fully decoded (slow; catches corrupt data inside an intact PNG).  A bad frame is skipped
+    with its reason, never dropped silently.  Raises LayoutError for a bad root.
+    """
+    root = Path(root)
+    layout = detect_layout(root)
+    candidates = _raw_candidates(root) if layout == "raw" else _benchmark_candidates(root, layout)
+    records, skipped = [], []
+    calib_cache: dict[str, dict[str, str] | FrameError] = {}
+    for cand in candidates:
+        try:
+            record = _check_candidate(root, cand, calib_cache)
+            if decode:
+                load_frame(root, record)
+            records.append(record)
+        except FrameError as exc:
+            skipped.append((cand["left"], str(exc)))
+    records.sort(key=lambda r: r.frame_id)
+    return records, skipped
+
+
+def load_frame(root: str | os.PathLike, record: FrameRecord | Mapping[str, Any]) -> StereoFrame:
+    """Decode one frame (a FrameRecord or a manifest row) into a StereoFrame; raises FrameError.
+
+    GT: benchmark layouts read the disparity PNG; raw reads the KITTI depth PNG and converts it to
+    disparity fx * baseline / depth.  Side 'r' mirrors both images and swaps them (then no GT).
+    """
+    root = Path(root)
+    rec = record.as_row() if isinstance(record, FrameRecord) else dict(record)
+    left = read_rgb(resolve_inside(root, rec["left"]))
+    right = read_rgb(resolve_inside(root, rec["right"]))
+    if left.shape != right.shape:
+        raise FrameError(f"{root / rec['right']}: size {right.shape[1]}x{right.shape[0]} differs from "
+                         f"left image {left.shape[1]}x{left.shape[0]}")
+    height, width = left.shape[:2]
+    calib = _calibration(resolve_inside(root, rec["calib"]), rec["layout"], width, height)
+    gt = None
+    gt_rel = rec.get("gt") or ""
+    if isinstance(gt_rel, float):  # pandas reads an empty cell as NaN when not told otherwise
+        gt_rel = ""
+    if gt_rel:
+        gt_path = resolve_inside(root, gt_rel)
+        gt = read_uint16_scaled(gt_path)
+        if gt.shape != (height, width):
+            raise FrameError(f"{gt_path}: GT size {gt.shape[1]}x{gt.shape[0]} differs from image {width}x{height}")
+        if rec["layout"] == "raw":  # KITTI depth PNG (m) -> disparity (px)
+            gt = np.where(gt > 0, calib.fx * calib.baseline / np.maximum(gt, 1e-6), 0).astype(np.float32)
+    if rec.get("side", "l") == "r":
+        left, right = np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])
+        calib = Calibration(calib.fx, calib.fy, width - 1 - calib.cx, calib.cy, calib.baseline, width, height)
+        gt = None
+    return StereoFrame(
+        frame_id=str(rec["frame_id"]), layout=str(rec["layout"]), left=left, right=right, calib=calib,
+        gt_disparity=gt, date=str(rec.get("date", "")), drive=str(rec.get("drive", "")),
+        frame=str(rec.get("frame", "")),
+    )
+
+
+def resolve_inside(root: Path, rel: str) -> Path:
+    """root / rel, refusing (FrameError) an absolute path or one that escapes the root.
+
+    The check is lexical ('..' after normalisation), not through symlinks: a KITTI root whose
+    folders are symlinks to another disk is common and fine."""
+    rel = str(rel)
+    if not rel or os.path.isabs(rel):
+        raise FrameError(f"{rel!r}: path must be relative to the KITTI root {root}")
+    norm = os.path.normpath(rel)
+    if norm == ".." or norm.startswith(".." + os.sep):
+        raise FrameError(f"{rel}: path escapes the KITTI root {root}")
+    return Path(root) / norm
+
+
+def _children(path: Path) -> list[Path]:
+    try:
+        return sorted(p for p in path.iterdir() if p.is_dir())
+    except OSError:
+        return []
+
+
+def _calibration(path: Path, layout: str, width: int, height: int) -> Calibration:
+    keys = _RAW_KEYS if layout == "raw" else _BENCHMARKS[layout].calib_keys
+    return stereo_calibration(path, keys[0], keys[1], width, height)
+
+
+def _raw_candidates(root: Path) -> list[dict[str, str]]:
+    out = []
+    for date_dir in _children(root):
+        if not RAW_DATE.match(date_dir.name):
+            continue
+        for drive_dir in _children(date_dir):
+            if not RAW_DRIVE.match(drive_dir.name):
+                continue
+            image_dir = drive_dir / "image_02" / "data"
+            names = sorted(p.name for p in image_dir.glob("*.png")) if image_dir.is_dir() else []
+            for name in names:
+                if not re.match(r"^\d{10}\.png$", name):
+                    continue
+                drive_rel = f"{date_dir.name}/{drive_dir.name}"
+                gt = f"{drive_rel}/proj_depth/groundtruth/image_02/{name}"
+                out.append(dict(
+                    layout="raw", date=date_dir.name, drive=drive_dir.name, frame=name[:-4], subset="",
+                    frame_id=f"{drive_dir.name}_{name[:-4]}",
+                    left=f"{drive_rel}/image_02/data/{name}", right=f"{drive_rel}/image_03/data/{name}",
+                    calib=f"{date_dir.name}/calib_cam_to_cam.txt", gt=gt if (root / gt).is_file() else "",
+                ))
+    return out
+
+
+def _benchmark_candidates(root: Path, layout: str) -> list[dict[str, str]]:
+    spec = _BENCHMARKS[layout]
+    out = []
+    for subset in _SUBSETS:
+        left_dir = root / subset / spec.left
+        if not left_dir.is_dir():
+            continue
+        for name in sorted(p.name for p in left_dir.iterdir()):
+            match = spec.pattern.match(name)
+            if not match:
+                continue
+            idx = match.group(1)
+            gt = next((f"{subset}/{d}/{name}" for d in spec.gt_dirs if (root / subset / d / name).is_file()), "")
+            frame_id = f"{layout}_{subset}_{idx}"
+            out.append(dict(
+                layout=layout, date="", drive=frame_id, frame=idx, subset=subset, frame_id=frame_id,
+                left=f"{subset}/{spec.left}/{name}", right=f"{subset}/{spec.right}/{name}",
+                calib=f"{subset}/{spec.calib_dir}/{idx}.txt", gt=gt,
+            ))
+    return out
+
+
+def _check_candidate(root: Path, cand: dict[str, str], calib_cache: dict) -> FrameRecord:
+    """Validate one candidate without decoding images; FrameError names the offending file."""
+    left_w, left_h = png_size(root / cand["left"])
+    right_path = root / cand["right"]
+    if not right_path.is_file():
+        raise FrameError(f"{right_path}: right image missing")
+    right_w, right_h = png_size(right_path)
+    if (right_w, right_h) != (left_w, left_h):
+        raise FrameError(f"{right_path}: size {right_w}x{right_h} differs from left image {left_w}x{left_h}")
+    if cand["gt"]:
+        gt_w, gt_h = png_size(root / cand["gt"])
+        if (gt_w, gt_h) != (left_w, left_h):
+            raise FrameError(f"{root / cand['gt']}: GT size {gt_w}x{gt_h} differs from image {left_w}x{left_h}")
+    calib_path = root / cand["calib"]
+    entries = calib_cache.get(cand["calib"])
+    if entries is None:
+        try:
+            entries = read_calib_file(calib_path)
+        except FrameError as exc:
+            entries = exc
+        calib_cache[cand["calib"]] = entries
+    if isinstance(entries, FrameError):
+        raise entries
+    keys = _RAW_KEYS if cand["layout"] == "raw" else _BENCHMARKS[cand["layout"]].calib_keys
+    calib = stereo_calibration(calib_path, keys[0], keys[1], left_w, left_h, entries=entries)
+    return FrameRecord(width=left_w, height=left_h, fx=calib.fx, baseline=calib.baseline, **cand)

@@ -1,0 +1,333 @@
+"""A labelling run: manifest frames -> depth -> labels + quadtrees -> HDF5 shards and index.
+
+Shard group g holds manifest frames [g*K, (g+1)*K) in manifest order and is written as
+`shard-{g:05d}.h5`, so names and contents do not depend on --workers or --num-shards.  With
+--num-shards M --shard-index i this process takes the groups with g % M == i and writes
+`index-{i}-of-{M}.json`; `merge_index` (`qseg-pipeline index DIR`) joins the parts into
+`index.json`, which a single-process run (M = 1) writes itself, last.
+
+Resume: a complete shard whose config and manifest hashes match is kept; any other file of a
+group is redone.  Frames that fail go to the shard's `failures` attribute and `failures.csv`.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import csv
+import io
+import math
+import multiprocessing as mp
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from tqdm import tqdm
+
+from labels.config import LabelConfig
+from pipeline import __version__
+from pipeline.frames import FrameError
+from pipeline.io_utils import TMP_SUFFIX, atomic_path, config_hash
+from pipeline.labelling_work import STEPS, FrameOutcome, FrameWork, target_size
+from pipeline.shards import (
+    INDEX_NAME, SCHEMA_VERSION, ShardWriter, index_entry, read_index, shard_name, shard_status, umask_mode,
+    write_index,
+)
+
+__all__ = ["LabellingError", "RunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
+           "check_writable"]
+
+
+class LabellingError(RuntimeError):
+    """A run that cannot start or finish (unwritable output, differing config, missing index parts)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How the run is organised (none of it changes the labels): K frames per shard, processes,
+    this machine's share (shard_index of num_shards), depth stored, overwrite, progress bar, and
+    whether the depth backend runs in the main process while workers read and label (automatic for
+    a CUDA backend, which forked workers cannot use)."""
+
+    frames_per_shard: int = 256
+    workers: int = 1
+    num_shards: int = 1
+    shard_index: int = 0
+    store_depth: bool = False
+    overwrite: bool = False
+    progress: bool = True
+    depth_in_main: bool = False  # also chosen automatically for a CUDA backend
+
+    def __post_init__(self) -> None:
+        if self.frames_per_shard < 1 or self.workers < 1:
+            raise LabellingError(f"frames_per_shard and workers must be >= 1, got "
+                                 f"{self.frames_per_shard}, {self.workers}")
+        if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
+            raise LabellingError(f"need 0 <= shard_index < num_shards, got {self.shard_index} of {self.num_shards}")
+
+
+@dataclass
+class RunSummary:
+    """What a run did; `seconds` per step are totals over the frames computed in this run."""
+
+    out: Path
+    groups: list[int]
+    kept: list[int] = field(default_factory=list)
+    written: list[int] = field(default_factory=list)
+    frames: int = 0
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    wall_seconds: float = 0.0
+    seconds: dict[str, float] = field(default_factory=dict)
+    index_path: Path | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"out": str(self.out), "groups": len(self.groups), "kept": len(self.kept),
+                "written": len(self.written), "frames": self.frames, "failed": len(self.failures),
+                "wall_seconds": round(self.wall_seconds, 3),
+                "frames_per_second": round(self.frames / self.wall_seconds, 3) if self.wall_seconds else None,
+                "step_seconds": {k: round(v, 4) for k, v in self.seconds.items()},
+                "index": str(self.index_path) if self.index_path else None}
+
+
+def part_index_name(shard_index: int, num_shards: int) -> str:
+    return f"index-{shard_index}-of-{num_shards}.json"
+
+
+def check_writable(out: Path) -> None:
+    """Create `out` if needed and prove a file can be made in it (LabellingError otherwise)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test.", suffix=TMP_SUFFIX):
+            pass
+    except OSError as err:
+        raise LabellingError(f"{out}: output directory is not writable ({err.strerror or err})") from None
+
+
+def _existing_hashes(out: Path) -> Iterator[tuple[str, str | None, str | None]]:
+    """(file, config_hash, manifest_hash) of every index and complete shard already in `out`."""
+    for path in sorted(out.glob("index*.json")):
+        try:
+            index = read_index(out, path.name)
+        except ValueError:
+            continue
+        yield path.name, index.get("config_hash"), index.get("manifest_hash")
+    for path in sorted(out.glob("shard-*.h5")):
+        attrs = shard_status(path)
+        if attrs is not None:
+            yield path.name, attrs.get("config_hash"), attrs.get("manifest_hash")
+
+
+def _prepare_output(out: Path, chash: str, mhash: str, run: RunConfig, groups: list[int]) -> None:
+    """Refuse a differing config (or with overwrite, clear this process's files); drop stale temps."""
+    for name, c, m in _existing_hashes(out):
+        if (c, m) != (chash, mhash) and not run.overwrite:
+            what = "config" if c != chash else "manifest"
+            raise LabellingError(f"{out / name}: written with a different {what} (hash {str(c if c != chash else m)[:12]}); "
+                                 "use --overwrite to replace the output, or another --out")
+    mine = [shard_name(g) for g in groups]
+    if run.overwrite:
+        for name in [*mine, INDEX_NAME, part_index_name(run.shard_index, run.num_shards)]:
+            (out / name).unlink(missing_ok=True)
+    # A killed run leaves `.shard-XXXXX.h5.*.tmp`; only this process's groups are cleared, since
+    # other machines of a split run may be writing theirs into the same directory right now.
+    for name in mine:
+        for tmp in out.glob(f".{name}.*{TMP_SUFFIX}"):
+            tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def _outcomes(work: FrameWork, indices: list[int], workers: int,
+              depth_in_main: bool) -> Iterator[Iterator[FrameOutcome]]:
+    """Per-frame outcomes in manifest order (results are taken in submission order, so writing
+    stays deterministic).
+
+    The pool is forked here, before any shard is opened: a child that inherited an open HDF5 file
+    would hold its lock until it exits.  fork: the workers inherit the manifest, backend and
+    config without pickling them.
+    """
+    if workers == 1 or len(indices) <= 1:
+        yield map(work, indices)
+        return
+    with mp.get_context("fork").Pool(workers) as pool:
+        if depth_in_main:
+            yield _split_steps(pool, work, indices, window=2 * workers)
+        else:
+            yield pool.imap(work, indices, chunksize=1)
+
+
+def _split_steps(pool: Any, work: FrameWork, indices: list[int], window: int) -> Iterator[FrameOutcome]:
+    """Workers read and finish frames, this process runs the depth backend (on its GPU) in between.
+
+    At most `window` frames wait at each stage, so memory stays bounded whatever the speeds.
+    """
+    pending = iter(indices)
+    reads: collections.deque = collections.deque()
+    finals: collections.deque = collections.deque()
+
+    def submit_read() -> None:
+        index = next(pending, None)
+        if index is not None:
+            reads.append(pool.apply_async(work.read, (index,)))
+
+    for _ in range(window):
+        submit_read()
+    while reads or finals:
+        if reads:
+            part = reads.popleft().get()
+            submit_read()
+            finals.append(pool.apply_async(work.finish, (work.depth(part),)))
+        while finals and (len(finals) >= window or not reads):
+            yield finals.popleft().get()
+
+
+def _depth_in_main(backend: Any) -> bool:
+    """A CUDA backend runs in the main process: CUDA cannot be re-initialised in forked workers."""
+    return str(getattr(backend, "device", "cpu")).startswith("cuda")
+
+
+def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelConfig, run: RunConfig,
+                  frame_errors: tuple[type[BaseException], ...] = (FrameError,)) -> RunSummary:
+    """Label this process's share of `manifest` into shards under `out`; returns the summary.
+
+    manifest: `.rows` (frame_id, drive, split, width, height), `.content_hash`, `.load_frame(i)`;
+    backend: `backend(frame) -> DepthResult` with `.name` and `.config()`; frame_errors: exception
+    types that fail one frame (recorded) rather than the run.
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    check_writable(out)
+    rows = manifest.rows
+    if len(rows) == 0:
+        raise LabellingError("the manifest has no frames")
+    k = run.frames_per_shard
+    stage_config = {"labels": config.to_dict(), "depth": {"backend": backend.name, **backend.config()},
+                    "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "schema_version": SCHEMA_VERSION}}
+    chash, mhash = config_hash(stage_config), manifest.content_hash
+    num_groups = math.ceil(len(rows) / k)
+    groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
+    _prepare_output(out, chash, mhash, run, groups)
+    target = target_size([(int(w), int(h)) for w, h in zip(rows["width"], rows["height"])], config)
+    summary = RunSummary(out, groups)
+    summary.kept = [g for g in groups if _is_done(out / shard_name(g), chash, mhash)]
+    todo = [g for g in groups if g not in summary.kept]
+    records = [{"frame_id": str(r.frame_id), "drive": str(r.drive), "split": str(r.split)}
+               for r in rows[["frame_id", "drive", "split"]].itertuples()]
+    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors)
+    attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
+    indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
+    with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
+        with _outcomes(work, indices, run.workers, run.depth_in_main or _depth_in_main(backend)) as stream:
+            for g in todo:
+                _write_group(out, g, k, len(rows), stream, attrs, target, config, run, summary, bar)
+    summary.seconds = {s: summary.seconds.get(s, 0.0) for s in (*STEPS, "write")}
+    skipped = [[str(p), f"skipped by the scan: {r}"] for p, r in getattr(manifest, "skipped", [])]
+    summary.index_path = _finish(out, groups, stage_config, chash, mhash, target, config, run, num_groups, skipped)
+    summary.failures = [*map(tuple, skipped), *_failures_of(out, groups)]
+    summary.wall_seconds = time.perf_counter() - start
+    return summary
+
+
+def _is_done(path: Path, chash: str, mhash: str) -> bool:
+    """A complete shard written with this config and manifest (resume keeps it)."""
+    attrs = shard_status(path)
+    return attrs is not None and (attrs.get("config_hash"), attrs.get("manifest_hash")) == (chash, mhash)
+
+
+def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcome], attrs: dict,
+                 target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
+                 bar: tqdm) -> None:
+    """Consume group g's outcomes from the ordered stream into shard g (renamed into place on success)."""
+    failures: list[list[str]] = []
+    width, height = target
+    writer = ShardWriter(out / shard_name(g), height=height, width=width, num_levels=config.num_levels,
+                         attrs=attrs, store_depth=run.store_depth)
+    with writer:
+        for _ in range(g * k, min((g + 1) * k, n)):
+            outcome = next(stream)
+            for step, sec in outcome.seconds.items():
+                summary.seconds[step] = summary.seconds.get(step, 0.0) + sec
+            tick = time.perf_counter()
+            if outcome.frame is None:
+                failures.append([outcome.frame_id, outcome.error])
+            else:
+                writer.add(outcome.frame)
+                summary.frames += 1
+            summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
+            bar.update(1)
+        writer.attrs["failures"] = failures
+        tick = time.perf_counter()
+    summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
+    summary.written.append(g)
+
+
+def _failures_of(out: Path, groups: list[int]) -> list[tuple[str, str]]:
+    """(frame_id, reason) recorded in the shards of `groups`, in manifest order."""
+    found = []
+    for g in groups:
+        attrs = shard_status(out / shard_name(g)) or {}
+        found.extend((fid, reason) for fid, reason in attrs.get("failures", []))
+    return found
+
+
+def _failures_csv(failures: list[tuple[str, str]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["frame_id", "reason"])
+    writer.writerows(failures)
+    return buffer.getvalue()
+
+
+def _finish(out: Path, groups: list[int], stage_config: dict, chash: str, mhash: str,
+            target: tuple[int, int], config: LabelConfig, run: RunConfig, num_groups: int,
+            skipped: list[list[str]]) -> Path:
+    """Write this process's part index (and, for an unsplit run, failures.csv and index.json)."""
+    part = {
+        "schema_version": SCHEMA_VERSION, "qseg_version": __version__, "config_hash": chash,
+        "manifest_hash": mhash, "config": stage_config, "image_width": target[0], "image_height": target[1],
+        "num_levels": config.num_levels, "frames_per_shard": run.frames_per_shard, "num_groups": num_groups,
+        "num_shards": run.num_shards, "shard_index": run.shard_index, "groups": groups,
+        "shards": [index_entry(out / shard_name(g)) for g in groups],
+        "failures": [list(f) for f in _failures_of(out, groups)], "skipped": skipped,
+    }
+    path = write_index(out, part, part_index_name(run.shard_index, run.num_shards))
+    if run.num_shards == 1:
+        return merge_index(out)
+    return path
+
+
+def merge_index(directory: str | Path) -> Path:
+    """Join `index-*-of-M.json` parts into failures.csv and then index.json; returns its path."""
+    out = Path(directory)
+    parts = [read_index(out, p.name) for p in sorted(out.glob("index-*-of-*.json"))]
+    if not parts:
+        raise LabellingError(f"{out}: no index-*-of-*.json parts to merge")
+    first = parts[0]
+    for p in parts:
+        for key in ("config_hash", "manifest_hash", "num_shards", "num_groups"):
+            if p.get(key) != first.get(key):
+                raise LabellingError(f"{out}: index part {p.get('shard_index')} of {p.get('num_shards')} has a "
+                                     f"different {key} ({p.get(key)} vs {first.get(key)})")
+    m = first["num_shards"]
+    have = {p["shard_index"] for p in parts}
+    missing = sorted(set(range(m)) - have)
+    if missing:
+        raise LabellingError(f"{out}: missing index parts {[part_index_name(i, m) for i in missing]}")
+    shards = sorted((s for p in parts for s in p["shards"]), key=lambda s: s["file"])
+    if len(shards) != first["num_groups"]:
+        raise LabellingError(f"{out}: the parts list {len(shards)} shards, the run has {first['num_groups']}")
+    for s in shards:
+        if not (out / s["file"]).is_file():
+            raise LabellingError(f"{out / s['file']}: listed in an index part but missing")
+    # Every part saw the same scan, so the scan's skips are taken once.
+    failures = first.get("skipped", []) + sorted((f for p in parts for f in p["failures"]), key=lambda f: f[0])
+    with atomic_path(out / "failures.csv") as tmp:
+        tmp.write_text(_failures_csv(failures))
+        os.chmod(tmp, umask_mode())
+    keep = ("schema_version", "qseg_version", "config_hash", "manifest_hash", "config", "image_width",
+            "image_height", "num_levels", "frames_per_shard")
+    index = {**{k: first[k] for k in keep}, "num_frames": sum(s["frames"] for s in shards),
+             "num_failures": len(failures), "shards": shards}
+    return write_index(out, index)  # last: the commit of the whole run

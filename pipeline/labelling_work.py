@@ -1,0 +1,144 @@
+"""The per-frame work of a labelling run: stereo frame + depth -> LabelledFrame, with step timings.
+
+Runs in the worker processes: no file is written here (the main process writes the shards, in
+manifest order, which keeps the output independent of the number of workers).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from labels.config import LabelConfig
+from labels.geometry import Geometry, plan_geometry
+from labels.ground import frame_seed
+from labels.quadtree import compile_quadtree
+from labels.segment import segment_depth
+from pipeline.frames import FrameError, StereoFrame
+from pipeline.shards import LabelledFrame, encode_frame
+
+__all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry"]
+
+STEPS = ("read", "depth", "segment", "quadtree", "encode")
+
+
+def target_size(sizes: list[tuple[int, int]], config: LabelConfig) -> tuple[int, int]:
+    """The one output size (W, H) of a run: `config.resize`, else the largest multiple of
+    2**(L-1) that fits every frame (KITTI's slightly different raw sizes all crop to 1216x352)."""
+    if config.resize is not None:
+        return config.resize
+    if not sizes:
+        raise FrameError("no frames to label")
+    cell = 1 << (config.num_levels - 1)
+    w = min(s[0] for s in sizes) // cell * cell
+    h = min(s[1] for s in sizes) // cell * cell
+    if w == 0 or h == 0:
+        raise FrameError(f"the smallest frame, {min(sizes)}, is smaller than one {cell}x{cell} quadtree cell")
+    return w, h
+
+
+def frame_geometry(width: int, height: int, target: tuple[int, int], config: LabelConfig) -> Geometry:
+    """Crop (bottom rows, centred) or resize a width x height frame to `target` (W, H)."""
+    if config.resize is not None:
+        return plan_geometry(width, height, config.num_levels, config.resize)
+    tw, th = target
+    if width < tw or height < th:
+        raise FrameError(f"frame {width}x{height} is smaller than the run's output size {tw}x{th}")
+    return Geometry(width, height, ((width - tw) // 2, height - th, tw, th), tw, th, False)
+
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """What a worker sends back for manifest row `index`: the frame or the failure, and timings [s].
+
+    Between the steps of a split run `frame` holds the step's product (see FrameWork.read/depth).
+    """
+
+    index: int
+    frame_id: str
+    frame: Any
+    error: str | None
+    seconds: dict[str, float]
+
+
+class FrameWork:
+    """Callable per manifest row: load, depth, crop, segment, compile (built once per worker).
+
+    load: row index -> StereoFrame; backend: StereoFrame -> DepthResult; rows: per row the
+    frame_id, drive and split the shards record; errors: the exception types that mark one frame
+    as failed (anything else is a bug and stops the run).
+    """
+
+    def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
+                 config: LabelConfig, target: tuple[int, int], store_depth: bool,
+                 errors: tuple[type[BaseException], ...]) -> None:
+        self.load, self.backend, self.rows = load, backend, rows
+        self.config, self.target, self.store_depth, self.errors = config, target, store_depth, errors
+
+    def __call__(self, index: int) -> FrameOutcome:
+        """All three steps in this process (CPU backends: each worker runs its own depth)."""
+        return self.finish(self.depth(self.read(index)))
+
+    # The three steps on their own, for runs whose depth must stay in the main process (a CUDA
+    # backend cannot be used in forked workers): workers read and finish, the main process depths.
+    def read(self, index: int) -> FrameOutcome:
+        """Load row `index`; the outcome's `frame` slot carries the StereoFrame for now."""
+        seconds: dict[str, float] = {}
+        return self._guard(index, seconds, lambda: self._timed(seconds, "read", self.load, index))
+
+    def depth(self, part: FrameOutcome) -> FrameOutcome:
+        """Add the depth backend's result: `frame` becomes (StereoFrame, DepthResult)."""
+        if part.error is not None:
+            return part
+        return self._guard(part.index, part.seconds,
+                           lambda: (part.frame, self._timed(part.seconds, "depth", self.backend, part.frame)))
+
+    def finish(self, part: FrameOutcome) -> FrameOutcome:
+        """Crop, segment and compile: `frame` becomes the LabelledFrame."""
+        if part.error is not None:
+            return part
+        frame, result = part.frame
+        return self._guard(part.index, part.seconds,
+                           lambda: self._label(frame, result, self.rows[part.index], part.seconds))
+
+    def _guard(self, index: int, seconds: dict[str, float], step: Callable[[], Any]) -> FrameOutcome:
+        """Run one step; an expected per-frame error becomes a failed outcome naming its cause."""
+        frame_id = self.rows[index]["frame_id"]
+        try:
+            value = step()
+        except self.errors as err:
+            message = " ".join(str(err).split()) or type(err).__name__
+            return FrameOutcome(index, frame_id, None, f"{type(err).__name__}: {message}", seconds)
+        return FrameOutcome(index, frame_id, value, None, seconds)
+
+    @staticmethod
+    def _timed(seconds: dict[str, float], step: str, fn: Callable, *args: Any) -> Any:
+        start = time.perf_counter()
+        out = fn(*args)
+        seconds[step] = seconds.get(step, 0.0) + time.perf_counter() - start
+        return out
+
+    def _label(self, frame: StereoFrame, result: Any, row: dict[str, str], seconds: dict[str, float]) -> LabelledFrame:
+        h0, w0 = frame.left.shape[:2]
+        if result.depth.shape != (h0, w0):
+            raise FrameError(f"{frame.frame_id}: depth {result.depth.shape} does not match the image {w0}x{h0}")
+        geom = frame_geometry(w0, h0, self.target, self.config)
+        start = time.perf_counter()
+        depth = geom.per_pixel(np.asarray(result.depth, dtype=np.float32))
+        valid = geom.per_pixel(np.asarray(result.valid, dtype=bool)) & (depth > 0)
+        calib = geom.calib(frame.calib)
+        label, fit = segment_depth(depth, valid, calib, self.config, frame_seed(frame.frame_id))
+        seconds["segment"] = time.perf_counter() - start
+        levels = self._timed(seconds, "quadtree", compile_quadtree, label, self.config.num_levels)
+        labelled = LabelledFrame(
+            frame_id=frame.frame_id, drive=row["drive"] or frame.drive, split=row["split"],
+            image=geom.image(frame.left), label=label, levels=levels, calib=calib.as_array(),
+            crop=np.array(geom.crop, dtype=np.int32), orig_size=np.array([w0, h0], dtype=np.int32),
+            ground_plane=fit.plane, ground_source=fit.source,
+            depth=np.where(valid, depth, 0) if self.store_depth else None,
+        )
+        # Compressing the chunks here keeps the one writing process light (see shard_codec).
+        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth)

@@ -1,0 +1,263 @@
+"""Data manifests: one CSV row per stereo frame of a KITTI root, with a deterministic split by drive.
+
+File format (documented for users in data_manifests/README.md):
+
+    # qseg-manifest 1 {"root": "/abs/kitti", "content_hash": "<sha256 of the CSV below>", ...}
+    frame_id,layout,split,date,drive,frame,left,right,calib,gt,width,height,fx,baseline,has_gt,subset,side
+    2011_09_26_drive_0001_sync_0000000000,raw,train,2011_09_26,...
+
+Paths are relative to the root; a path that escapes it is refused.  The hash covers the CSV body
+byte for byte, so a later stage can record exactly which frames it consumed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import os
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from pipeline import __version__
+from pipeline.frames import FrameError, StereoFrame
+from pipeline.io_utils import atomic_write_text, canonical_json
+from pipeline.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan
+from pipeline.splits import SPLITS, SplitFileError, assign_splits, parse_split_file, split_name_for
+
+__all__ = [
+    "Manifest", "ManifestConfig", "ManifestError", "COLUMNS", "SPLITS", "build_manifest", "write_manifest",
+    "read_manifest", "manifest_or_root",
+]
+
+log = logging.getLogger(__name__)
+MAGIC = "# qseg-manifest 1 "
+COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
+           "width", "height", "fx", "baseline", "has_gt", "subset", "side"]
+_STR_COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
+                "subset", "side"]
+
+
+class ManifestError(ValueError):
+    """A bad manifest, split file or build option (message names the file or value and the cause)."""
+
+
+@dataclass(frozen=True)
+class ManifestConfig:
+    """How to build a manifest.
+
+    val_ratio / test_ratio: fractions of frames (by whole drives) for val and test, the rest is train;
+    seed: the drive shuffle; strict: any skipped frame is fatal; split_files: (split, path) pairs of
+    monodepth2-style split files, which replace the ratio split (only the listed frames are kept);
+    decode: fully decode every frame while scanning (slow; catches corrupt data in intact PNGs).
+    """
+
+    val_ratio: float = 0.1
+    test_ratio: float = 0.1
+    seed: int = 0
+    strict: bool = False
+    split_files: tuple[tuple[str, str], ...] = ()
+    decode: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("val_ratio", "test_ratio"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ManifestError(f"{name} must be within [0, 1), got {getattr(self, name)}")
+        if self.val_ratio + self.test_ratio >= 1:
+            raise ManifestError(f"val_ratio + test_ratio must be < 1, got {self.val_ratio + self.test_ratio}")
+        for split, _path in self.split_files:
+            if split not in SPLITS:
+                raise ManifestError(f"split file split {split!r}: must be one of {', '.join(SPLITS)}")
+
+
+class Manifest:
+    """A manifest in memory: root (Path), rows (DataFrame, COLUMNS), content_hash, meta, skipped."""
+
+    def __init__(self, root: Path, rows: pd.DataFrame, content_hash: str, meta: dict[str, Any],
+                 skipped: list[tuple[str, str]] | None = None) -> None:
+        self.root = Path(root)
+        self.rows = rows
+        self.content_hash = content_hash
+        self.meta = meta
+        self.skipped = list(skipped or [])
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __repr__(self) -> str:
+        return f"Manifest(root={str(self.root)!r}, frames={len(self)}, content_hash={self.content_hash[:12]})"
+
+    @property
+    def frame_ids(self) -> list[str]:
+        return self.rows["frame_id"].tolist()
+
+    def load_frame(self, i: int) -> StereoFrame:
+        """Decode row i (positional) into a StereoFrame; FrameError names the offending file."""
+        return load_frame(self.root, self.rows.iloc[i].to_dict())
+
+
+def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestConfig()) -> Manifest:
+    """Scan `root` (any KITTI layout) into a Manifest; ManifestError with --strict semantics.
+
+    Raises LayoutError for a missing or unknown root, ManifestError for bad split files or (strict)
+    any skipped frame."""
+    root = Path(root)
+    records, skipped = scan(root, decode=config.decode)
+    layout = records[0].layout if records else None
+    if config.split_files:
+        try:
+            records, split_of, listed_skips = _from_split_files(root, records, config.split_files)
+        except SplitFileError as exc:
+            raise ManifestError(str(exc)) from None
+        skipped = skipped + listed_skips
+    else:
+        drives: dict[str, int] = {}
+        for rec in records:
+            drives[rec.drive] = drives.get(rec.drive, 0) + 1
+        drive_split = assign_splits(drives, config.val_ratio, config.test_ratio, config.seed)
+        split_of = {rec.frame_id: drive_split[rec.drive] for rec in records}
+    if config.strict and skipped:
+        path, reason = skipped[0]
+        raise ManifestError(f"{len(skipped)} frame(s) skipped under --strict; first: {path}: {reason}")
+    if not records:
+        first = f"; first: {skipped[0][0]}: {skipped[0][1]}" if skipped else ""
+        raise ManifestError(f"{root}: no usable stereo frames ({len(skipped)} skipped{first})")
+    rows = pd.DataFrame([{**rec.as_row(), "split": split_of[rec.frame_id]} for rec in records])[COLUMNS]
+    body = _csv_body(rows)
+    meta = dict(
+        root=str(root.resolve()), layout=layout or "", num_frames=len(rows),
+        split_counts={s: int((rows["split"] == s).sum()) for s in SPLITS},
+        config=_config_dict(config), skipped=[list(s) for s in skipped], qseg_version=__version__,
+        content_hash=_hash(body),
+    )
+    return Manifest(root.resolve(), _parse_body(body, "<memory>"), meta["content_hash"], meta, skipped)
+
+
+def write_manifest(manifest: Manifest, path: str | os.PathLike) -> None:
+    """Write atomically: the metadata line, then the CSV body the content hash covers."""
+    body = _csv_body(manifest.rows[COLUMNS])
+    meta = {**manifest.meta, "content_hash": _hash(body)}
+    atomic_write_text(path, MAGIC + canonical_json(meta) + "\n" + body)
+
+
+def read_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None) -> Manifest:
+    """Read a manifest file; `root` overrides the recorded root (a KITTI copy moved elsewhere).
+
+    Raises ManifestError naming the file: missing, no metadata line, content edited after writing
+    (hash mismatch), missing columns, bad values, or a path that escapes the root."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ManifestError(f"{path}: manifest not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ManifestError(f"{path}: cannot read manifest ({exc})") from None
+    first, _, body = text.partition("\n")
+    if not first.startswith(MAGIC):
+        raise ManifestError(f"{path}: not a qseg manifest (first line must start with {MAGIC.strip()!r})")
+    try:
+        meta = json.loads(first[len(MAGIC):])
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{path}: malformed metadata line ({exc.msg})") from None
+    content_hash = _hash(body)
+    if meta.get("content_hash") != content_hash:
+        raise ManifestError(f"{path}: content hash mismatch: rows were edited after writing "
+                            "(rebuild it with `qseg-pipeline manifest`)")
+    rows = _parse_body(body, str(path))
+    base = Path(root) if root is not None else Path(meta.get("root", ""))
+    _validate_rows(rows, base, path)
+    return Manifest(base, rows, content_hash, meta, [tuple(s) for s in meta.get("skipped", [])])
+
+
+def manifest_or_root(path: str | os.PathLike) -> Manifest:
+    """A manifest file, or a KITTI root scanned on the fly (default splits; skips are logged)."""
+    path = Path(path)
+    if path.is_dir():
+        manifest = build_manifest(path)
+        for skipped_path, reason in manifest.skipped:
+            log.warning("skipped %s: %s", skipped_path, reason)
+        return manifest
+    if not path.exists():
+        raise ManifestError(f"{path}: neither a manifest file nor a KITTI root directory")
+    return read_manifest(path)
+
+
+def _config_dict(config: ManifestConfig) -> dict[str, Any]:
+    out = asdict(config)
+    out["split_files"] = [[s, str(p)] for s, p in config.split_files]
+    return out
+
+
+def _hash(body: str) -> str:
+    return hashlib.sha256(body.encode()).hexdigest()
+
+
+def _csv_body(rows: pd.DataFrame) -> str:
+    buf = io.StringIO()
+    rows.to_csv(buf, index=False, lineterminator="\n")
+    return buf.getvalue()
+
+
+def _parse_body(body: str, where: str) -> pd.DataFrame:
+    try:
+        rows = pd.read_csv(io.StringIO(body), dtype={c: str for c in _STR_COLUMNS}, keep_default_na=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise ManifestError(f"{where}: malformed manifest CSV ({exc})") from None
+    missing = [c for c in COLUMNS if c not in rows.columns]
+    if missing:
+        raise ManifestError(f"{where}: manifest lacks column(s) {', '.join(missing)}")
+    rows["has_gt"] = rows["has_gt"].astype(str).str.lower().isin(["true", "1"])
+    return rows
+
+
+def _validate_rows(rows: pd.DataFrame, root: Path, path: Path) -> None:
+    for i, row in enumerate(rows.itertuples(index=False)):
+        if row.layout not in LAYOUTS:
+            raise ManifestError(f"{path}: row {i} ({row.frame_id}): unknown layout {row.layout!r}")
+        if row.split not in SPLITS:
+            raise ManifestError(f"{path}: row {i} ({row.frame_id}): unknown split {row.split!r}")
+        for column in ("left", "right", "calib", "gt"):
+            value = getattr(row, column)
+            if column == "gt" and not value:
+                continue
+            try:
+                resolve_inside(root, value)
+            except FrameError as exc:
+                raise ManifestError(f"{path}: row {i} ({row.frame_id}) column {column}: {exc}") from None
+    if rows["frame_id"].duplicated().any():
+        dup = rows["frame_id"][rows["frame_id"].duplicated()].iloc[0]
+        raise ManifestError(f"{path}: frame id {dup} appears twice")
+
+
+def _from_split_files(root: Path, records: list[FrameRecord], split_files) -> tuple[list, dict, list]:
+    """Keep the frames the split files list, in file order; unknown entries become skips."""
+    by_key = {(rec.folder, int(rec.frame)): rec for rec in records}
+    out, split_of, skipped = [], {}, []
+    for split, file in split_files:
+        for folder, index, side, lineno in parse_split_file(file):
+            where = f"{file}:{lineno}"
+            if os.path.isabs(folder) or ".." in Path(folder).parts:
+                raise ManifestError(f"{where}: folder {folder!r} escapes the KITTI root {root}")
+            rec = by_key.get((folder, index))
+            if rec is None:
+                skipped.append((where, f"frame {folder} {index} is not in the root (or was skipped)"))
+                continue
+            if side == "r":
+                rec = replace(rec, frame_id=f"{rec.frame_id}_r", side="r")
+            if rec.frame_id in split_of:
+                if split_of[rec.frame_id] != split:
+                    raise ManifestError(f"{where}: frame {rec.frame_id} is listed in two splits "
+                                        f"({split_of[rec.frame_id]} and {split})")
+                skipped.append((where, f"frame {rec.frame_id} listed twice"))
+                continue
+            split_of[rec.frame_id] = split
+            out.append(rec)
+    return out, split_of, skipped
+
+
+# re-exported for the CLI: one import point for the manifest stage
+__all__ += ["split_name_for", "LayoutError"]

@@ -1,0 +1,14 @@
+"""Synthetic KITTI-format road scenes: the project's embedded data set (tests, demo, benchmarks).
+
+`write_synth(out, SynthConfig(...))` renders a KITTI root; `load_truth(root, frame_id)` returns the
+exact depth and semantic truth written beside it in `gt/`.
+"""
+
+from pipeline.synth.config import KITTI_RIG, SYNTH_LAYOUTS, SynthConfig, SynthError, parse_size
+from pipeline.synth.render import SEM_OBSTACLE, SEM_ROAD, SEM_SKY, RenderedFrame, render_frame
+from pipeline.synth.writer import frame_plan, load_truth, write_synth
+
+__all__ = [
+    "SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "parse_size", "write_synth", "load_truth",
+    "frame_plan", "render_frame", "RenderedFrame", "SEM_ROAD", "SEM_OBSTACLE", "SEM_SKY",
+]

@@ -1,0 +1,88 @@
+"""The synthetic scene generator's configuration (frozen, validated once at the edge)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from pipeline.frames import Calibration
+
+__all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "parse_size"]
+
+SYNTH_LAYOUTS = ("raw", "stereo2015")
+# KITTI's rectified colour cameras (2011_09_26): intrinsics at the native 1242x375 size.
+KITTI_RIG = Calibration(fx=721.5377, fy=721.5377, cx=609.5593, cy=172.854, baseline=0.5327, width=1242, height=375)
+
+
+class SynthError(ValueError):
+    """A bad synthetic-scene setting (message names the value)."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'WxH' -> (W, H); SynthError on anything else."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise SynthError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 1242x375")
+    return int(parts[0]), int(parts[1])
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What to render.
+
+    frames: total frames; layout: 'raw' (frames spread over `drives` drives of one date) or
+    'stereo2015' (training/ frames); width, height: pixels (intrinsics scale with them); seed: same
+    seed, same bytes.  drives: 0 picks max(3, ceil(frames / 10)) capped at `frames`, so that a
+    drive-disjoint train/val/test split exists.  pitch_std_deg / roll_std_deg: per-frame camera
+    attitude jitter (degrees, clipped at 3 sigma); camera_height (m) above the road; baseline (m).
+    """
+
+    frames: int = 8
+    layout: str = "raw"
+    width: int = 1242
+    height: int = 375
+    seed: int = 0
+    drives: int = 0
+    pitch_std_deg: float = 0.6
+    roll_std_deg: float = 0.4
+    yaw_std_deg: float = 1.0
+    camera_height: float = 1.65
+    baseline: float = KITTI_RIG.baseline
+
+    def __post_init__(self) -> None:
+        if self.frames < 1:
+            raise SynthError(f"frames must be >= 1, got {self.frames}")
+        if self.layout not in SYNTH_LAYOUTS:
+            raise SynthError(f"layout {self.layout!r}: synth writes one of {', '.join(SYNTH_LAYOUTS)}")
+        if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
+            raise SynthError(f"size {self.width}x{self.height}: each side must be within 16..8192 px")
+        if self.drives < 0 or self.drives > self.frames:
+            raise SynthError(f"drives must be within 0..frames ({self.frames}), got {self.drives}")
+        if self.layout != "raw" and self.drives not in (0, 1):
+            raise SynthError(f"drives={self.drives}: only the raw layout has drives")
+        for name in ("pitch_std_deg", "roll_std_deg", "yaw_std_deg"):
+            if not 0 <= getattr(self, name) <= 5:
+                raise SynthError(f"{name} must be within 0..5 degrees, got {getattr(self, name)}")
+        if not 0.3 <= self.camera_height <= 5:
+            raise SynthError(f"camera_height must be within 0.3..5 m, got {self.camera_height}")
+        if not 0.05 <= self.baseline <= 2:
+            raise SynthError(f"baseline must be within 0.05..2 m, got {self.baseline}")
+        if self.seed < 0:
+            raise SynthError(f"seed must be >= 0, got {self.seed}")
+
+    @property
+    def num_drives(self) -> int:
+        if self.layout != "raw":
+            return 1
+        if self.drives:
+            return self.drives
+        return min(self.frames, max(3, math.ceil(self.frames / 10)))
+
+    def calibration(self) -> Calibration:
+        """KITTI's rig scaled to width x height (fx = 721.5377 * W / 1242), this config's baseline."""
+        scaled = KITTI_RIG.resize(self.width, self.height)
+        return Calibration(scaled.fx, scaled.fy, scaled.cx, scaled.cy, self.baseline, self.width, self.height)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)

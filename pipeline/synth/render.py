@@ -1,0 +1,57 @@
+"""One synthetic stereo frame: both views, the exact depth, disparity and semantic truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.frames import Calibration
+from pipeline.synth.raycast import GROUND, SKY, cast, make_views
+from pipeline.synth.scene import Scene
+from pipeline.synth.shading import shade
+
+__all__ = ["RenderedFrame", "render_frame", "SEM_ROAD", "SEM_OBSTACLE", "SEM_SKY"]
+
+SEM_ROAD, SEM_OBSTACLE, SEM_SKY = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """left, right: (H, W, 3) uint8 RGB; depth: (H, W) float32 metres along the left optical axis
+    (inf = sky); semantic: (H, W) uint8 (0 road, 1 obstacle, 2 sky); disp_occ: (H, W) float32 px
+    (0 = sky); disp_noc: disp_occ with 0 where the point is hidden from, or outside, the right view."""
+
+    left: np.ndarray
+    right: np.ndarray
+    depth: np.ndarray
+    semantic: np.ndarray
+    disp_occ: np.ndarray
+    disp_noc: np.ndarray
+
+
+def render_frame(scene: Scene, calib: Calibration, camera_height: float) -> RenderedFrame:
+    """Ray-cast both views of `scene` from the rig (left camera camera_height above the road)."""
+    left_view, right_view = make_views(scene, calib, camera_height)
+    left_hits, right_hits = cast(scene, left_view), cast(scene, right_view)
+    semantic = np.where(left_hits.prim == SKY, SEM_SKY,
+                        np.where(left_hits.prim == GROUND, SEM_ROAD, SEM_OBSTACLE)).astype(np.uint8)
+    depth = left_hits.t
+    with np.errstate(divide="ignore"):
+        disp = np.where(np.isfinite(depth), np.float32(calib.fx * calib.baseline) / depth, 0).astype(np.float32)
+    return RenderedFrame(
+        left=shade(scene, left_view, left_hits), right=shade(scene, right_view, right_hits),
+        depth=depth, semantic=semantic, disp_occ=disp, disp_noc=_non_occluded(disp, depth, right_hits.t),
+    )
+
+
+def _non_occluded(disp: np.ndarray, depth: np.ndarray, depth_right: np.ndarray) -> np.ndarray:
+    """disp where the left point is the surface the right view sees at x - d (same depth within
+    3 % + 5 cm, since both cameras share the optical axis direction), else 0."""
+    h, w = disp.shape
+    cols = np.round(np.arange(w, dtype=np.float32)[None, :] - disp).astype(np.int64)
+    inside = (disp > 0) & (cols >= 0) & (cols < w)
+    seen = np.take_along_axis(depth_right, np.clip(cols, 0, w - 1), axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf on sky pixels, which `inside` already drops
+        visible = inside & (seen >= depth - (0.05 + 0.03 * depth))
+    return np.where(visible, disp, 0).astype(np.float32)

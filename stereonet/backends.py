@@ -1,0 +1,148 @@
+"""Depth backends behind one interface (CONTRACTS section 4).
+
+    backend = make_backend("sgbm")            # or "stereonet" with checkpoint=..., or "gt"
+    result = backend(frame)                   # DepthResult: disparity px, valid, depth m
+
+Every backend maps a rectified StereoFrame to disparity of the left view, a validity mask and
+metric depth Z = fx * baseline / d (0 where invalid), whatever the image size.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from pipeline.frames import StereoFrame
+from pipeline.io_utils import sha256_file
+from stereonet.checkpoint import load_model
+from stereonet.errors import BackendError
+from stereonet.sgbm import SgbmConfig, sgbm_disparity
+
+__all__ = [
+    "DepthResult", "BackendError", "BACKENDS", "make_backend", "depth_from_disparity",
+    "StereoNetBackend", "SgbmBackend", "GtBackend",
+]
+
+
+@dataclass(frozen=True)
+class DepthResult:
+    """disparity: (H, W) float32 px of the left view (0 where invalid); valid: (H, W) bool;
+    depth: (H, W) float32 metres along the optical axis, 0 where invalid."""
+
+    disparity: np.ndarray
+    valid: np.ndarray
+    depth: np.ndarray
+
+
+def depth_from_disparity(disparity: np.ndarray, valid: np.ndarray, fx: float, baseline: float) -> DepthResult:
+    """Z = fx * baseline / d on valid pixels with d > 0; disparity and depth set to 0 elsewhere."""
+    if not (fx > 0 and baseline > 0):
+        raise BackendError(f"depth needs positive fx and baseline, got fx={fx}, baseline={baseline}")
+    valid = valid & (disparity > 0) & np.isfinite(disparity)
+    disp = np.where(valid, disparity, 0).astype(np.float32)
+    depth = np.zeros_like(disp)
+    depth[valid] = (fx * baseline) / disp[valid]
+    return DepthResult(disp, valid, depth)
+
+
+def _check_frame(frame: StereoFrame) -> None:
+    # StereoFrame validates itself at construction; this catches frames mutated or built by hand.
+    if frame.left.shape != frame.right.shape:
+        raise BackendError(f"{frame.frame_id}: left/right size mismatch {frame.left.shape} vs {frame.right.shape}")
+    if not frame.calib.baseline > 0:
+        raise BackendError(f"{frame.frame_id}: baseline must be positive, got {frame.calib.baseline}")
+
+
+class StereoNetBackend:
+    """The self-supervised network, rebuilt from a checkpoint file.
+
+    Pixels whose match would lie left of the right image (x - d < 0) are invalid: the right camera
+    saw nothing there, so the network's value is a guess.
+    """
+
+    name = "stereonet"
+
+    def __init__(self, checkpoint: str | os.PathLike, device: str | None = None) -> None:
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.checkpoint = Path(checkpoint)
+        self.model, payload = load_model(self.checkpoint, self.device)
+        self._sha256 = sha256_file(self.checkpoint)
+        self._step = int(payload.get("step", -1))
+
+    def config(self) -> dict[str, Any]:
+        return {"backend": self.name, "checkpoint": str(self.checkpoint), "checkpoint_sha256": self._sha256,
+                "step": self._step, "model_config": self.model.cfg.to_dict()}
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB pair -> (H, W) float32 disparity px."""
+        to_t = lambda a: torch.from_numpy(a).to(self.device).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
+        with torch.inference_mode():
+            disp = self.model.predict(to_t(left), to_t(right))
+        return disp[0, 0].float().cpu().numpy()
+
+    def __call__(self, frame: StereoFrame) -> DepthResult:
+        _check_frame(frame)
+        disp = self.disparity(frame.left, frame.right)
+        xs = np.arange(disp.shape[1], dtype=np.float32)[None, :]
+        return depth_from_disparity(disp, xs - disp >= 0, frame.calib.fx, frame.calib.baseline)
+
+
+class SgbmBackend:
+    """OpenCV StereoSGBM (3-way) with a left-right consistency check (see stereonet.sgbm)."""
+
+    name = "sgbm"
+
+    def __init__(self, cfg: SgbmConfig | None = None) -> None:
+        self.cfg = cfg or SgbmConfig()
+
+    def config(self) -> dict[str, Any]:
+        return {"backend": self.name, **self.cfg.to_dict()}
+
+    def __call__(self, frame: StereoFrame) -> DepthResult:
+        _check_frame(frame)
+        disp, valid = sgbm_disparity(frame.left, frame.right, self.cfg)
+        return depth_from_disparity(disp, valid, frame.calib.fx, frame.calib.baseline)
+
+
+class GtBackend:
+    """The frame's own ground-truth disparity (oracle runs)."""
+
+    name = "gt"
+
+    def config(self) -> dict[str, Any]:
+        return {"backend": self.name}
+
+    def __call__(self, frame: StereoFrame) -> DepthResult:
+        _check_frame(frame)
+        if frame.gt_disparity is None:
+            raise BackendError(f"{frame.frame_id}: backend 'gt' needs ground-truth disparity, the frame has none")
+        gt = frame.gt_disparity.astype(np.float32)
+        return depth_from_disparity(gt, gt > 0, frame.calib.fx, frame.calib.baseline)
+
+
+def _make_stereonet(checkpoint: str | os.PathLike | None, device: str | None) -> StereoNetBackend:
+    if checkpoint is None:
+        raise BackendError("backend 'stereonet' needs a checkpoint file (e.g. runs/stereonet/stereonet.pt)")
+    return StereoNetBackend(checkpoint, device)
+
+
+BACKENDS: dict[str, Callable[..., Any]] = {
+    "stereonet": _make_stereonet,
+    "sgbm": lambda checkpoint, device: SgbmBackend(),
+    "gt": lambda checkpoint, device: GtBackend(),
+}
+
+
+def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device: str | None = None):
+    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' only.
+
+    Raises BackendError for an unknown name or a missing/unusable checkpoint.
+    """
+    if name not in BACKENDS:
+        raise BackendError(f"unknown depth backend {name!r}; choose one of {sorted(BACKENDS)}")
+    return BACKENDS[name](checkpoint, device)

@@ -1,0 +1,81 @@
+"""StereoNet checkpoints: one file holding the weights and the config that rebuilds the model.
+
+Loaded with `torch.load(weights_only=True)`, so a checkpoint can hold only tensors and plain
+Python containers/scalars, never arbitrary pickled objects.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pipeline import __version__
+from pipeline.io_utils import atomic_path
+from stereonet.config import ConfigError, StereoNetConfig
+from stereonet.errors import CheckpointError
+from stereonet.model import StereoNet, build_model
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint", "load_model"]
+
+FORMAT = "qseg-stereonet"
+FORMAT_VERSION = 1
+
+
+def save_checkpoint(path: str | os.PathLike, model: StereoNet, **extra: Any) -> None:
+    """Write `model` (weights + config) and `extra` entries (step, optimizer, train config, ...)
+    to `path` atomically: a killed run leaves the previous checkpoint intact."""
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "qseg_version": __version__,
+        "model_config": model.cfg.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        **extra,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """The checkpoint's dict, after checking it is a readable qseg stereonet checkpoint.
+
+    Raises CheckpointError (missing, truncated/corrupt, or not a stereonet checkpoint).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for damaged files; all mean the same here
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format: {found!r})")
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format_version {payload.get('format_version')!r}, this code reads {FORMAT_VERSION}"
+        )
+    return payload
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[StereoNet, dict[str, Any]]:
+    """Rebuild the model from the checkpoint alone -> (model in eval mode on device, checkpoint dict).
+
+    A state dict that does not fit the stored config (another architecture, edited file) is an
+    error; the model is never left partly random.
+    """
+    payload = read_checkpoint(path)
+    try:
+        cfg = StereoNetConfig.from_dict(payload["model_config"])
+    except (KeyError, TypeError, ConfigError) as exc:
+        raise CheckpointError(f"{path}: bad model_config: {exc}") from exc
+    model = build_model(cfg)
+    try:
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except (KeyError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[:3]
+        raise CheckpointError(f"{path}: weights do not match the stored architecture: {' '.join(first)}") from exc
+    return model.to(device).eval(), payload

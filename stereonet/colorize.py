@@ -1,0 +1,36 @@
+"""Colourised disparity pictures (cv2 only), for a look at a backend's output."""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+
+from pipeline.io_utils import atomic_path
+
+__all__ = ["colorize_disparity", "write_disparity_png"]
+
+
+def colorize_disparity(disp: np.ndarray, valid: np.ndarray | None = None, max_disp: float | None = None) -> np.ndarray:
+    """(H, W) float px -> (H, W, 3) uint8 RGB (turbo colour map, near = warm); invalid pixels black.
+
+    max_disp: the value mapped to the top of the colour map (default: 99th percentile of valid d),
+    so that two pictures with the same max_disp are comparable.
+    """
+    valid = (disp > 0) if valid is None else valid
+    if max_disp is None:
+        max_disp = float(np.percentile(disp[valid], 99)) if valid.any() else 1.0
+    scaled = np.clip(disp / max(max_disp, 1e-6), 0, 1)
+    bgr = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    bgr[~valid] = 0
+    return bgr[..., ::-1].copy()
+
+
+def write_disparity_png(path: str | os.PathLike, rgb: np.ndarray) -> None:
+    """Write an (H, W, 3) uint8 RGB picture as PNG, atomically."""
+    with atomic_path(path) as tmp:
+        ok, buf = cv2.imencode(".png", rgb[..., ::-1])
+        if not ok:
+            raise OSError(f"{path}: PNG encoding failed")
+        tmp.write_bytes(buf.tobytes())

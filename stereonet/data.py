@@ -1,0 +1,104 @@
+"""Training pairs held in memory and random crops / mirror-swaps of them.
+
+A batch is a dict of float tensors: `left`, `right` `(B, 3, h, w)` in [0, 1] and `gt` `(B, 1, h, w)`
+disparity px of the left view (0 = unknown; all zero for frames without GT and for mirrored samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.frames import StereoFrame
+
+__all__ = ["PairBank", "mirror_swap", "select_rows", "load_frames"]
+
+
+def mirror_swap(left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mirrored pair: (flip(right), flip(left)) along W.
+
+    Mirroring a rectified pair turns the right view into a valid left view with positive disparity,
+    so this is the only horizontal flip that keeps the stereo geometry.  Its disparity is the
+    mirrored disparity of the *right* view, which is why GT is dropped for mirrored samples.
+    """
+    return right.flip(-1), left.flip(-1)
+
+
+@dataclass
+class PairBank:
+    """Stereo pairs as uint8 tensors `(N, 3, H, W)` (all frames must share one size).
+
+    gt: `(N, 1, H, W)` float32 px, 0 where unknown.
+    """
+
+    left: torch.Tensor
+    right: torch.Tensor
+    gt: torch.Tensor
+
+    @classmethod
+    def from_frames(cls, frames: list[StereoFrame]) -> "PairBank":
+        if not frames:
+            raise ValueError("no training frames")
+        sizes = {f.left.shape for f in frames}
+        if len(sizes) != 1:
+            raise ValueError(f"training frames must share one size, got {sorted(sizes)}")
+        to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)  # noqa: E731
+        gts = [f.gt_disparity if f.gt_disparity is not None else np.zeros(f.left.shape[:2], np.float32)
+               for f in frames]
+        return cls(
+            torch.stack([to_t(f.left) for f in frames]),
+            torch.stack([to_t(f.right) for f in frames]),
+            torch.stack([torch.from_numpy(g.astype(np.float32))[None] for g in gts]),
+        )
+
+    def __len__(self) -> int:
+        return self.left.shape[0]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(H, W) of every pair."""
+        return int(self.left.shape[2]), int(self.left.shape[3])
+
+    def sample(self, batch_size: int, crop: tuple[int, int], flip_prob: float,
+               gen: torch.Generator) -> dict[str, torch.Tensor]:
+        """A random batch: frames drawn uniformly, one random crop each (the same window in both
+        views, which keeps disparities unchanged), mirror-swapped with probability flip_prob."""
+        ch, cw = crop
+        h, w = self.size
+        assert ch <= h and cw <= w, f"crop {crop} larger than frames {(h, w)}"
+        idx = torch.randint(len(self), (batch_size,), generator=gen)
+        ys = torch.randint(h - ch + 1, (batch_size,), generator=gen)
+        xs = torch.randint(w - cw + 1, (batch_size,), generator=gen)
+        flips = torch.rand(batch_size, generator=gen) < flip_prob
+        lefts, rights, gts = [], [], []
+        for i, y, x, flip in zip(idx.tolist(), ys.tolist(), xs.tolist(), flips.tolist()):
+            win = (slice(None), slice(y, y + ch), slice(x, x + cw))
+            left, right, gt = self.left[i][win], self.right[i][win], self.gt[i][win]
+            if flip:
+                left, right = mirror_swap(left, right)
+                gt = torch.zeros_like(gt)
+            lefts.append(left)
+            rights.append(right)
+            gts.append(gt)
+        return {
+            "left": torch.stack(lefts).float() / 255.0,
+            "right": torch.stack(rights).float() / 255.0,
+            "gt": torch.stack(gts),
+        }
+
+
+def select_rows(split_column: Any, split: str) -> list[int]:
+    """Row indices of a manifest whose split is `split` ("all" = every row)."""
+    labels = list(split_column)
+    if split == "all":
+        return list(range(len(labels)))
+    return [i for i, s in enumerate(labels) if s == split]
+
+
+def load_frames(manifest: Any, indices: list[int], show_progress: bool = True, desc: str = "load") -> list[StereoFrame]:
+    """`manifest.load_frame(i)` for each index, with a progress bar (FrameError propagates)."""
+    return [manifest.load_frame(i) for i in tqdm(indices, desc=desc, unit="frame", disable=not show_progress)]

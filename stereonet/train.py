@@ -1,0 +1,173 @@
+"""The training loop: random crops of in-memory pairs, Adam, a step or wall-clock budget.
+
+Writes into `out/`: `last.pt` (atomic, every `checkpoint_every` steps: resumable), `stereonet.pt`
+(only when the budget is spent: the finished model), `loss.csv` (one row per `log_every` steps).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from tqdm import tqdm
+
+from pipeline import __version__
+from stereonet.checkpoint import read_checkpoint, save_checkpoint
+from stereonet.config import ConfigError, StereoNetConfig
+from stereonet.data import PairBank
+from stereonet.model import StereoNet, build_model
+from stereonet.objective import LossConfig, compute_loss
+
+__all__ = ["TrainConfig", "TrainingDiverged", "train", "LAST", "FINAL", "LOG"]
+
+LAST, FINAL, LOG = "last.pt", "stereonet.pt", "loss.csv"
+_LOG_FIELDS = ["step", "elapsed_s", "lr", "total", "photometric", "smoothness", "lr_consistency",
+               "cost_volume", "supervised"]
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN/inf; the message gives the step and the last good checkpoint."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """steps / minutes: the budget, whichever ends first (minutes=None: steps only).
+    crop: (height, width) px of the random crops, clipped to the frame size and rounded down to the
+    model's multiple.  lr: Adam's rate, divided by 10 once `lr_drop_at` of the budget is used.
+    flip_prob: probability of the mirror swap (flip both, swap L/R).
+    supervision: "none" (self-supervised) or "gt" (add the supervised term where frames have GT)."""
+
+    steps: int = 3000
+    minutes: float | None = 14.0
+    batch_size: int = 4
+    crop: tuple[int, int] = (160, 320)
+    lr: float = 1e-3
+    lr_drop_at: float = 0.8
+    flip_prob: float = 0.5
+    supervision: str = "none"
+    seed: int = 0
+    checkpoint_every: int = 50
+    log_every: int = 10
+
+    def __post_init__(self) -> None:
+        if self.steps <= 0:
+            raise ConfigError(f"steps must be positive, got {self.steps}")
+        if self.minutes is not None and not self.minutes > 0:
+            raise ConfigError(f"minutes must be positive, got {self.minutes}")
+        if self.batch_size <= 0 or min(self.crop) <= 0:
+            raise ConfigError(f"batch_size and crop must be positive, got {self.batch_size}, {self.crop}")
+        if self.supervision not in ("none", "gt"):
+            raise ConfigError(f"supervision must be 'none' or 'gt', got {self.supervision!r}")
+        if not (0 < self.lr and 0 < self.lr_drop_at <= 1 and 0 <= self.flip_prob <= 1):
+            raise ConfigError(f"bad lr / lr_drop_at / flip_prob: {self.lr}, {self.lr_drop_at}, {self.flip_prob}")
+        if self.checkpoint_every <= 0 or self.log_every <= 0:
+            raise ConfigError("checkpoint_every and log_every must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+@dataclass
+class _State:
+    step: int = 0
+    elapsed: float = 0.0  # training seconds before this process (resume)
+
+
+def _fit_crop(crop: tuple[int, int], size: tuple[int, int], m: int) -> tuple[int, int]:
+    return tuple(max(m, (min(c, s) // m) * m) for c, s in zip(crop, size))  # type: ignore[return-value]
+
+
+def _progress(cfg: TrainConfig, step: int, elapsed: float) -> float:
+    by_time = elapsed / (cfg.minutes * 60) if cfg.minutes else 0.0
+    return min(1.0, max(step / cfg.steps, by_time))
+
+
+def _append_log(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=_LOG_FIELDS, extrasaction="ignore", restval="")
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def _resume(path: Path, device: torch.device) -> tuple[StereoNet, dict[str, Any]]:
+    payload = read_checkpoint(path)
+    model = build_model(StereoNetConfig.from_dict(payload["model_config"]))
+    model.load_state_dict(payload["state_dict"])
+    return model.to(device), payload
+
+
+def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, loss_cfg: LossConfig,
+          provenance: dict[str, Any], resume: bool = False, device: str | None = None,
+          show_progress: bool = True, log: Callable[[str], None] = print) -> Path:
+    """Train on `bank` into `out`; returns the path of the finished checkpoint (out/stereonet.pt).
+
+    resume: continue from out/last.pt (its model config, optimizer, step and elapsed time win over
+    the arguments).  Raises TrainingDiverged on a non-finite loss, leaving last.pt as it was.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    state = _State()
+    if resume:
+        model, payload = _resume(out / LAST, dev)
+        state = _State(int(payload["step"]), float(payload.get("elapsed_s", 0.0)))
+        log(f"resuming from {out / LAST} at step {state.step}")
+    else:
+        torch.manual_seed(cfg.seed)
+        model = build_model(model_cfg).to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    if resume:
+        opt.load_state_dict(payload["optimizer"])
+    amp = dev.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=amp)
+    crop = _fit_crop(cfg.crop, bank.size, model.cfg.factor)
+    gen = torch.Generator().manual_seed(cfg.seed + state.step)  # resumed runs draw fresh crops
+    extra = {"train_config": cfg.to_dict(), "loss_config": loss_cfg.to_dict(), "provenance": provenance}
+
+    def save(path: Path) -> None:
+        save_checkpoint(path, model, step=state.step, elapsed_s=state.elapsed + time.monotonic() - t0,
+                        optimizer=opt.state_dict(), **extra)
+
+    t0 = time.monotonic()
+    bar = tqdm(total=cfg.steps, initial=state.step, desc="stereonet train", unit="step", disable=not show_progress)
+    model.train()
+    while True:
+        elapsed = state.elapsed + time.monotonic() - t0
+        progress = _progress(cfg, state.step, elapsed)
+        if progress >= 1.0:
+            break
+        lr = cfg.lr * (0.1 if progress >= cfg.lr_drop_at else 1.0)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        batch = {k: v.to(dev) for k, v in bank.sample(cfg.batch_size, crop, cfg.flip_prob, gen).items()}
+        with torch.autocast(dev.type, enabled=amp):
+            total, parts = compute_loss(model, batch, loss_cfg, progress)
+        if not math.isfinite(float(total.detach())):
+            bar.close()
+            raise TrainingDiverged(
+                f"loss is {float(total.detach())} at step {state.step + 1} ({parts}); the last good checkpoint "
+                f"{out / LAST} is kept" + ("" if (out / LAST).exists() else " (none written yet)")
+            )
+        opt.zero_grad(set_to_none=True)
+        scaler.scale(total).backward()
+        scaler.step(opt)
+        scaler.update()
+        state.step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(total.detach()):.4f}")
+        if state.step % cfg.log_every == 0:
+            _append_log(out / LOG, {"step": state.step, "elapsed_s": round(elapsed, 2), "lr": lr,
+                                    "total": float(total.detach()), **parts})
+        if state.step % cfg.checkpoint_every == 0:
+            save(out / LAST)
+    bar.close()
+    save(out / LAST)
+    save(out / FINAL)
+    log(f"trained {state.step} steps in {state.elapsed + time.monotonic() - t0:.0f} s -> {out / FINAL}")
+    return out / FINAL

@@ -1,0 +1,87 @@
+"""Test helpers of the labels stage: made-up labelled frames for shard tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from labels.quadtree import IGNORE, compile_quadtree
+from pipeline.shards import LabelledFrame
+
+
+def make_labelled_frame(seed: int, height: int = 64, width: int = 96, num_levels: int = 6,
+                        depth: bool = False) -> LabelledFrame:
+    """A random but blocky frame: image noise, a label map of 4x4 blocks with some ignore pixels."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.integers(0, 4, size=(height // 4, width // 4)).astype(np.uint8)
+    label = coarse.repeat(4, 0).repeat(4, 1)
+    label[rng.random((height, width)) < 0.05] = IGNORE
+    return LabelledFrame(
+        frame_id=f"synthetic_{seed:06d}", drive=f"drive_{seed % 3}", split=("train", "val")[seed % 2],
+        image=rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8),
+        label=label, levels=compile_quadtree(label, num_levels),
+        calib=np.array([700.0, 700.0, width / 2, height / 2, 0.54]),
+        crop=np.array([13, 23, width, height], np.int32), orig_size=np.array([width + 26, height + 23], np.int32),
+        ground_plane=np.array([0.0, 1.0, 0.0, -1.65]), ground_source=seed % 2,
+        depth=rng.uniform(0, 80, size=(height, width)).astype(np.float32) if depth else None,
+    )
+
+
+# --- an analytic road scene and an in-memory manifest (no files, no renderer needed) ---------------
+
+import hashlib  # noqa: E402
+
+import pandas as pd  # noqa: E402
+
+from pipeline.frames import Calibration, FrameError, StereoFrame  # noqa: E402
+
+FX, BASELINE, CAMERA_HEIGHT = 721.5377, 0.5327, 1.65
+
+
+def road_scene(seed: int, width: int = 320, height: int = 96, pitch_deg: float = 0.0):
+    """Exact depth Z (H, W) float32 (inf = sky) and a road mask (H, W) bool of a flat road 1.65 m
+    below a camera pitched by pitch_deg, with random upright boxes (fronto-parallel) on it."""
+    rng = np.random.default_rng(seed)
+    fx = FX * width / 1242
+    calib = Calibration(fx, fx, width / 2 - 0.5, height * 0.46, BASELINE, width, height)
+    u = (np.arange(width) - calib.cx) / fx
+    v = (np.arange(height) - calib.cy) / fx
+    uu, vv = np.meshgrid(u, v)
+    # Ray (u, v, 1) in camera coordinates; the road is n . X = h with n = (0, cos p, sin p).
+    p = np.radians(pitch_deg)
+    denom = vv * np.cos(p) + np.sin(p)
+    z_road = np.where(denom > 1e-6, CAMERA_HEIGHT / np.maximum(denom, 1e-6), np.inf)
+    depth, road = z_road.copy(), np.isfinite(z_road)
+    for _ in range(rng.integers(2, 6)):
+        z_box = rng.uniform(4, 45)
+        x0 = rng.uniform(-8, 6)
+        w, top = rng.uniform(0.5, 4), rng.uniform(0.5, 3.0)
+        # The box stands on the road: its bottom edge at height h (pitch ignored for its extent).
+        hit = (uu * z_box >= x0) & (uu * z_box <= x0 + w) & (vv * z_box <= CAMERA_HEIGHT) \
+            & (vv * z_box >= CAMERA_HEIGHT - top) & (z_box < depth)
+        depth[hit], road[hit] = z_box, False
+    return depth.astype(np.float32), road, calib
+
+
+class FakeManifest:
+    """The Manifest surface a labelling run uses, over analytic scenes; `bad` rows fail to load."""
+
+    def __init__(self, n: int, width: int = 320, height: int = 96, bad: tuple[int, ...] = (),
+                 delay: float = 0.0) -> None:
+        self.width, self.height, self.bad, self.delay = width, height, set(bad), delay
+        ids = [f"stereo2015_training_{i:06d}" for i in range(n)]
+        self.rows = pd.DataFrame({"frame_id": ids, "drive": ids, "split": [("train", "val")[i % 4 == 3] for i in range(n)],
+                                  "width": width, "height": height})
+        self.content_hash = hashlib.sha256(f"fake-{n}-{width}x{height}-{sorted(bad)}".encode()).hexdigest()
+
+    def load_frame(self, i: int) -> StereoFrame:
+        if self.delay:
+            import time
+            time.sleep(self.delay)
+        if i in self.bad:
+            raise FrameError(f"image_2/{i:06d}_10.png: corrupt PNG (test)")
+        depth, _, calib = road_scene(i, self.width, self.height)
+        rng = np.random.default_rng(i)
+        image = rng.integers(0, 256, size=(self.height, self.width, 3), dtype=np.uint8)
+        disparity = np.where(np.isfinite(depth), calib.fx * calib.baseline / depth, 0).astype(np.float32)
+        fid = self.rows.frame_id[i]
+        return StereoFrame(fid, "stereo2015", image, image.copy(), calib, disparity, drive=fid)

@@ -1,0 +1,143 @@
+"""Data manifests: determinism, drive-disjoint splits, split files, hashes, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from pipeline.manifest import (Manifest, ManifestConfig, ManifestError, build_manifest, manifest_or_root,
+                               read_manifest, write_manifest)
+from pipeline.splits import assign_splits
+
+from _foundation_helpers import make_root, run_cli
+
+
+@pytest.fixture(scope="module")
+def raw_root(tmp_path_factory):
+    return make_root(tmp_path_factory.mktemp("manifest") / "raw", "raw", frames=12, seed=2, drives=6,
+                     width=64, height=32)
+
+
+def test_manifest_is_deterministic(raw_root, tmp_path):
+    for name in ("a.csv", "b.csv"):
+        assert run_cli("manifest", raw_root, "-o", tmp_path / name).exit_code == 0
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    other = run_cli("manifest", raw_root, "-o", tmp_path / "c.csv", "--seed", 1, "--json")
+    assert json.loads(other.output)["content_hash"] != read_manifest(tmp_path / "a.csv").content_hash
+
+
+def test_splits_are_drive_disjoint(raw_root, tmp_path):
+    result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv", "--val-ratio", 0.2, "--test-ratio", 0.2)
+    assert result.exit_code == 0, result.output
+    rows = read_manifest(tmp_path / "m.csv").rows
+    assert len(rows) == 12 and set(rows["split"]) == {"train", "val", "test"}
+    assert (rows.groupby("drive")["split"].nunique() == 1).all()
+
+
+def test_assign_splits_depends_on_names_not_order():
+    drives = {f"d{i}": 10 + i for i in range(20)}
+    a = assign_splits(drives, 0.1, 0.2, seed=0)
+    b = assign_splits(dict(reversed(list(drives.items()))), 0.1, 0.2, seed=0)
+    assert a == b
+    frames = {s: sum(n for d, n in drives.items() if a[d] == s) for s in ("train", "val", "test")}
+    total = sum(drives.values())
+    assert abs(frames["val"] / total - 0.1) < 0.06 and abs(frames["test"] / total - 0.2) < 0.06
+    assert assign_splits(drives, 0.1, 0.2, seed=1) != a
+    assert set(assign_splits({"only": 5}, 0.1, 0.1, 0).values()) == {"train"}
+
+
+def test_manifest_columns_and_roundtrip(raw_root, tmp_path):
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
+    manifest = read_manifest(tmp_path / "m.csv")
+    for column in ("frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
+                   "width", "height", "fx", "baseline", "has_gt"):
+        assert column in manifest.rows.columns
+    row = manifest.rows.iloc[0]
+    assert row["frame"] == "0000000000" and row["date"] == "2011_09_26" and bool(row["has_gt"])
+    assert manifest.meta["root"] == str(raw_root.resolve())
+    frame = manifest.load_frame(3)
+    assert frame.frame_id == manifest.rows.iloc[3]["frame_id"] and frame.gt_disparity is not None
+    on_the_fly = manifest_or_root(raw_root)
+    assert on_the_fly.content_hash == manifest.content_hash
+    assert manifest_or_root(tmp_path / "m.csv").content_hash == manifest.content_hash
+
+
+def test_edited_manifest_is_refused(raw_root, tmp_path):
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
+    text = (tmp_path / "m.csv").read_text().replace(",train,", ",val,", 1)
+    (tmp_path / "m.csv").write_text(text)
+    with pytest.raises(ManifestError, match="content hash mismatch"):
+        read_manifest(tmp_path / "m.csv")
+    (tmp_path / "plain.csv").write_text("frame_id,layout\nx,raw\n")
+    with pytest.raises(ManifestError, match="not a qseg manifest"):
+        read_manifest(tmp_path / "plain.csv")
+
+
+@pytest.mark.parametrize("bad", ["../../etc/passwd", "/etc/passwd", "2011_09_26/../../outside.png"])
+def test_path_escaping_the_root_is_refused(raw_root, tmp_path, bad):
+    manifest = build_manifest(raw_root)
+    rows = manifest.rows.copy()
+    rows.loc[1, "right"] = bad
+    write_manifest(Manifest(manifest.root, rows, "", manifest.meta), tmp_path / "evil.csv")
+    with pytest.raises(ManifestError, match=r"row 1 .*column right: .*(escapes|relative)"):
+        read_manifest(tmp_path / "evil.csv")
+
+
+def _split_file(path, lines):
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_split_file_import(raw_root, tmp_path):
+    train = _split_file(tmp_path / "train_files.txt", [
+        "2011_09_26/2011_09_26_drive_0001_sync 0 l", "2011_09_26/2011_09_26_drive_0001_sync 1 r",
+        "2011_09_26/2011_09_26_drive_0002_sync 1"])
+    val = _split_file(tmp_path / "mine.txt", ["2011_09_26/2011_09_26_drive_0003_sync 0000000000 l"])
+    result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv", "--split-file", train,
+                     "--split-file", f"val={val}", "--json")
+    assert result.exit_code == 0, result.output
+    rows = read_manifest(tmp_path / "m.csv").rows
+    assert rows["frame_id"].tolist() == [
+        "2011_09_26_drive_0001_sync_0000000000", "2011_09_26_drive_0001_sync_0000000001_r",
+        "2011_09_26_drive_0002_sync_0000000001", "2011_09_26_drive_0003_sync_0000000000"]
+    assert rows["split"].tolist() == ["train", "train", "train", "val"]
+    assert rows["side"].tolist() == ["l", "r", "l", "l"]
+    manifest = read_manifest(tmp_path / "m.csv")
+    mirrored, plain = manifest.load_frame(1), build_manifest(raw_root).load_frame(1)
+    assert (mirrored.left == plain.right[:, ::-1]).all() and mirrored.gt_disparity is None
+
+
+def test_split_file_problems(raw_root, tmp_path):
+    listed = _split_file(tmp_path / "test_files.txt", [
+        "2011_09_26/2011_09_26_drive_0001_sync 0 l", "2011_09_26/2011_09_26_drive_0009_sync 4 l"])
+    result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv", "--split-file", listed)
+    assert result.exit_code == 0 and "test_files.txt:2" in result.output and "1 skipped" in result.output
+    strict = run_cli("manifest", raw_root, "-o", tmp_path / "s.csv", "--split-file", listed, "--strict")
+    assert strict.exit_code != 0 and "test_files.txt:2" in strict.output and not (tmp_path / "s.csv").exists()
+    evil = _split_file(tmp_path / "val_files.txt", ["../../etc 3 l"])
+    refused = run_cli("manifest", raw_root, "-o", tmp_path / "e.csv", "--split-file", evil)
+    assert refused.exit_code != 0 and "escapes" in refused.output
+    garbled = _split_file(tmp_path / "train.txt", ["2011_09_26/2011_09_26_drive_0001_sync l 0"])
+    bad = run_cli("manifest", raw_root, "-o", tmp_path / "g.csv", "--split-file", garbled)
+    assert bad.exit_code != 0 and "train.txt:1" in bad.output
+    unnamed = run_cli("manifest", raw_root, "-o", tmp_path / "u.csv", "--split-file", tmp_path / "x.txt")
+    assert unnamed.exit_code != 0 and "cannot tell the split" in unnamed.output
+    both = _split_file(tmp_path / "val.txt", ["2011_09_26/2011_09_26_drive_0001_sync 0 l"])
+    twice = run_cli("manifest", raw_root, "-o", tmp_path / "t.csv", "--split-file", listed, "--split-file", both)
+    assert twice.exit_code != 0 and "two splits" in twice.output
+
+
+def test_bad_ratios_are_refused(raw_root, tmp_path):
+    with pytest.raises(ManifestError, match="val_ratio"):
+        ManifestConfig(val_ratio=1.5)
+    result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv", "--val-ratio", 0.6, "--test-ratio", 0.5)
+    assert result.exit_code != 0 and "must be < 1" in result.output
+
+
+def test_manifest_or_root_refuses_what_is_neither(tmp_path):
+    with pytest.raises(ManifestError, match="neither a manifest file nor a KITTI root"):
+        manifest_or_root(tmp_path / "missing.csv")
+    with pytest.raises(ManifestError, match="manifest not found"):
+        read_manifest(tmp_path / "missing.csv")

@@ -1,0 +1,112 @@
+"""Segmenter, ground fit and frame geometry on hand-made depth, and the real KITTI 2015 frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from labels.config import ConfigError, LabelConfig
+from labels.geometry import plan_geometry
+from labels.ground import FITTED, PRIOR, fit_ground
+from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
+from labels.segment import SegmentError, segment, segment_depth
+from pipeline.frames import Calibration
+from tests._labels_helpers import CAMERA_HEIGHT, road_scene
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti2015-huyaoyu-Tutorial2020_Stereo"
+CONFIG = LabelConfig(disparity_tolerance=0.1)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+@pytest.mark.parametrize("pitch", [0.0, 2.0])
+def test_plane_fit_recovers_the_rig(pitch):
+    depth, road, calib = road_scene(3, 640, 192, pitch_deg=pitch)
+    valid = np.isfinite(depth)
+    fit = fit_ground(np.where(valid, depth, 0), valid, calib, CONFIG, seed=1)
+    assert fit.source == FITTED
+    assert fit.camera_height == pytest.approx(CAMERA_HEIGHT, abs=0.01)
+    assert fit.tilt_deg == pytest.approx(pitch, abs=0.1)
+
+
+def test_segment_on_an_analytic_scene():
+    depth, road, calib = road_scene(1, 640, 192)
+    valid = np.isfinite(depth)
+    label, fit = segment_depth(np.where(valid, depth, 0), valid, calib, CONFIG, seed=0)
+    assert iou(label == GROUND, road) >= 0.97
+    assert (label[~valid] == IGNORE).all()
+    obstacle = valid & ~road
+    truth = np.digitize(depth, [10, 20], right=True) + 1
+    assert iou((label == CLOSE) & obstacle, (truth == CLOSE) & obstacle) >= 0.9
+
+
+def test_distance_bins_z_and_range():
+    calib = Calibration(100.0, 100.0, 15.5, 7.5, 0.5, 32, 16)
+    depth = np.full((16, 32), 9.9, np.float32)
+    depth[:, :8] = 15.0
+    depth[:, 8:16] = 25.0
+    depth[0, 0] = np.inf  # valid but too far to resolve: far
+    valid = np.ones((16, 32), bool)
+    valid[1, 1] = False
+    far_plane = np.array([0.0, 1.0, 0.0, -100.0])  # no pixel is near this plane: no ground
+    label = segment(depth, valid, calib, far_plane, CONFIG)
+    assert label[0, 0] == FAR and label[1, 1] == IGNORE
+    assert (label[2:, :8] == MIDDLE).all() and (label[:, 8:16] == FAR).all() and (label[:, 16:] == CLOSE).all()
+    # Range is longer than Z off-axis: the corner column at 9.9 m Z is beyond 10 m of range.
+    ranged = segment(depth, valid, calib, far_plane, LabelConfig(distance="range"))
+    assert ranged[0, 31] == MIDDLE and ranged[8, 16] == CLOSE
+
+
+def test_segment_refuses_mismatched_inputs():
+    calib = Calibration(100.0, 100.0, 15.5, 7.5, 0.5, 32, 16)
+    with pytest.raises(SegmentError, match="calibration is for 32x16"):
+        segment(np.ones((16, 16), np.float32), np.ones((16, 16), bool), calib, np.zeros(4), CONFIG)
+
+
+def test_no_road_falls_back_to_the_prior():
+    calib = Calibration(100.0, 100.0, 15.5, 7.5, 0.5, 32, 16)
+    depth = np.full((16, 32), 8.0, np.float32)  # a wall: no point agrees with a level road
+    fit = fit_ground(depth, np.ones_like(depth, bool), calib, LabelConfig(min_inliers=10), seed=0)
+    assert fit.source == PRIOR and fit.camera_height == 1.65
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError, match="close_max"):
+        LabelConfig(close_max=30.0)
+    with pytest.raises(ConfigError, match="resize 1000x352"):
+        LabelConfig(resize=(1000, 352))
+    cfg = LabelConfig(resize=(640, 192))
+    assert LabelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_kitti_crop_geometry():
+    geom = plan_geometry(1242, 375, 6)
+    assert geom.crop == (13, 23, 1216, 352)
+    calib = Calibration(721.5377, 721.5377, 609.5593, 172.854, 0.5327, 1242, 375)
+    cropped = geom.calib(calib)
+    assert (cropped.cx, cropped.cy, cropped.width, cropped.height) == pytest.approx((596.5593, 149.854, 1216, 352))
+    image = np.arange(375 * 1242 * 3, dtype=np.int64).reshape(375, 1242, 3).astype(np.uint8)
+    np.testing.assert_array_equal(geom.image(image), image[23:, 13:1229])
+    resized = plan_geometry(1242, 375, 6, resize=(640, 192))
+    assert resized.image(image).shape == (192, 640, 3) and resized.crop == (0, 0, 1242, 375)
+    assert resized.per_pixel(np.ones((375, 1242), bool)).dtype == bool
+
+
+@pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata (KITTI 2015 sample) is not beside the repo")
+def test_real_kitti_frame_camera_height():
+    gt = cv2.imread(str(REALDATA / "training/disp_occ_0/000005_10.png"), cv2.IMREAD_UNCHANGED)
+    disparity = gt.astype(np.float32) / 256.0
+    calib = Calibration(721.5377, 721.5377, 609.5593, 172.854, 0.5327, 1242, 375)
+    valid = disparity > 0
+    depth = np.where(valid, calib.fx * calib.baseline / np.maximum(disparity, 1e-6), 0).astype(np.float32)
+    geom = plan_geometry(1242, 375, 6)
+    label, fit = segment_depth(geom.per_pixel(depth), geom.per_pixel(valid), geom.calib(calib), CONFIG, seed=5)
+    assert fit.source == FITTED
+    assert abs(fit.camera_height - 1.64) <= 0.05, fit.camera_height
+    assert fit.tilt_deg < 3
+    assert (label == GROUND).sum() > 20000  # the road in front is labelled ground

@@ -1,0 +1,101 @@
+"""Depth backends: documented shapes, dtypes and units; SGBM accuracy on a known scene; bad inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.frames import FrameError, StereoFrame
+from stereonet.backends import BACKENDS, BackendError, DepthResult, depth_from_disparity, make_backend
+from stereonet.checkpoint import save_checkpoint
+from stereonet.model import build_model
+from stereonet.sgbm import SgbmConfig, lr_check, sgbm_disparity
+
+from _stereonet_helpers import make_frame, small_config
+
+SMALL = small_config()
+
+
+def _check_result(res: DepthResult, frame: StereoFrame) -> None:
+    h, w = frame.left.shape[:2]
+    assert res.disparity.shape == res.valid.shape == res.depth.shape == (h, w)
+    assert res.disparity.dtype == np.float32 and res.depth.dtype == np.float32 and res.valid.dtype == bool
+    v = res.valid
+    # depth in metres: Z = fx * B / d on valid pixels, 0 elsewhere
+    np.testing.assert_allclose(res.depth[v], frame.calib.fx * frame.calib.baseline / res.disparity[v], rtol=1e-5)
+    assert (res.depth[~v] == 0).all() and (res.disparity[~v] == 0).all()
+    assert (res.disparity[v] > 0).all()
+
+
+def test_backend_names():
+    assert set(BACKENDS) == {"stereonet", "sgbm", "gt"}
+
+
+def test_gt_backend_returns_the_frames_gt():
+    frame = make_frame(48, 96, seed=3)
+    res = make_backend("gt")(frame)
+    _check_result(res, frame)
+    np.testing.assert_array_equal(res.disparity, frame.gt_disparity)
+    assert make_backend("gt").config() == {"backend": "gt"}
+
+
+def test_gt_backend_without_gt_is_an_error():
+    frame = make_frame(48, 96, seed=3, with_gt=False)
+    with pytest.raises(BackendError, match="test_000003.*ground-truth"):
+        make_backend("gt")(frame)
+
+
+def test_sgbm_backend_accuracy_and_left_border():
+    frame = make_frame(96, 256, seed=4, d_far=6, d_near=20, boxes=2)
+    backend = make_backend("sgbm")
+    res = backend(frame)
+    _check_result(res, frame)
+    err = np.abs(res.disparity - frame.gt_disparity)[res.valid]
+    assert res.valid.mean() > 0.5 and np.median(err) < 0.5
+    assert not res.valid[:, :6].any()  # the right camera sees nothing at x < d
+    assert backend.config()["backend"] == "sgbm"
+
+
+def test_lr_check_hand_case():
+    d_l = np.array([[0.0, 1.0, 2.0, 2.0, 2.0]], np.float32)
+    d_r = np.array([[2.0, 1.0, 2.0, 5.0, 0.0]], np.float32)
+    # x=1 -> right x=0 (2 vs 1: off by 1, kept); x=2 -> right x=0 (2 vs 2); x=3 -> right 1 (1 vs 2);
+    # x=4 -> right 2 (2 vs 2); x=0 has d=0 (invalid)
+    np.testing.assert_array_equal(lr_check(d_l, d_r, 0.5), [[False, False, True, False, True]])
+    np.testing.assert_array_equal(lr_check(d_l, d_r, 1.0), [[False, True, True, True, True]])
+
+
+def test_stereonet_backend_shapes_any_size(tmp_path):
+    ckpt = tmp_path / "net.pt"
+    save_checkpoint(ckpt, build_model(SMALL), step=0)
+    backend = make_backend("stereonet", checkpoint=ckpt, device="cpu")
+    frame = make_frame(45, 101, seed=5)  # not a multiple of 8: padded and cropped back inside
+    res = backend(frame)
+    _check_result(res, frame)
+    xs = np.arange(101)[None, :]
+    assert not (res.valid & (xs - res.disparity < 0)).any()
+    cfg = backend.config()
+    assert cfg["backend"] == "stereonet" and len(cfg["checkpoint_sha256"]) == 64 and cfg["model_config"] == SMALL.to_dict()
+
+
+def test_make_backend_errors(tmp_path):
+    with pytest.raises(BackendError, match="unknown depth backend 'mono'"):
+        make_backend("mono")
+    with pytest.raises(BackendError, match="needs a checkpoint"):
+        make_backend("stereonet")
+    with pytest.raises(BackendError, match="no such checkpoint"):
+        make_backend("stereonet", checkpoint=tmp_path / "missing.pt")
+
+
+def test_bad_geometry_is_an_error():
+    frame = make_frame(32, 64, seed=6)
+    with pytest.raises(FrameError, match="size mismatch"):
+        dataclasses.replace(frame, right=frame.right[:, :60])
+    with pytest.raises(BackendError, match="baseline"):
+        depth_from_disparity(np.ones((2, 2), np.float32), np.ones((2, 2), bool), 700.0, 0.0)
+    with pytest.raises(BackendError, match="one size"):
+        sgbm_disparity(frame.left, frame.right[:, :60], SgbmConfig())
+    with pytest.raises(BackendError, match="block_size"):
+        SgbmConfig(block_size=4)

@@ -1,0 +1,159 @@
+"""Training: the loss goes down, checkpoints rebuild the model, resume, NaN stop, bad checkpoints."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from pipeline.cli import main
+from stereonet.checkpoint import load_model, read_checkpoint, save_checkpoint
+from stereonet.data import PairBank, mirror_swap
+from stereonet.errors import CheckpointError
+from stereonet.losses import photometric_loss
+from stereonet.model import build_model
+from stereonet.objective import LossConfig, compute_loss
+from stereonet.train import TrainConfig, TrainingDiverged, train
+import stereonet.train as train_module
+
+from _stereonet_helpers import make_frame, small_config
+
+
+@pytest.fixture
+def bank() -> PairBank:
+    return PairBank.from_frames([make_frame(48, 96, seed=s, d_far=2, d_near=10, boxes=1) for s in range(3)])
+
+
+def _cfg(**kw) -> TrainConfig:
+    base = dict(steps=4, minutes=None, batch_size=2, crop=(32, 64), checkpoint_every=2, log_every=1)
+    return TrainConfig(**{**base, **kw})
+
+
+def test_mirror_swap_keeps_disparity_positive():
+    frame = make_frame(32, 96, seed=1, d_far=6, d_near=6, boxes=0)  # constant disparity 6
+    left = torch.from_numpy(frame.left).permute(2, 0, 1)[None].float() / 255
+    right = torch.from_numpy(frame.right).permute(2, 0, 1)[None].float() / 255
+    m_left, m_right = mirror_swap(left, right)
+    six = torch.full((1, 1, 32, 96), 6.0)
+    assert float(photometric_loss(m_left, m_right, six)) < 0.5 * float(photometric_loss(m_left, m_right, 0 * six))
+
+
+def test_a_few_steps_lower_the_photometric_loss(bank):
+    torch.manual_seed(0)
+    model = build_model(small_config())
+    batch = bank.sample(2, (32, 64), 0.0, torch.Generator().manual_seed(0))
+    cfg = LossConfig(cost_volume=0.0, lr_consistency=0.0)
+
+    def photo() -> float:
+        with torch.no_grad():
+            model.eval()
+            d = model(batch["left"], batch["right"]).disparity
+            model.train()
+            return float(photometric_loss(batch["left"], batch["right"], d))
+
+    before = photo()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(25):
+        loss, _parts = compute_loss(model, batch, cfg, 0.5)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert photo() < 0.9 * before
+
+
+def test_compute_loss_parts(bank):
+    batch = bank.sample(2, (32, 64), 0.5, torch.Generator().manual_seed(1))
+    total, parts = compute_loss(build_model(small_config()), batch, LossConfig(supervised=1.0), 0.1)
+    assert set(parts) == {"photometric", "smoothness", "lr_consistency", "cost_volume", "supervised"}
+    assert float(total.detach()) == pytest.approx(sum(parts.values()), rel=1e-5)
+    _, late = compute_loss(build_model(small_config()), batch, LossConfig(), 0.9)
+    assert "cost_volume" not in late  # decayed to 0 after half the budget
+
+
+def test_checkpoint_round_trip_rebuilds_the_same_model(tmp_path):
+    model = build_model(small_config()).eval()
+    save_checkpoint(tmp_path / "a.pt", model, step=7)
+    loaded, payload = load_model(tmp_path / "a.pt")
+    assert payload["step"] == 7 and loaded.cfg == model.cfg
+    x = torch.rand(1, 3, 32, 64)
+    assert torch.equal(model(x, x).disparity, loaded(x, x).disparity)
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, build_model(small_config()))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[:500])
+    with pytest.raises(CheckpointError, match="truncated.pt: not a readable checkpoint"):
+        load_model(truncated)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": torch.nn.Linear(2, 2).state_dict()}, foreign)
+    with pytest.raises(CheckpointError, match="foreign.pt: not a qseg-stereonet checkpoint"):
+        load_model(foreign)
+    other = tmp_path / "other.pt"  # right format, but weights of a different architecture
+    payload = read_checkpoint(good)
+    payload["state_dict"] = build_model().state_dict()
+    torch.save(payload, other)
+    with pytest.raises(CheckpointError, match="other.pt: weights do not match"):
+        load_model(other)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_model(tmp_path / "nope.pt")
+
+
+def test_train_writes_checkpoints_log_and_resumes(bank, tmp_path):
+    out = tmp_path / "run"
+    final = train(bank, out, _cfg(), small_config(), LossConfig(), {"test": 1}, show_progress=False, log=lambda s: None)
+    payload = read_checkpoint(final)
+    assert payload["step"] == 4 and payload["train_config"]["steps"] == 4 and payload["provenance"] == {"test": 1}
+    load_model(final)  # rebuilds from the file alone
+    rows = list(csv.DictReader(open(out / "loss.csv")))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4] and all(float(r["total"]) > 0 for r in rows)
+    train(bank, out, _cfg(steps=6), small_config(), LossConfig(), {}, resume=True, show_progress=False,
+          log=lambda s: None)
+    assert read_checkpoint(out / "stereonet.pt")["step"] == 6
+    assert len(list(csv.DictReader(open(out / "loss.csv")))) == 6
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(bank, tmp_path, monkeypatch):
+    real = train_module.compute_loss
+    calls = {"n": 0}
+
+    def flaky(model, batch, cfg, progress):
+        calls["n"] += 1
+        total, parts = real(model, batch, cfg, progress)
+        return (total * float("nan"), parts) if calls["n"] == 3 else (total, parts)
+
+    monkeypatch.setattr(train_module, "compute_loss", flaky)
+    out = tmp_path / "run"
+    with pytest.raises(TrainingDiverged, match=r"at step 3 .*last.pt is kept"):
+        train(bank, out, _cfg(), small_config(), LossConfig(), {}, show_progress=False, log=lambda s: None)
+    assert read_checkpoint(out / "last.pt")["step"] == 2
+    assert not (out / "stereonet.pt").exists()
+
+
+def test_cli_train_eval_predict(tmp_path):
+    runner = CliRunner()
+    root = tmp_path / "synth"
+    res = runner.invoke(main, ["synth", str(root), "--frames", "3", "--size", "160x64", "--seed", "0"])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "run"
+    res = runner.invoke(main, ["stereonet", "train", str(root), "--out", str(out), "--steps", "2", "--minutes", "0",
+                               "--batch-size", "1", "--crop", "64x32", "--split", "all", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    model, payload = load_model(out / "stereonet.pt")
+    assert payload["step"] == 2 and payload["provenance"]["frames"] == 3
+    res = runner.invoke(main, ["stereonet", "eval", str(root), "--backend", "stereonet", "--checkpoint",
+                               str(out / "stereonet.pt"), "--json", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["stereonet", "predict", str(root), "--backend", "sgbm", "--out", str(tmp_path / "png"),
+                               "--limit", "2"])
+    assert res.exit_code == 0, res.output
+    assert len(list((tmp_path / "png").glob("*.png"))) == 2
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    res = runner.invoke(main, ["stereonet", "eval", str(root), "--backend", "stereonet", "--checkpoint", str(bad)])
+    assert res.exit_code == 1 and "bad.pt: not a readable checkpoint" in res.output
+    res = runner.invoke(main, ["stereonet", "train", str(root), "--out", str(out), "--crop", "64"])
+    assert res.exit_code == 2 and "WIDTHxHEIGHT" in res.output

@@ -1,0 +1,59 @@
+"""Checkpoint I/O: safe loading, round trip, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from train.checkpoint import CheckpointError, load_checkpoint, load_model_weights, save_checkpoint
+from train.fit_config import load_fit_config
+from train.model import build_model
+
+SMALL = ["model.decoder_channels=[16, 8, 8, 8, 8, 8]", "model.stem_channels=4"]
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    cfg = load_fit_config(None, SMALL)
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    path = tmp_path_factory.mktemp("ckpt") / "last.pt"
+    save_checkpoint(path, config=cfg.to_dict(), model=model, optimizer=opt, step=7, epoch=1, batch_in_epoch=3,
+                    metrics={"loss": 0.5})
+    return path, cfg, model
+
+
+def test_round_trip_with_weights_only(saved):
+    path, cfg, model = saved
+    raw = torch.load(path, weights_only=True)
+    assert raw["step"] == 7 and raw["batch_in_epoch"] == 3 and raw["metrics"] == {"loss": 0.5}
+    ckpt = load_checkpoint(path)
+    assert ckpt.fit_config() == cfg
+    rebuilt = build_model(ckpt.fit_config().model)
+    load_model_weights(rebuilt, ckpt)
+    for (k, a), b in zip(model.state_dict().items(), rebuilt.state_dict().values()):
+        assert torch.equal(a, b), k
+    assert not list(path.parent.glob("*.tmp"))
+
+
+def test_missing_truncated_foreign(saved, tmp_path):
+    path, _, _ = saved
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "none.pt")
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="cut.pt: unreadable checkpoint"):
+        load_checkpoint(cut)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(2)}, foreign)
+    with pytest.raises(CheckpointError, match="not a qseg-train checkpoint"):
+        load_checkpoint(foreign)
+
+
+def test_mismatched_model(saved):
+    path, _, _ = saved
+    other = build_model(load_fit_config(None, ["model.decoder_channels=[16, 8, 8, 8, 8, 16]",
+                                               "model.stem_channels=4"]).model)
+    with pytest.raises(CheckpointError, match="weights do not fit the model.*shape"):
+        load_model_weights(other, load_checkpoint(path))

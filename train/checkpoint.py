@@ -1,0 +1,135 @@
+"""Trainer checkpoints: atomic writes, `torch.load(weights_only=True)` reads, clear errors.
+
+A checkpoint is a plain dict of tensors and JSON-able values (so the safe loader accepts it):
+    format         "qseg-train-checkpoint"        version   1
+    qseg_version   pipeline.__version__           config    FitConfig.to_dict() as canonical JSON
+    config_hash    sha256 of that JSON
+    model          model state_dict (unwrapped from DDP)
+    optimizer      optimizer state_dict           scaler    GradScaler state_dict ({} without AMP)
+    step           optimizer steps done           epoch     current epoch (0-based)
+    batch_in_epoch batches of `epoch` already consumed (resume skips them)
+    rng            {"torch": ByteTensor, "cuda": [ByteTensor, ...]}
+    metrics        last logged values (floats), e.g. {"loss": ..., "val_miou": ...}
+The config alone rebuilds the model: `build_model(load_checkpoint(p).fit_config().model)`.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pipeline import __version__
+from pipeline.io_utils import atomic_path, canonical_json, config_hash
+
+__all__ = ["CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_model_weights",
+           "restore_rng"]
+
+FORMAT = "qseg-train-checkpoint"
+VERSION = 1
+_REQUIRED = ("format", "version", "config", "model", "step", "epoch", "batch_in_epoch")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, truncated, not ours, or does not fit the model."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    path: Path
+    raw: dict[str, Any]
+
+    @property
+    def step(self) -> int:
+        return int(self.raw["step"])
+
+    @property
+    def config_dict(self) -> dict[str, Any]:
+        return json.loads(self.raw["config"])
+
+    def fit_config(self):
+        """The FitConfig the run was started with."""
+        from train.fit_config import FitConfig  # local: fit_config imports the model config
+
+        return FitConfig.from_dict(self.config_dict)
+
+
+def save_checkpoint(path: str | Path, *, config: dict, model: torch.nn.Module, optimizer=None, scaler=None,
+                    step: int, epoch: int, batch_in_epoch: int, metrics: dict | None = None) -> Path:
+    """Write the checkpoint atomically (temp file + rename), so a crash never leaves half a file."""
+    path = Path(path)
+    text = canonical_json(config)
+    rng = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        rng["cuda"] = torch.cuda.get_rng_state_all()
+    raw = {
+        "format": FORMAT, "version": VERSION, "qseg_version": __version__,
+        "config": text, "config_hash": config_hash(config),
+        "model": _unwrap(model).state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else {},
+        "scaler": scaler.state_dict() if scaler is not None else {},
+        "step": int(step), "epoch": int(epoch), "batch_in_epoch": int(batch_in_epoch),
+        "rng": rng, "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+    }
+    with atomic_path(path) as tmp:
+        torch.save(raw, tmp)
+    return path
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Read and check a checkpoint on CPU with the safe (weights-only) unpickler."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: unreadable checkpoint, truncated or not a torch file ({first})") from None
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a qseg-train checkpoint (no format={FORMAT!r} entry)")
+    if raw.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {raw.get('version')!r}, this code reads {VERSION}")
+    missing = [k for k in _REQUIRED if k not in raw]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks {missing}")
+    return Checkpoint(path, raw)
+
+
+def load_model_weights(model: torch.nn.Module, ckpt: Checkpoint) -> None:
+    """Load the weights strictly; a mismatch names the first missing/unexpected/mis-shaped keys."""
+    target = _unwrap(model)
+    own = target.state_dict()
+    state = ckpt.raw["model"]
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [f"{k} {tuple(state[k].shape)} vs model {tuple(v.shape)}"
+              for k, v in own.items() if k in state and tuple(state[k].shape) != tuple(v.shape)]
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"missing {missing[:3]}{' ...' if len(missing) > 3 else ''}")
+        if unexpected:
+            parts.append(f"unexpected {unexpected[:3]}{' ...' if len(unexpected) > 3 else ''}")
+        if shapes:
+            parts.append(f"shape {shapes[:2]}")
+        raise CheckpointError(f"{ckpt.path}: weights do not fit the model ({'; '.join(parts)})")
+    target.load_state_dict(state)
+
+
+def restore_rng(ckpt: Checkpoint) -> None:
+    """Put the torch (and CUDA) generators back where the checkpointed run left them."""
+    rng = ckpt.raw.get("rng", {})
+    if "torch" in rng:
+        torch.set_rng_state(rng["torch"])
+    if "cuda" in rng and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+
+
+def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
+    return model.module if hasattr(model, "module") else model

@@ -1,0 +1,85 @@
+"""The model's configuration: one frozen dataclass, validated at construction, stored in checkpoints."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+__all__ = ["ModelConfig", "ARCHS", "ENCODERS", "ConfigError"]
+
+ARCHS = ("sparse", "dense")
+ENCODERS = ("resnet18", "resnet50")
+# Q5 is decoded on the encoder's 1/32 map, so the level count is fixed by the encoder's depth.
+SUPPORTED_LEVELS = 6
+
+
+class ConfigError(ValueError):
+    """A model configuration value is out of range; the message names the field and the value."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of the quadtree segmentation network.
+
+    arch: "sparse" (decoder runs on the active quadtree nodes only) or "dense" (every cell of every
+        level; the paper's dense counterpart, same parameter names).
+    encoder: "resnet18" | "resnet50" (torchvision layout, so torchvision weights load).
+    num_classes: leaf classes (0 ground, 1 close, 2 middle, 3 far); the heads add one "mixed" output.
+    num_levels: quadtree levels Q5..Q0 (only 6: Q5 is the encoder's 1/32 map).
+    decoder_channels: feature channels per level, coarse to fine (Q5 first).
+    blocks_per_level: submanifold residual blocks per level.
+    stem_channels: channels of the light image stem that feeds the skips of Q1 (1/2) and Q0 (1/1).
+    level_weights: lambda_l of the paper's Eq. 4, coarse to fine.
+    """
+
+    arch: str = "sparse"
+    encoder: str = "resnet18"
+    num_classes: int = 4
+    num_levels: int = 6
+    decoder_channels: tuple[int, ...] = (512, 256, 128, 64, 64, 64)
+    blocks_per_level: int = 1
+    stem_channels: int = 32
+    level_weights: tuple[float, ...] = field(default=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0))
+
+    def __post_init__(self) -> None:
+        # Lists arrive from JSON; store tuples so the config stays hashable and immutable.
+        object.__setattr__(self, "decoder_channels", tuple(int(c) for c in self.decoder_channels))
+        object.__setattr__(self, "level_weights", tuple(float(w) for w in self.level_weights))
+        if self.arch not in ARCHS:
+            raise ConfigError(f"model.arch={self.arch!r}: expected one of {ARCHS}")
+        if self.encoder not in ENCODERS:
+            raise ConfigError(f"model.encoder={self.encoder!r}: expected one of {ENCODERS}")
+        if self.num_classes < 1:
+            raise ConfigError(f"model.num_classes={self.num_classes}: must be >= 1")
+        if self.num_levels != SUPPORTED_LEVELS:
+            raise ConfigError(
+                f"model.num_levels={self.num_levels}: only {SUPPORTED_LEVELS} is supported "
+                "(Q5 is decoded on the encoder's 1/32 map)")
+        if len(self.decoder_channels) != self.num_levels or min(self.decoder_channels) < 1:
+            raise ConfigError(f"model.decoder_channels={list(self.decoder_channels)}: need "
+                              f"{self.num_levels} positive values, coarse to fine")
+        if len(self.level_weights) != self.num_levels or min(self.level_weights) < 0:
+            raise ConfigError(f"model.level_weights={list(self.level_weights)}: need "
+                              f"{self.num_levels} non-negative values, coarse to fine")
+        if self.blocks_per_level < 0:
+            raise ConfigError(f"model.blocks_per_level={self.blocks_per_level}: must be >= 0")
+        if self.stem_channels < 1:
+            raise ConfigError(f"model.stem_channels={self.stem_channels}: must be >= 1")
+
+    @property
+    def levels(self) -> tuple[int, ...]:
+        """Level ids coarse to fine, e.g. (5, 4, 3, 2, 1, 0)."""
+        return tuple(range(self.num_levels - 1, -1, -1))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (tuples as lists); `ModelConfig.from_dict` rebuilds the same config."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ModelConfig":
+        """Inverse of `to_dict`; an unknown key raises ConfigError naming it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"model config: unknown key(s) {unknown}; known: {sorted(known)}")
+        return cls(**data)

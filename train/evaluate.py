@@ -1,0 +1,208 @@
+"""`qseg-train eval`: the paper's four tables for a trained checkpoint on shards.
+
+Every frame's dense map is painted from the network's quadtree (`train.paint.paint`) and compared
+with the shard's reference map, ignore pixels excluded:
+    Table I    IoU per class and mIoU
+    Table II   confusion matrix in percent, one row per *predicted* class (a row sums to 100)
+    Table III  share of the image area decided at each quadtree level, predicted vs reference
+    Table IV   parameters, FLOPs per frame, peak memory, milliseconds per frame
+Structure modes: "predicted" (each level's active set from the argmax of the level above, as at
+inference) and "oracle" (the reference quadtree's active sets, teacher forcing: isolates the
+classification quality from the structure decisions).
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from torch.utils.flop_counter import FlopCounterMode
+
+from train.checkpoint import Checkpoint, load_checkpoint, load_model_weights
+from train.data import ShardDataError, ShardDataset, collate
+from train.metrics import (CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou,
+                           level_distribution, pixel_accuracy)
+from train.model import build_model
+from train.paint import paint
+
+__all__ = ["EvalConfig", "evaluate", "predict_maps", "model_from_checkpoint", "leaf_area", "render_markdown",
+           "resolve_device"]
+
+STRUCTURES = ("predicted", "oracle")
+MIXED = 4
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """shards: directories; split: "auto" = test if the shards have any, else val;
+    cost_frames: frames (batch 1) measured for Table IV; device: auto | cpu | cuda."""
+
+    shards: tuple[str, ...]
+    split: str = "auto"
+    structure: str = "predicted"
+    batch_size: int = 4
+    num_workers: int = 0
+    max_frames: int = 0
+    cost_frames: int = 4
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise ValueError(f"structure={self.structure!r}: expected one of {STRUCTURES}")
+        if self.batch_size < 1 or self.cost_frames < 0 or self.max_frames < 0:
+            raise ValueError(f"batch_size={self.batch_size}, cost_frames={self.cost_frames}, "
+                             f"max_frames={self.max_frames}: need batch_size >= 1, the others >= 0")
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def model_from_checkpoint(path: str | Path, device: torch.device) -> tuple[torch.nn.Module, Checkpoint]:
+    """Rebuild the network from the config stored in the checkpoint, load its weights, eval mode."""
+    ckpt = load_checkpoint(path)
+    model = build_model(ckpt.fit_config().model)
+    load_model_weights(model, ckpt)
+    return model.to(device).eval(), ckpt
+
+
+@torch.no_grad()
+def predict_maps(model: torch.nn.Module, images: torch.Tensor, targets=None, amp: bool = False):
+    """(maps (B, H, W) uint8 numpy, QuadtreeOutput); targets given = oracle structure."""
+    net = model.module if hasattr(model, "module") else model
+    with torch.autocast(images.device.type, dtype=torch.float16, enabled=amp):
+        output = net(images, targets)
+    b, _, h, w = images.shape
+    return paint(output, b, h, w).cpu().numpy(), output
+
+
+def leaf_area(levels, predicted: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per level, coarse to fine: (leaf pixels (L,) int64, nodes (L,) int64).
+
+    predicted: `levels` are LevelOutputs; a node is a leaf when its argmax is not "mixed" (every node
+    of the finest level is).  Otherwise `levels` are LevelTargets; a leaf is a value other than 4.
+    """
+    areas, nodes = [], []
+    for k, lvl in enumerate(levels):
+        if predicted:
+            decided = lvl.logits.argmax(1) != MIXED if k < len(levels) - 1 else torch.ones(
+                len(lvl.coords), dtype=torch.bool, device=lvl.coords.device)
+        else:
+            decided = lvl.value != MIXED
+        areas.append(int(decided.sum()) * (1 << (2 * int(lvl.level))))
+        nodes.append(len(lvl.coords))
+    return np.array(areas, dtype=np.int64), np.array(nodes, dtype=np.int64)
+
+
+def _pick_split(shards: tuple[str, ...], split: str, max_frames: int) -> ShardDataset:
+    candidates = ("test", "val") if split == "auto" else (split,)
+    for name in candidates:
+        try:
+            return ShardDataset(shards, name, None, 0, max_frames)
+        except ShardDataError:
+            if name == candidates[-1]:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _cost(model: torch.nn.Module, dataset: ShardDataset, n: int, device: torch.device) -> dict:
+    """Table IV on n single frames: params, mean GFLOPs and ms per frame, peak memory."""
+    params = sum(p.numel() for p in model.parameters())
+    flops, times = [], []
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for i in range(min(n, len(dataset))):
+        image = dataset[i]["image"][None].to(device)
+        counter = FlopCounterMode(display=False)
+        with counter:
+            predict_maps(model, image)
+        flops.append(counter.get_total_flops())
+        t = time.perf_counter()
+        predict_maps(model, image)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        times.append(time.perf_counter() - t)
+    if device.type == "cuda":
+        peak, kind = torch.cuda.max_memory_allocated(device) / 2**20, "cuda_max_allocated"
+    else:  # no allocator statistics on CPU: the process's resident high-water mark (ru_maxrss is KiB)
+        peak, kind = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "cpu_process_peak_rss"
+    return {"params": int(params), "params_m": params / 1e6,
+            "gflops_per_frame": float(np.mean(flops)) / 1e9 if flops else float("nan"),
+            "ms_per_frame": 1000 * float(np.median(times)) if times else float("nan"),
+            "peak_memory_mb": float(peak), "peak_memory_kind": kind,
+            "rss_growth_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024,
+            "frames_measured": len(flops), "device": str(device)}
+
+
+def evaluate(checkpoint: str | Path, config: EvalConfig) -> dict:
+    """Run the checkpoint over the split; returns the report dict (see `render_markdown`)."""
+    device = resolve_device(config.device)
+    model, ckpt = model_from_checkpoint(checkpoint, device)
+    dataset = _pick_split(tuple(config.shards), config.split, config.max_frames)
+    loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=False, collate_fn=collate,
+                        num_workers=config.num_workers)
+    conf = np.zeros((5, 4), dtype=np.int64)
+    pred_area, pred_nodes = np.zeros(6, np.int64), np.zeros(6, np.int64)
+    ref_area, ref_nodes = np.zeros(6, np.int64), np.zeros(6, np.int64)
+    oracle = config.structure == "oracle"
+    for batch in loader:
+        images = batch.images.to(device)
+        maps, output = predict_maps(model, images, batch.targets if oracle else None)
+        conf += confusion_matrix(maps, batch.labels.numpy())
+        a, n = leaf_area(batch.targets, predicted=False)
+        ref_area, ref_nodes = ref_area + a, ref_nodes + n
+        a, n = (a, n) if oracle else leaf_area(list(output), predicted=True)
+        pred_area, pred_nodes = pred_area + a, pred_nodes + n
+    mcfg = ckpt.fit_config().model
+    return {
+        "checkpoint": str(checkpoint), "step": ckpt.step, "config_hash": ckpt.raw.get("config_hash"),
+        "arch": mcfg.arch, "encoder": mcfg.encoder, "structure": config.structure, "split": dataset.split,
+        "frames": len(dataset), "image_size": [dataset.height, dataset.width],
+        "table1": {"iou": dict(zip(CLASS_NAMES, map(float, iou_per_class(conf)))), "miou": mean_iou(conf),
+                   "pixel_accuracy": pixel_accuracy(conf)},
+        "table2": {"rows": [*CLASS_NAMES, "other"], "cols": list(CLASS_NAMES),
+                   "percent": confusion_percent_by_row(conf).tolist(), "counts": conf.tolist()},
+        "table3": {"levels": [f"Q{lv}" for lv in mcfg.levels],
+                   "predicted_percent": level_distribution(pred_area).tolist(),
+                   "reference_percent": level_distribution(ref_area).tolist(),
+                   "predicted_nodes_per_frame": (pred_nodes / len(dataset)).tolist(),
+                   "reference_nodes_per_frame": (ref_nodes / len(dataset)).tolist()},
+        "table4": _cost(model, dataset, config.cost_frames, device),
+    }
+
+
+def _pct(v: float) -> str:
+    return "-" if v != v else f"{v:.1f}"
+
+
+def render_markdown(report: dict) -> str:
+    """The four tables as GitHub markdown."""
+    t1, t2, t3, t4 = (report[f"table{i}"] for i in range(1, 5))
+    lines = [f"## {report['arch']} {report['encoder']}: {report['frames']} {report['split']} frames, "
+             f"{report['structure']} structure (step {report['step']})", "",
+             "Table I: IoU (%)", "", "| " + " | ".join([*CLASS_NAMES, "mIoU"]) + " |",
+             "|" + "---|" * (len(CLASS_NAMES) + 1),
+             "| " + " | ".join(_pct(100 * t1["iou"][c]) for c in CLASS_NAMES) + f" | {_pct(100 * t1['miou'])} |",
+             "", "Table II: confusion (% of each predicted row; columns = reference)", "",
+             "| predicted \\ reference | " + " | ".join(t2["cols"]) + " |", "|---|" + "---|" * len(t2["cols"])]
+    for name, row, counts in zip(t2["rows"], t2["percent"], t2["counts"]):
+        if name != "other" or sum(counts):
+            lines.append(f"| {name} | " + " | ".join(_pct(v) for v in row) + " |")
+    lines += ["", "Table III: image area decided per level (%)", "",
+              "| | " + " | ".join(t3["levels"]) + " |", "|---|" + "---|" * len(t3["levels"]),
+              "| predicted | " + " | ".join(_pct(v) for v in t3["predicted_percent"]) + " |",
+              "| reference | " + " | ".join(_pct(v) for v in t3["reference_percent"]) + " |",
+              "| nodes/frame (pred) | " + " | ".join(f"{v:.0f}" for v in t3["predicted_nodes_per_frame"]) + " |",
+              "", "Table IV: cost per frame", "", "| params (M) | GFLOPs | peak memory (MiB) | ms/frame | device |",
+              "|---|---|---|---|---|",
+              f"| {t4['params_m']:.2f} | {t4['gflops_per_frame']:.2f} | {t4['peak_memory_mb']:.0f} "
+              f"({t4['peak_memory_kind']}) | {t4['ms_per_frame']:.1f} | {t4['device']} |", ""]
+    return "\n".join(lines)

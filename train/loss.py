@@ -1,0 +1,46 @@
+"""The paper's loss: per level the mean cross-entropy over that level's nodes (Eq. 3), then a
+weighted sum over levels (Eq. 4).  Ignore nodes (255) are left out of both sum and count."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = ["quadtree_loss", "IGNORE", "LossInputError"]
+
+IGNORE = 255
+
+
+class LossInputError(ValueError):
+    """Outputs and targets that do not describe the same nodes."""
+
+
+def quadtree_loss(output, targets: Sequence, weights: Sequence[float]) -> tuple[Tensor, Tensor]:
+    """total (scalar) and per_level (L,) losses, coarse to fine.
+
+    output: QuadtreeOutput of a teacher-forced forward (`model(images, targets)`), so its nodes are
+    the targets' nodes in the same order; targets: LevelTarget per level (coords (N, 3), value (N,)
+    int64 in 0..num_classes, 255 ignore); weights: lambda_l per level.  A level without a valid node
+    contributes 0.
+    """
+    levels = list(output)
+    if not (len(levels) == len(targets) == len(weights)):
+        raise LossInputError(f"{len(levels)} output levels, {len(targets)} target levels, {len(weights)} weights")
+    per_level = []
+    for out, tgt in zip(levels, targets):
+        if out.level != int(tgt.level) or not torch.equal(out.coords, tgt.coords.to(out.coords.device)):
+            raise LossInputError(f"level {tgt.level}: output nodes are not the targets' nodes "
+                                 "(run the model with the targets: teacher forcing)")
+        value = tgt.value.to(device=out.logits.device, dtype=torch.long)
+        valid = int((value != IGNORE).sum())
+        if valid == 0:
+            per_level.append(out.logits.sum() * 0.0)  # keeps the graph connected; value 0
+            continue
+        ce = F.cross_entropy(out.logits.float(), value, ignore_index=IGNORE, reduction="sum")
+        per_level.append(ce / valid)
+    stacked = torch.stack(per_level)
+    w = torch.tensor([float(x) for x in weights], dtype=stacked.dtype, device=stacked.device)
+    return (stacked * w).sum(), stacked

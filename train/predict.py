@@ -1,0 +1,104 @@
+"""`qseg-train predict`: run a checkpoint on image files and write pictures plus quadtree nodes.
+
+For an image NAME.png of any size: crop it as labelling does (`labels.geometry.plan_geometry`:
+bottom rows kept, centred horizontally, to multiples of 2**(L-1)), predict, and write
+    OUT/NAME.png   the input crop beside the colourised map with the leaves' cell borders
+    OUT/NAME.npz   q5_yx .. q0_yx (N, 2) int16 [row, col] in the level grid, q5_value .. q0_value
+                   (N,) uint8 (0..3 class, 4 mixed: its children are on the next level),
+                   crop (4,) int32 x0, y0, w, h in the original image, orig_size (2,) int32 W, H
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from labels.geometry import plan_geometry
+from labels.quadtree import QuadtreeLevel
+from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
+from pipeline.frames import FrameError
+from pipeline.io_utils import atomic_path
+from train.data import image_to_tensor
+from train.evaluate import model_from_checkpoint, predict_maps, resolve_device
+
+__all__ = ["IMAGE_SUFFIXES", "list_images", "output_levels", "predict_image", "predict_paths"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
+MIXED = 4
+
+
+def list_images(path: Path) -> list[Path]:
+    """One image file, or the images directly inside a folder (sorted); error if there are none."""
+    if path.is_file():
+        return [path]
+    found = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not found:
+        raise FrameError(f"{path}: no image files ({', '.join(IMAGE_SUFFIXES)})")
+    return found
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FrameError(f"{path}: not a readable image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def output_levels(output, b: int = 0) -> list[QuadtreeLevel]:
+    """The predicted quadtree of batch item b as QuadtreeLevels (value = argmax, 4 = mixed).
+
+    A finest-level node whose argmax is "mixed" has no children to defer to, so it takes its best
+    class, as `train.paint.paint` paints it.
+    """
+    levels = []
+    last = len(output) - 1
+    for k, lvl in enumerate(output):
+        keep = lvl.coords[:, 0] == b
+        logits = lvl.logits[keep].float()
+        value = logits.argmax(1)
+        if k == last:
+            value = logits[:, :MIXED].argmax(1)
+        yx = lvl.coords[keep][:, 1:].cpu().numpy().astype(np.int32)
+        levels.append(QuadtreeLevel(int(lvl.level), yx, value.cpu().numpy().astype(np.uint8)))
+    return levels
+
+
+def predict_image(model: torch.nn.Module, rgb: np.ndarray, num_levels: int, device: torch.device):
+    """(crop geometry, cropped RGB (h, w, 3) uint8, painted map (h, w) uint8, levels) for one image."""
+    geom = plan_geometry(rgb.shape[1], rgb.shape[0], num_levels)
+    crop = geom.image(rgb)
+    maps, output = predict_maps(model, image_to_tensor(crop)[None].to(device))
+    return geom, crop, maps[0], output_levels(output)
+
+
+def _write_npz(path: Path, levels: list[QuadtreeLevel], geom) -> None:
+    arrays = {"crop": np.array(geom.crop, np.int32), "orig_size": np.array([geom.orig_width, geom.orig_height],
+                                                                           np.int32)}
+    for q in levels:
+        arrays[f"q{q.level}_yx"] = q.yx.astype(np.int16)
+        arrays[f"q{q.level}_value"] = q.value
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+
+def predict_paths(checkpoint: str | Path, images: str | Path, out: str | Path, device: str = "auto") -> list[dict]:
+    """Predict every image of `images`; returns [{"image", "png", "npz"}] for the files written."""
+    dev = resolve_device(device)
+    model, ckpt = model_from_checkpoint(checkpoint, dev)
+    num_levels = ckpt.fit_config().model.num_levels
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for path in list_images(Path(images)):
+        geom, crop, label, levels = predict_image(model, _read_rgb(path), num_levels, dev)
+        overlay = draw_quadtree_borders(colourise(label), levels)
+        picture = tile([titled(crop, path.name), titled(overlay, "prediction + quadtree leaves")], cols=2)
+        png, npz = out / f"{path.stem}.png", out / f"{path.stem}.npz"
+        save_png(png, picture)
+        _write_npz(npz, levels, geom)
+        written.append({"image": path, "png": png, "npz": npz})
+    return written

@@ -1,0 +1,308 @@
+"""The training loop of `qseg-train fit`: sparse or dense quadtree network on shards.
+
+    fit(load_fit_config("run.toml"), Path("runs/a"))            # fresh run
+    fit(config, Path("runs/a"), resume=True)                     # continue runs/a/last.pt exactly
+
+Per step: AdamW, learning rate from `lr_at(step)` (linear warmup, then constant / cosine / step
+over the horizon epochs * steps_per_epoch, so stopping early with run.max_steps and resuming does
+not change the schedule), global-norm clipping, float16 autocast + grad scaling on CUDA.  Each
+epoch ends with validation (teacher-forced loss and mIoU of the predicted structure) and an atomic
+`last.pt`; `best.pt` keeps the best validation mIoU.  A non-finite loss stops the run with
+`TrainingDiverged` naming the step; the checkpoints on disk are the last good ones.
+Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from pipeline.io_utils import atomic_write_text, canonical_json
+from train.checkpoint import (CheckpointError, load_checkpoint, load_model_weights, restore_rng,
+                              save_checkpoint)
+from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
+from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
+                               gather_floats, setup_distributed, wrap_model)
+from train.evaluate import predict_maps
+from train.fit_config import FitConfig, OptimConfig
+from train.logs import RunLogger
+from train.loss import quadtree_loss
+from train.metrics import confusion_matrix, iou_per_class, mean_iou
+from train.model import build_model
+
+__all__ = ["fit", "lr_at", "TrainingDiverged", "RESUMABLE_KEYS"]
+
+# Keys that may differ between a run and its resumption without changing what is computed.
+RESUMABLE_KEYS = {("run", "max_steps"), ("run", "log_every"), ("run", "checkpoint_every"),
+                  ("run", "val_max_batches"), ("run", "threads"), ("data", "num_workers")}
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; `.step` is the step that produced it."""
+
+    def __init__(self, step: int, loss: float, checkpoint: Path | None) -> None:
+        kept = f"last good checkpoint {checkpoint}" if checkpoint else "no checkpoint written yet"
+        super().__init__(f"loss is {loss} at step {step}: training stopped ({kept})")
+        self.step = step
+
+
+@dataclass
+class _State:
+    step: int = 0
+    epoch: int = 0
+    batch_in_epoch: int = 0
+    best_miou: float = -1.0
+
+
+def lr_at(step: int, optim: OptimConfig, horizon: int) -> float:
+    """Learning rate for optimizer step `step` (0-based) of a run of `horizon` steps."""
+    if step < optim.warmup_steps:
+        return optim.lr * (step + 1) / optim.warmup_steps
+    if optim.schedule == "constant":
+        return optim.lr
+    if optim.schedule == "step":
+        return optim.lr * optim.step_gamma ** (step // optim.step_every)
+    span = max(1, horizon - optim.warmup_steps)
+    t = min(1.0, (step - optim.warmup_steps) / span)
+    low = optim.lr * optim.min_lr_ratio
+    return low + 0.5 * (optim.lr - low) * (1.0 + math.cos(math.pi * t))
+
+
+def _seed_everything(config: FitConfig) -> None:
+    if config.run.threads:  # the user asked for it in this run's config; library code never does
+        torch.set_num_threads(config.run.threads)
+    torch.manual_seed(config.run.seed)
+    if config.run.deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.backends.cudnn.benchmark = False
+
+
+def _datasets(config: FitConfig) -> tuple[ShardDataset, ShardDataset | None]:
+    d = config.data
+    train = ShardDataset(d.shards, d.train_split, Augment(d.hflip, d.jitter), config.run.seed, d.max_frames)
+    try:
+        val = ShardDataset(d.shards, d.val_split, None, config.run.seed, d.max_frames)
+    except ShardDataError:
+        val = None  # no validation frames: train anyway (_Run warns)
+    return train, val
+
+
+def _check_resumable(stored: dict, config: FitConfig, path: Path) -> None:
+    now = config.to_dict()
+    diffs = [f"{s}.{k}: {stored.get(s, {}).get(k)!r} -> {v!r}" for s, sec in now.items() for k, v in sec.items()
+             if (s, k) not in RESUMABLE_KEYS and _jsonish(stored.get(s, {}).get(k)) != _jsonish(v)]
+    if diffs:
+        raise CheckpointError(f"{path}: --resume with a different config ({'; '.join(diffs[:3])})")
+
+
+def _jsonish(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _resume(out: Path, config: FitConfig, model, optimizer, scaler) -> _State:
+    ckpt = load_checkpoint(out / "last.pt")
+    _check_resumable(ckpt.config_dict, config, ckpt.path)
+    load_model_weights(model, ckpt)
+    optimizer.load_state_dict(ckpt.raw["optimizer"])
+    if ckpt.raw.get("scaler"):
+        scaler.load_state_dict(ckpt.raw["scaler"])
+    restore_rng(ckpt)
+    m = ckpt.raw.get("metrics", {})
+    return _State(ckpt.step, int(ckpt.raw["epoch"]), int(ckpt.raw["batch_in_epoch"]), m.get("best_miou", -1.0))
+
+
+def _to_device(batch: Batch, device: torch.device) -> Batch:
+    targets = [t._replace(coords=t.coords.to(device), value=t.value.to(device)) for t in batch.targets]
+    return batch._replace(images=batch.images.to(device, non_blocking=True), targets=targets)
+
+
+class _Run:
+    """One fit() call's moving parts; methods are the loop's phases."""
+
+    def __init__(self, config: FitConfig, out: Path, ctx: DistContext, progress: bool) -> None:
+        self.config, self.out, self.ctx, self.progress = config, out, ctx, progress
+        self.train_ds, self.val_ds = _datasets(config)
+        self.sampler = ResumableSampler(self.train_ds, ctx, shuffle=True, seed=config.run.seed, drop_last=True)
+        self.steps_per_epoch = self.sampler.num_samples // config.data.batch_size
+        if self.steps_per_epoch == 0:
+            raise ShardDataError(f"{len(self.train_ds)} training frames over {ctx.world_size} process(es) "
+                                 f"is less than one batch of {config.data.batch_size}")
+        if self.val_ds is None and ctx.is_main:
+            print(f"warning: no {config.data.val_split!r} frames in the shards: no validation", file=sys.stderr)
+        self.horizon = config.run.epochs * self.steps_per_epoch
+        self.stop_at = min(self.horizon, config.run.max_steps or self.horizon)
+        self.model = build_model(config.model).to(ctx.device)
+        self.net = wrap_model(self.model, ctx, find_unused=getattr(config.model, "arch", "") == "sparse")
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.optim.lr,
+                                           betas=config.optim.betas, weight_decay=config.optim.weight_decay)
+        self.amp = config.run.amp and ctx.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.weights = list(config.model.level_weights)
+        self.logger = RunLogger(out, ctx.is_main)
+        self.state = _State()
+        self.last_ckpt: Path | None = None
+        self.t0 = time.perf_counter()
+
+    def loader(self, dataset, sampler) -> DataLoader:
+        workers = self.config.data.num_workers
+        return DataLoader(dataset, batch_size=self.config.data.batch_size, sampler=sampler, collate_fn=collate,
+                          num_workers=workers, pin_memory=self.ctx.device.type == "cuda",
+                          drop_last=sampler is self.sampler, persistent_workers=False)
+
+    def forward_loss(self, batch: Batch):
+        with torch.autocast(self.ctx.device.type, dtype=torch.float16, enabled=self.amp):
+            output = self.net(batch.images, batch.targets)
+            total, per_level = quadtree_loss(output, batch.targets, self.weights)
+        return total, per_level
+
+    def train_step(self, batch: Batch) -> dict:
+        s, opt = self.state, self.optimizer
+        lr = lr_at(s.step, self.config.optim, self.horizon)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        total, per_level = self.forward_loss(batch)
+        bad = float(not torch.isfinite(total.detach()).item())
+        if all_reduce_sum(np.array([bad]), self.ctx)[0] > 0:  # every rank stops together
+            raise TrainingDiverged(s.step + 1, float(total.detach()), self.last_ckpt)
+        opt.zero_grad(set_to_none=True)
+        self.scaler.scale(total).backward()
+        self.scaler.unscale_(opt)
+        clip = self.config.optim.grad_clip
+        norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip if clip > 0 else float("inf"))
+        self.scaler.step(opt)
+        self.scaler.update()
+        s.step += 1
+        s.batch_in_epoch += 1
+        row = {"step": s.step, "epoch": s.epoch, "lr": lr, "loss": float(total.detach()),
+               "grad_norm": float(norm)}
+        row.update({f"loss_q{t.level}": float(v) for t, v in zip(batch.targets, per_level.detach().tolist())})
+        return row
+
+    def save(self, name: str = "last.pt") -> None:
+        if not self.ctx.is_main:
+            return
+        s = self.state
+        self.last_ckpt = save_checkpoint(
+            self.out / name, config=self.config.to_dict(), model=self.model, optimizer=self.optimizer,
+            scaler=self.scaler if self.amp else None, step=s.step, epoch=s.epoch,
+            batch_in_epoch=s.batch_in_epoch, metrics={"best_miou": s.best_miou})
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        if self.val_ds is None:
+            return {}
+        self.model.eval()
+        sampler = ResumableSampler(self.val_ds, self.ctx, shuffle=False, seed=0)
+        conf = np.zeros((5, 4), dtype=np.int64)
+        loss_sum, n = 0.0, 0
+        for k, batch in enumerate(self.loader(self.val_ds, sampler)):
+            if self.config.run.val_max_batches and k >= self.config.run.val_max_batches:
+                break
+            batch = _to_device(batch, self.ctx.device)
+            total, _ = self.forward_loss(batch)
+            loss_sum, n = loss_sum + float(total) * len(batch.frame_ids), n + len(batch.frame_ids)
+            pred, _ = predict_maps(self.model, batch.images, None, self.amp)
+            conf += confusion_matrix(pred, batch.labels.numpy())
+        self.model.train()
+        conf = all_reduce_sum(conf, self.ctx)
+        loss_sum, n = all_reduce_sum(np.array([loss_sum, n]), self.ctx)
+        iou = iou_per_class(conf)
+        row = {"step": self.state.step, "epoch": self.state.epoch, "val_loss": loss_sum / max(n, 1),
+               "val_miou": mean_iou(conf)}
+        row.update({f"iou_{c}": float(v) for c, v in zip(("ground", "close", "middle", "far"), iou)})
+        return row
+
+    def run_epoch(self) -> bool:
+        """Train to the end of the epoch or to `stop_at`; True if the run should stop."""
+        s, bs = self.state, self.config.data.batch_size
+        self.sampler.set_epoch(s.epoch)
+        self.sampler.set_start(s.batch_in_epoch * bs)
+        todo = min(self.steps_per_epoch - s.batch_in_epoch, self.stop_at - s.step)
+        bar = tqdm(total=todo, desc=f"epoch {s.epoch + 1}/{self.config.run.epochs}", unit="step",
+                   disable=not (self.progress and self.ctx.is_main), leave=False)
+        every = self.config.run.checkpoint_every
+        t_ready = time.perf_counter()
+        for batch in self.loader(self.train_ds, self.sampler):
+            if s.step >= self.stop_at:
+                break
+            t_batch = time.perf_counter()
+            row = self.train_step(_to_device(batch, self.ctx.device))
+            t_done = time.perf_counter()  # data_wait_s > 0 means the loader kept the model waiting
+            row.update(data_wait_s=t_batch - t_ready, step_s=t_done - t_batch)
+            t_ready = t_done
+            bar.update(1)
+            bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.2e}")
+            if s.step % self.config.run.log_every == 0 or s.step == self.stop_at:
+                row["elapsed_s"] = time.perf_counter() - self.t0
+                self.logger.log("train", row)
+            if every and s.step % every == 0:
+                self.save()
+        bar.close()
+        if s.batch_in_epoch >= self.steps_per_epoch:
+            self.end_epoch()
+        else:
+            self.save()  # stopped mid-epoch by max_steps: resumable from this batch
+        return s.step >= self.stop_at
+
+    def end_epoch(self) -> None:
+        s = self.state
+        row = self.validate()
+        s.epoch, s.batch_in_epoch = s.epoch + 1, 0
+        improved = bool(row) and row["val_miou"] > s.best_miou
+        if improved:
+            s.best_miou = row["val_miou"]
+        self.save()
+        if row:
+            self.logger.log("val", row)
+            if self.ctx.is_main:
+                tqdm.write(f"epoch {s.epoch} step {s.step}: val loss {row['val_loss']:.4f} "
+                           f"mIoU {100 * row['val_miou']:.1f}%", file=sys.stderr)
+        if improved and self.ctx.is_main:
+            shutil.copyfile(self.out / "last.pt", self.out / ".best.pt.tmp")
+            (self.out / ".best.pt.tmp").replace(self.out / "best.pt")
+        self.last_val = row
+
+    def summary(self) -> dict:
+        params = [p.detach().double() for p in self.model.parameters()]
+        checksum = [float(sum(p.sum() for p in params)), float(sum((p * p).sum() for p in params))]
+        ranks = gather_floats(checksum, self.ctx)
+        return {"step": self.state.step, "epoch": self.state.epoch, "best_val_miou": self.state.best_miou,
+                "last_val": getattr(self, "last_val", {}), "train_frames": len(self.train_ds),
+                "val_frames": len(self.val_ds) if self.val_ds is not None else 0,
+                "world_size": self.ctx.world_size, "rank_weight_checksums": ranks, "rank": self.ctx.rank,
+                "seconds": time.perf_counter() - self.t0}
+
+
+def fit(config: FitConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
+    """Train per `config`, writing to `out`; returns the summary dict (also in out/summary.json)."""
+    out = Path(out)
+    ctx = setup_distributed(config.run.device)
+    try:
+        _seed_everything(config)
+        run = _Run(config, out, ctx, progress)
+        if resume:
+            run.state = _resume(out, config, run.model, run.optimizer, run.scaler)
+        elif (out / "last.pt").exists():  # every rank checks, so that all of them stop
+            raise CheckpointError(f"{out / 'last.pt'} exists: pass --resume to continue it, or another --out")
+        if ctx.is_main:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(out / "config.json", canonical_json(config.to_dict()) + "\n")
+        run.model.train()
+        while run.state.step < run.stop_at and run.state.epoch < config.run.epochs and not run.run_epoch():
+            pass
+        summary = run.summary()
+        if ctx.is_main:
+            atomic_write_text(out / "summary.json", canonical_json(summary) + "\n")
+        run.logger.close()
+        return summary
+    finally:
+        cleanup_distributed()
