@@ -3,7 +3,7 @@
 For each image size, encoder and active-set source (quadtrees of synthetic road-scene label maps
 compiled by labels.quadtree, and random trees with the TABLE3_LEAF_AREA level distribution), batch 1:
   FLOPs (torch.utils.flop_counter.FlopCounterMode: convs and the gather-matmuls; BN/ReLU not counted),
-  wall-clock (median of --reps, after one warm-up) of the decoder alone and of the whole model,
+  wall-clock (best of --reps, median beside it, after one warm-up) of the decoder alone and of the whole model,
   peak memory (peak RSS rise over the RSS before the call, measured after all timings with glibc told to
   mmap blocks >= 64 KiB, so freed tensors return to the OS and the peak is the call's, not the cache's),
 for inference (eval, no_grad, the active set imposed) and a training step (forward + loss + backward).
@@ -105,7 +105,7 @@ def measure_time_flops(calls: dict, reps: int) -> dict:
 
     Per call, each variant first runs under the FLOP counter (which doubles as the warm-up); then the
     variants' timed repetitions are interleaved, so a load change on this shared machine hits dense
-    and sparse alike; the median is kept."""
+    and sparse alike; the best (and the median) is kept."""
     result: dict[str, dict] = {name: {} for name in calls}
     for call in CALLS:
         for name, fns in calls.items():
@@ -117,7 +117,10 @@ def measure_time_flops(calls: dict, reps: int) -> dict:
                 fns[call]()
                 times[name].append(time.perf_counter() - t0)
         for name in calls:
-            result[name][f"{call}_s"] = statistics.median(times[name])
+            # The best of the repetitions is the table's number: on a shared machine the slower runs
+            # measure the neighbours; the median is kept beside it.
+            result[name][f"{call}_s"] = min(times[name])
+            result[name][f"{call}_median_s"] = statistics.median(times[name])
             result[name][f"{call}_times_s"] = [round(t, 4) for t in times[name]]
     return result
 
@@ -158,7 +161,9 @@ def run(sizes, encoders, reps: int, seed: int) -> list[dict]:
     groups = build_groups(sizes, encoders, seed)
     for g in groups:
         g["result"] = measure_time_flops(g["calls"], reps)
-        print(f"timed {g['size']} {g['encoder']}", flush=True)
+        print(f"timed {g['size']} {g['encoder']}: " + ", ".join(
+            f"{name} {call} {r[call + '_s']:.3f}s" for name, r in g["result"].items() for call in ("decoder_infer", "model_train")),
+            flush=True)
     for g in groups:  # memory last: the mmap threshold set for it would slow the timings down
         for name, mem in measure_memory(g["calls"]).items():
             g["result"][name].update(mem)
@@ -214,17 +219,20 @@ def parse_size(text: str) -> tuple[int, int]:
 @click.command()
 @click.option("--sizes", default="1216x352,640x192", show_default=True, help="comma-separated WxH")
 @click.option("--encoders", default="resnet18,resnet50", show_default=True)
-@click.option("--reps", default=3, show_default=True, help="timed repetitions (median), after a warm-up")
+@click.option("--reps", default=5, show_default=True, help="timed repetitions (best and median kept), after a warm-up")
 @click.option("--seed", default=0, show_default=True)
 @click.option("--threads", default=0, show_default=True, help="torch threads (0: torch's default)")
 @click.option("--out", "out_path", default=str(OUT), show_default=True, type=click.Path(dir_okay=False))
 def main(sizes: str, encoders: str, reps: int, seed: int, threads: int, out_path: str) -> None:
-    """Benchmark FLOPs, wall-clock and peak memory of the sparse decoder against the dense twin."""
+    """Benchmark FLOPs, wall-clock and peak memory of the sparse decoder against the dense twin.
+
+    Example: flock /tmp/qseg-heavy.lock python benchmarks/bench_model.py --threads 1
+    """
     if threads:
         torch.set_num_threads(threads)
     size_list = [parse_size(s) for s in sizes.split(",")]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}; "
-          f"TABLE3_LEAF_AREA (assumed) {TABLE3_LEAF_AREA}")
+          f"TABLE3_LEAF_AREA (assumed) {TABLE3_LEAF_AREA}", flush=True)
     rows = run(size_list, encoders.split(","), reps, seed)
     report = {"qseg_version": pipeline.__version__, "torch": torch.__version__, "threads": torch.get_num_threads(),
               "machine": platform.machine(), "batch": 1, "reps": reps, "seed": seed,

@@ -106,7 +106,7 @@ def main() -> None:
     p.add_argument("--data", type=Path, default=ROOT / "data" / "bench-train")
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--size", default="640x192")
-    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--steps", type=int, default=200)
     p.add_argument("--batch-size", type=int, default=2)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--workers", type=int, default=2)
@@ -137,8 +137,8 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(result, indent=1, sort_keys=True) + "\n")
     print(markdown(result))
-    print(f"\nloader frames/s: {loader}; training frames/s: sparse "
-          f"{result['train']['sparse']['train_frames_per_s']:.2f}, dense {result['train']['dense']['train_frames_per_s']:.2f}")
+    rates = {a: round(result["train"][a]["train_frames_per_s"], 2) for a in ("sparse", "dense")}
+    print(f"\nloader frames/s: {loader}; training frames/s: {rates}")
     print(json.dumps(result["checks"], indent=1), f"\ntotal {result['total_seconds']:.0f} s -> {args.out}")
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from labels.config import LabelConfig
 from labels.ground import GroundFit, fit_ground, height_slope, rays
-from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
+from labels.quadtree import CLOSE, GROUND, IGNORE
 from pipeline.frames import Calibration
 
 __all__ = ["SegmentError", "segment", "segment_depth"]

@@ -124,6 +124,11 @@ def detect_layout(root: str | os.PathLike) -> str:
                 return "stereo2015"
             if any(_BENCHMARKS["object"].pattern.match(n) for n in names):
                 return "object"
+    if RAW_DATE.match(root.name) and any(RAW_DRIVE.match(d.name) for d in _children(root)):
+        raise LayoutError(f"{root}: is a raw date folder; pass its parent {root.parent} as the KITTI root")
+    if root.name in _SUBSETS or (root / "image_2").is_dir() or (root / "colored_0").is_dir():
+        raise LayoutError(f"{root}: looks like a benchmark subset folder; pass the folder that holds "
+                          "training/ (and testing/) as the KITTI root")
     raise LayoutError(
         f"{root}: unknown KITTI layout (expected <date>/<date>_drive_NNNN_sync/ for raw, or "
         "training|testing/ with image_2 (stereo 2015, object) or colored_0 (stereo 2012))"

@@ -32,6 +32,7 @@ from pipeline.splits import SPLITS, SplitFileError, assign_splits, parse_split_f
 __all__ = [
     "Manifest", "ManifestConfig", "ManifestError", "COLUMNS", "SPLITS", "build_manifest", "write_manifest",
     "read_manifest", "manifest_or_root",
+    "split_name_for", "LayoutError",  # re-exported: one import point for the manifest CLI
 ]
 
 log = logging.getLogger(__name__)
@@ -257,7 +258,3 @@ def _from_split_files(root: Path, records: list[FrameRecord], split_files) -> tu
             split_of[rec.frame_id] = split
             out.append(rec)
     return out, split_of, skipped
-
-
-# re-exported for the CLI: one import point for the manifest stage
-__all__ += ["split_name_for", "LayoutError"]

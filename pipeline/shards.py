@@ -169,6 +169,9 @@ class ShardWriter:
         # Always through encode_chunk (here or in a worker): one codec, so the bytes never depend on
         # which process labelled the frame.
         chunks = frame.chunks if frame.chunks is not None else encode_frame(frame, self.store_depth).chunks
+        missing = set(self._big) - set(chunks)
+        if missing:
+            raise ShardError(f"{frame.frame_id}: encoded without {sorted(missing)} (store_depth mismatch)")
         for name in self._big:
             ds = self._file[name]
             ds.resize(self._count + 1, axis=0)
@@ -216,8 +219,10 @@ class ShardWriter:
         if yx.size and yx.max() > np.iinfo(np.int16).max:
             raise ShardError(f"{self.path}: level-{level} grid coordinate {int(yx.max())} does not fit int16")
         m = int(offsets[-1])
+        # One column per chunk: rows (long runs) and cols (rising runs) compress ~3x better apart
+        # than interleaved; a frame's slice still reads one contiguous range of each.
         group.create_dataset("yx", data=yx.astype(np.int16).reshape(m, 2), maxshape=(None, 2),
-                             **_filters((min(max(m, 1), NODE_CHUNK), 2)))
+                             **_filters((min(max(m, 1), NODE_CHUNK), 1)))
         group.create_dataset("value", data=value.astype(np.uint8).reshape(m), maxshape=(None,),
                              **_filters((min(max(m, 1), NODE_CHUNK),)))
         group.create_dataset("offsets", data=offsets, maxshape=(None,),
@@ -239,13 +244,20 @@ class ShardWriter:
         self._file.attrs["complete"] = 1  # last: only a fully written shard carries it
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        try:
-            if exc_type is None:
+        failed = None
+        if exc_type is None:
+            try:
                 self._write_small()
                 self._write_attrs()
-        finally:
-            self._file.close()
-            self._atomic.__exit__(exc_type, exc, tb)  # renames on success, deletes on error
+            except BaseException as err:  # the shard must not be renamed into place
+                failed = err
+        self._file.close()
+        if failed is not None:
+            self._atomic.__exit__(type(failed), failed, failed.__traceback__)  # deletes the temp file
+            raise failed
+        # Renames on success; after an error in the `with` body deletes the temp file (which then
+        # propagates from the body as usual).
+        self._atomic.__exit__(exc_type, exc, tb)
 
     @property
     def num_frames(self) -> int:

@@ -62,7 +62,7 @@ def smoothness_loss(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     Normalising by the mean makes the term independent of the disparity scale (monodepth2), so it
     cannot be lowered by shrinking all disparities.
     """
-    d = disp / (disp.mean((2, 3), keepdim=True) + 1e-7)
+    d = disp / disp.mean((2, 3), keepdim=True).clamp(min=1e-2)  # clamp: no blow-up near d = 0
     dx = (d[..., :, 1:] - d[..., :, :-1]).abs()
     dy = (d[..., 1:, :] - d[..., :-1, :]).abs()
     ix = (image[..., :, 1:] - image[..., :, :-1]).abs().mean(1, keepdim=True)

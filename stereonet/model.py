@@ -148,8 +148,9 @@ class RefineStage(nn.Module):
         for conv in self.blocks:
             x = F.leaky_relu(x + conv(x), 0.2)
         # The residual is predicted in units of max_disparity / 16, a scale where the last conv's
-        # default initialisation starts it near zero.
-        return F.relu(up + self.out(x) * (self.max_disparity / 16.0))
+        # default initialisation starts it near zero.  No ReLU on the sum (unlike StereoNet): a
+        # pixel pushed below 0 would get no gradient again and stay dead; predict() clamps instead.
+        return up + self.out(x) * (self.max_disparity / 16.0)
 
 
 class StereoNet(nn.Module):
@@ -187,10 +188,10 @@ class StereoNet(nn.Module):
 
     @torch.no_grad()
     def predict(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """Any-size inference: `(B, 3, H, W)` in [0, 1] -> `(B, 1, H, W)` disparity px."""
+        """Any-size inference: `(B, 3, H, W)` in [0, 1] -> `(B, 1, H, W)` disparity px, >= 0."""
         h, w = left.shape[-2:]
         out = self(pad_to_multiple(left, self.cfg.factor), pad_to_multiple(right, self.cfg.factor))
-        return out.disparity[..., :h, :w]
+        return out.disparity[..., :h, :w].clamp(min=0)
 
 
 def pad_to_multiple(x: torch.Tensor, m: int) -> torch.Tensor:

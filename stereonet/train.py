@@ -96,11 +96,34 @@ def _append_log(path: Path, row: dict[str, Any]) -> None:
         writer.writerow(row)
 
 
-def _resume(path: Path, device: torch.device) -> tuple[StereoNet, dict[str, Any]]:
-    payload = read_checkpoint(path)
+def _trim_log(path: Path, step: int) -> None:
+    """Drop log rows after `step` (written after the checkpoint a resumed run starts from)."""
+    if path.exists():
+        with open(path, newline="") as f:
+            rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+        path.unlink()
+        for row in rows:
+            _append_log(path, row)
+
+
+def _setup(out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, resume: bool, dev: torch.device,
+           log: Callable[[str], None]) -> tuple[StereoNet, torch.optim.Optimizer, _State]:
+    """A fresh model and optimizer, or both restored from out/last.pt (whose config wins)."""
+    if not resume:
+        (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
+        torch.manual_seed(cfg.seed)
+        model = build_model(model_cfg).to(dev)
+        return model, torch.optim.Adam(model.parameters(), lr=cfg.lr), _State()
+    payload = read_checkpoint(out / LAST)
     model = build_model(StereoNetConfig.from_dict(payload["model_config"]))
     model.load_state_dict(payload["state_dict"])
-    return model.to(device), payload
+    model.to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt.load_state_dict(payload["optimizer"])
+    state = _State(int(payload["step"]), float(payload.get("elapsed_s", 0.0)))
+    _trim_log(out / LOG, state.step)
+    log(f"resuming from {out / LAST} at step {state.step}")
+    return model, opt, state
 
 
 def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, loss_cfg: LossConfig,
@@ -113,45 +136,32 @@ def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfi
     """
     out.mkdir(parents=True, exist_ok=True)
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    state = _State()
-    if resume:
-        model, payload = _resume(out / LAST, dev)
-        state = _State(int(payload["step"]), float(payload.get("elapsed_s", 0.0)))
-        log(f"resuming from {out / LAST} at step {state.step}")
-    else:
-        torch.manual_seed(cfg.seed)
-        model = build_model(model_cfg).to(dev)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    if resume:
-        opt.load_state_dict(payload["optimizer"])
-    amp = dev.type == "cuda"
+    model, opt, state = _setup(out, cfg, model_cfg, resume, dev, log)
+    amp = dev.type == "cuda"  # mixed precision only where it pays; CPU autocast is slower here
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     crop = _fit_crop(cfg.crop, bank.size, model.cfg.factor)
     gen = torch.Generator().manual_seed(cfg.seed + state.step)  # resumed runs draw fresh crops
     extra = {"train_config": cfg.to_dict(), "loss_config": loss_cfg.to_dict(), "provenance": provenance}
+    t0 = time.monotonic()
 
     def save(path: Path) -> None:
         save_checkpoint(path, model, step=state.step, elapsed_s=state.elapsed + time.monotonic() - t0,
                         optimizer=opt.state_dict(), **extra)
 
-    t0 = time.monotonic()
     bar = tqdm(total=cfg.steps, initial=state.step, desc="stereonet train", unit="step", disable=not show_progress)
     model.train()
-    while True:
-        elapsed = state.elapsed + time.monotonic() - t0
-        progress = _progress(cfg, state.step, elapsed)
-        if progress >= 1.0:
-            break
+    while (progress := _progress(cfg, state.step, state.elapsed + time.monotonic() - t0)) < 1.0:
         lr = cfg.lr * (0.1 if progress >= cfg.lr_drop_at else 1.0)
         for group in opt.param_groups:
             group["lr"] = lr
         batch = {k: v.to(dev) for k, v in bank.sample(cfg.batch_size, crop, cfg.flip_prob, gen).items()}
         with torch.autocast(dev.type, enabled=amp):
             total, parts = compute_loss(model, batch, loss_cfg, progress)
-        if not math.isfinite(float(total.detach())):
+        value = float(total.detach())
+        if not math.isfinite(value):
             bar.close()
             raise TrainingDiverged(
-                f"loss is {float(total.detach())} at step {state.step + 1} ({parts}); the last good checkpoint "
+                f"loss is {value} at step {state.step + 1} ({parts}); the last good checkpoint "
                 f"{out / LAST} is kept" + ("" if (out / LAST).exists() else " (none written yet)")
             )
         opt.zero_grad(set_to_none=True)
@@ -160,10 +170,10 @@ def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfi
         scaler.update()
         state.step += 1
         bar.update(1)
-        bar.set_postfix(loss=f"{float(total.detach()):.4f}")
+        bar.set_postfix(loss=f"{value:.4f}")
         if state.step % cfg.log_every == 0:
-            _append_log(out / LOG, {"step": state.step, "elapsed_s": round(elapsed, 2), "lr": lr,
-                                    "total": float(total.detach()), **parts})
+            _append_log(out / LOG, {"step": state.step, "elapsed_s": round(state.elapsed + time.monotonic() - t0, 2),
+                                    "lr": lr, "total": value, **parts})
         if state.step % cfg.checkpoint_every == 0:
             save(out / LAST)
     bar.close()

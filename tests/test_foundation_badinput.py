@@ -122,3 +122,11 @@ def test_raw_frame_without_right_image(tmp_path):
     shutil.rmtree(root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "image_03")
     result = run_cli("manifest", root, "-o", tmp_path / "m.csv", "--json")
     assert result.exit_code != 0 and "right image missing" in result.output
+
+
+def test_root_one_level_too_deep_gets_a_hint(good_root, tmp_path):
+    raw = make_root(tmp_path / "raw", "raw", frames=1, width=64, height=32)
+    date = run_cli("manifest", raw / "2011_09_26", "-o", tmp_path / "m.csv")
+    assert date.exit_code != 0 and "raw date folder; pass its parent" in date.output
+    subset = run_cli("manifest", good_root / "training", "-o", tmp_path / "m.csv")
+    assert subset.exit_code != 0 and "benchmark subset folder" in subset.output

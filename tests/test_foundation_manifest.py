@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import pandas as pd
 import pytest
 
 from pipeline.manifest import (Manifest, ManifestConfig, ManifestError, build_manifest, manifest_or_root,

@@ -167,3 +167,13 @@ def test_store_depth_and_resize(tmp_path):
     depth, label = reader.read_depth(0), reader.read_label(0)
     assert ((depth > 0) == (label != 255)).all()
     assert reader.attrs["config"]["labels"]["resize"] == [160, 64]
+
+
+def test_merge_refuses_parts_of_different_runs(tmp_path):
+    run(tmp_path, num_shards=2, shard_index=0)
+    other = tmp_path / "other"
+    run(other, num_shards=2, shard_index=1, frames_per_shard=4)
+    (other / "index-1-of-2.json").rename(tmp_path / "index-1-of-2.json")
+    with pytest.raises(LabellingError, match="different config_hash"):
+        merge_index(tmp_path)
+    assert not (tmp_path / "index.json").exists()

@@ -173,3 +173,17 @@ def test_encoded_chunks_decode_through_hdf5(tmp_path):
         ds.id.write_direct_chunk((0, 0, 0), bytes(corrupt))
         with pytest.raises(OSError):  # HDF5 checks the checksum we wrote
             ds[()]
+
+
+def test_error_while_closing_leaves_nothing(tmp_path, monkeypatch):
+    path = tmp_path / "shard-00000.h5"
+    writer = ShardWriter(path, height=64, width=96, num_levels=6, attrs=ATTRS)
+
+    def broken() -> None:
+        raise ShardError("disk full (test)")
+
+    monkeypatch.setattr(writer, "_write_attrs", broken)
+    with pytest.raises(ShardError, match="disk full"):
+        with writer:
+            writer.add(make_labelled_frame(0))
+    assert list(tmp_path.iterdir()) == []

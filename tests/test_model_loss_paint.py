@@ -75,3 +75,16 @@ def test_config_validation_and_roundtrip():
             ModelConfig(**bad)
     with pytest.raises(ConfigError, match="unknown key"):
         ModelConfig.from_dict({"arch": "sparse", "chanels": 3})
+
+
+def test_helper_trees_match_labels_quadtree():
+    # The model tests build their targets with tests/_model_helpers; they must be the contract's trees.
+    from labels.quadtree import compile_quadtree
+    labels = blob_labels(2, 64, 128, seed=9)
+    ours = quadtree_targets(labels)
+    for b in range(2):
+        for mine, ref in zip(ours, compile_quadtree(labels[b], 6)):
+            keep = mine.coords[:, 0] == b
+            assert mine.level == ref.level
+            assert np.array_equal(mine.coords[keep, 1:].numpy(), ref.yx.astype(np.int64))
+            assert np.array_equal(mine.value[keep].numpy(), ref.value.astype(np.int64))

@@ -88,6 +88,21 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(shards, tmp_path, monkeyp
     assert load_checkpoint(tmp_path / "last.pt").step == 2
 
 
+def test_encoder_weights_start_the_encoder(shards, tmp_path):
+    from train.resnet import resnet18
+
+    torch.manual_seed(123)
+    reference = resnet18().state_dict()
+    torch.save(reference, tmp_path / "resnet18.pth")
+    overrides = fast_overrides(shards, run__max_steps=1, optim__lr=1e-12,
+                               run__encoder_weights=f'"{tmp_path / "resnet18.pth"}"')
+    assert _fit(tmp_path / "run", overrides).exit_code == 0
+    model = load_checkpoint(tmp_path / "run" / "last.pt").raw["model"]
+    torch.testing.assert_close(model["encoder.conv1.weight"], reference["conv1.weight"], atol=1e-8, rtol=0)
+    result = _fit(tmp_path / "bad", fast_overrides(shards, run__encoder_weights="nowhere.pth"))
+    assert result.exit_code != 0 and "nowhere.pth: encoder weights file not found" in result.output
+
+
 def test_eval_tables(shards, trained):
     result = CliRunner().invoke(main, ["eval", str(trained / "last.pt"), "--shards", str(shards), "--json"])
     assert result.exit_code == 0, result.output
@@ -103,7 +118,9 @@ def test_eval_tables(shards, trained):
     ref_area = table[[f"leaf_area_q{lv}" for lv in range(5, -1, -1)]].to_numpy().sum(0)
     np.testing.assert_allclose(report["table3"]["reference_percent"], 100 * ref_area / ref_area.sum())
     assert sum(report["table3"]["predicted_percent"]) == pytest.approx(100)
-    assert report["table4"]["params"] > 1e6 and report["table4"]["gflops_per_frame"] > 0
+    cost = report["table4"]
+    assert cost["params"] > 1e6 and cost["gflops_per_frame"] > 0 and cost["ms_per_frame"] > 0
+    assert cost["peak_memory_mb"] >= cost["weights_mb"] == pytest.approx(cost["params"] * 4 / 2**20)
     oracle = CliRunner().invoke(main, ["eval", str(trained / "last.pt"), "--shards", str(shards),
                                        "--structure", "oracle"])
     assert oracle.exit_code == 0 and "Table IV" in oracle.output and "oracle structure" in oracle.output

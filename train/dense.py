@@ -8,7 +8,6 @@ evaluation are shared.  With every node active the two decoders compute the same
 
 from __future__ import annotations
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor
 

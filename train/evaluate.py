@@ -13,17 +13,15 @@ classification quality from the structure decisions).
 
 from __future__ import annotations
 
-import resource
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
-from torch.utils.flop_counter import FlopCounterMode
 
 from train.checkpoint import Checkpoint, load_checkpoint, load_model_weights
+from train.cost import inference_cost
 from train.data import ShardDataError, ShardDataset, collate
 from train.metrics import (CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou,
                            level_distribution, pixel_accuracy)
@@ -112,36 +110,6 @@ def _pick_split(shards: tuple[str, ...], split: str, max_frames: int) -> ShardDa
     raise AssertionError("unreachable")
 
 
-def _cost(model: torch.nn.Module, dataset: ShardDataset, n: int, device: torch.device) -> dict:
-    """Table IV on n single frames: params, mean GFLOPs and ms per frame, peak memory."""
-    params = sum(p.numel() for p in model.parameters())
-    flops, times = [], []
-    if device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(device)
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    for i in range(min(n, len(dataset))):
-        image = dataset[i]["image"][None].to(device)
-        counter = FlopCounterMode(display=False)
-        with counter:
-            predict_maps(model, image)
-        flops.append(counter.get_total_flops())
-        t = time.perf_counter()
-        predict_maps(model, image)
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        times.append(time.perf_counter() - t)
-    if device.type == "cuda":
-        peak, kind = torch.cuda.max_memory_allocated(device) / 2**20, "cuda_max_allocated"
-    else:  # no allocator statistics on CPU: the process's resident high-water mark (ru_maxrss is KiB)
-        peak, kind = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "cpu_process_peak_rss"
-    return {"params": int(params), "params_m": params / 1e6,
-            "gflops_per_frame": float(np.mean(flops)) / 1e9 if flops else float("nan"),
-            "ms_per_frame": 1000 * float(np.median(times)) if times else float("nan"),
-            "peak_memory_mb": float(peak), "peak_memory_kind": kind,
-            "rss_growth_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024,
-            "frames_measured": len(flops), "device": str(device)}
-
-
 def evaluate(checkpoint: str | Path, config: EvalConfig) -> dict:
     """Run the checkpoint over the split; returns the report dict (see `render_markdown`)."""
     device = resolve_device(config.device)
@@ -162,6 +130,7 @@ def evaluate(checkpoint: str | Path, config: EvalConfig) -> dict:
         a, n = (a, n) if oracle else leaf_area(list(output), predicted=True)
         pred_area, pred_nodes = pred_area + a, pred_nodes + n
     mcfg = ckpt.fit_config().model
+    n_cost = min(config.cost_frames, len(dataset))
     return {
         "checkpoint": str(checkpoint), "step": ckpt.step, "config_hash": ckpt.raw.get("config_hash"),
         "arch": mcfg.arch, "encoder": mcfg.encoder, "structure": config.structure, "split": dataset.split,
@@ -175,7 +144,8 @@ def evaluate(checkpoint: str | Path, config: EvalConfig) -> dict:
                    "reference_percent": level_distribution(ref_area).tolist(),
                    "predicted_nodes_per_frame": (pred_nodes / len(dataset)).tolist(),
                    "reference_nodes_per_frame": (ref_nodes / len(dataset)).tolist()},
-        "table4": _cost(model, dataset, config.cost_frames, device),
+        "table4": inference_cost(lambda x: predict_maps(model, x), model,
+                                 [dataset[i]["image"][None].to(device) for i in range(n_cost)], device),
     }
 
 

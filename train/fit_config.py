@@ -124,6 +124,8 @@ class RunConfig:
     deterministic: ask torch for deterministic kernels (CPU runs are then bit-reproducible).
     amp: mixed precision (float16 autocast + grad scaling); only ever used on CUDA.
     threads: torch CPU threads for this run (0 = torch's default); 1 is fastest on a loaded machine.
+    encoder_weights: a local torchvision ResNet state-dict file to start the encoder from
+        ("" = random initialisation; nothing is ever downloaded).
     """
 
     epochs: int = 10
@@ -136,6 +138,7 @@ class RunConfig:
     checkpoint_every: int = 0
     val_max_batches: int = 0
     threads: int = 0
+    encoder_weights: str = ""
 
     def __post_init__(self) -> None:
         _check(self.threads >= 0, "run.threads", self.threads, "must be >= 0 (0 = torch default)")

@@ -38,12 +38,14 @@ from train.logs import RunLogger
 from train.loss import quadtree_loss
 from train.metrics import confusion_matrix, iou_per_class, mean_iou
 from train.model import build_model
+from train.resnet import load_encoder_weights
 
 __all__ = ["fit", "lr_at", "TrainingDiverged", "RESUMABLE_KEYS"]
 
 # Keys that may differ between a run and its resumption without changing what is computed.
 RESUMABLE_KEYS = {("run", "max_steps"), ("run", "log_every"), ("run", "checkpoint_every"),
-                  ("run", "val_max_batches"), ("run", "threads"), ("data", "num_workers")}
+                  ("run", "val_max_batches"), ("run", "threads"), ("run", "encoder_weights"),
+                  ("data", "num_workers")}
 
 
 class TrainingDiverged(RuntimeError):
@@ -140,7 +142,10 @@ class _Run:
             print(f"warning: no {config.data.val_split!r} frames in the shards: no validation", file=sys.stderr)
         self.horizon = config.run.epochs * self.steps_per_epoch
         self.stop_at = min(self.horizon, config.run.max_steps or self.horizon)
-        self.model = build_model(config.model).to(ctx.device)
+        self.model = build_model(config.model)
+        if config.run.encoder_weights:  # a resumed run then overwrites them with its own weights
+            load_encoder_weights(self.model, config.run.encoder_weights)
+        self.model = self.model.to(ctx.device)
         self.net = wrap_model(self.model, ctx, find_unused=getattr(config.model, "arch", "") == "sparse")
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.optim.lr,
                                            betas=config.optim.betas, weight_decay=config.optim.weight_decay)

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import click
 import cv2
+import numpy as np
 import torch
+from tqdm import tqdm
 
 from pipeline import __version__
 from pipeline.frames import FrameError
@@ -143,7 +145,6 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
         backend = make_backend(backend_name, checkpoint, device)
         man = manifest_or_root(manifest)
         frames = (man.load_frame(i) for i in _rows(man, split, limit))
-        from tqdm import tqdm
         rows = evaluate_frames(tqdm(frames, desc=f"eval {backend_name}", unit="frame", disable=no_progress), backend)
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None
@@ -177,8 +178,6 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
     Example:
       qseg-pipeline stereonet predict data/synth --backend sgbm --out /tmp/disp --limit 4
     """
-    import numpy as np
-
     _threads(threads)
     try:
         backend = make_backend(backend_name, checkpoint, device)

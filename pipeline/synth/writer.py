@@ -26,14 +26,14 @@ from tqdm import tqdm
 
 from pipeline import __version__
 from pipeline.calib import format_calib_line
-from pipeline.frames import Calibration, FrameError
-from pipeline.io_utils import atomic_path, atomic_write_text, canonical_json, config_hash
+from pipeline.frames import Calibration
+from pipeline.io_utils import atomic_path, atomic_write_text, config_hash
 from pipeline.pngio import write_gray, write_rgb, write_uint16_scaled
 from pipeline.synth.config import SynthConfig, SynthError
 from pipeline.synth.render import RenderedFrame, render_frame
 from pipeline.synth.scene import drive_style, sample_scene
 
-__all__ = ["write_synth", "frame_plan", "load_truth", "calib_text", "RAW_DATE_NAME"]
+__all__ = ["write_synth", "frame_plan", "calib_text", "RAW_DATE_NAME"]
 
 RAW_DATE_NAME = "2011_09_26"
 
@@ -140,25 +140,3 @@ def _write_frame(root: Path, item: dict, r: RenderedFrame, calib: Calibration, c
         with open(tmp, "wb") as f:
             np.save(f, r.depth.astype(np.float32))
     write_gray(root / "gt" / "semantic" / f"{item['frame_id']}.png", r.semantic)
-
-
-def load_truth(root: str | os.PathLike, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
-    """Exact truth of a synthetic frame: depth (H, W) float32 metres along the optical axis (inf =
-    sky) and semantic (H, W) uint8 (0 road, 1 obstacle, 2 sky).  FrameError if missing."""
-    import cv2
-
-    root = Path(root)
-    depth_path = root / "gt" / "depth" / f"{frame_id}.npy"
-    sem_path = root / "gt" / "semantic" / f"{frame_id}.png"
-    if not depth_path.is_file():
-        raise FrameError(f"{depth_path}: no synthetic depth truth for frame {frame_id}")
-    if not sem_path.is_file():
-        raise FrameError(f"{sem_path}: no synthetic semantic truth for frame {frame_id}")
-    try:
-        depth = np.load(depth_path, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise FrameError(f"{depth_path}: cannot read depth truth ({exc})") from None
-    semantic = cv2.imread(str(sem_path), cv2.IMREAD_UNCHANGED)
-    if semantic is None or semantic.ndim != 2 or semantic.shape != depth.shape:
-        raise FrameError(f"{sem_path}: unreadable or does not match depth {depth.shape}")
-    return depth.astype(np.float32, copy=False), semantic.astype(np.uint8, copy=False)

@@ -1,0 +1,135 @@
+"""StereoNet vs. SGBM: accuracy on held-out synthetic frames and on real frames, and speed, in one run.
+
+Prints a table and writes benchmarks/out/stereonet.json.  Needs the checkpoint of `make stereonet`.
+    python benchmarks/bench_stereonet.py [--checkpoint runs/stereonet/stereonet.pt] [--frames 20]
+
+- synthetic: frames rendered with a seed the training set never used (`--heldout`, made if missing);
+- real: KITTI 2015 000005_10 and Middlebury 2003 Cones/Teddy from ../shared/realdata (disparity only
+  for Middlebury: it has no metric calibration);
+- speed: seconds per 1242x375 pair for each backend, the same frame, the same thread count.
+Invalid pixels are filled KITTI-style before scoring; `density` says how much each backend returned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from click.testing import CliRunner
+
+from pipeline import __version__
+from pipeline.cli import main as cli
+from pipeline.frames import Calibration, StereoFrame
+from pipeline.io_utils import atomic_write_text
+from pipeline.manifest import manifest_or_root
+from stereonet.backends import make_backend
+from stereonet.evaluate import evaluate_frames, summarize
+
+REPO = Path(__file__).resolve().parents[1]
+REAL = REPO.parent / "shared" / "realdata"
+KITTI = REAL / "kitti2015-huyaoyu-Tutorial2020_Stereo"
+MIDDLEBURY = REAL / "middlebury2003-beaupreda-semi-global-matching"
+
+
+def heldout_frames(root: Path, frames: int, seed: int) -> list[StereoFrame]:
+    if not root.exists():
+        res = CliRunner().invoke(cli, ["synth", str(root), "--frames", str(frames), "--size", "640x192",
+                                       "--seed", str(seed), "--layout", "raw"])
+        if res.exit_code:
+            raise SystemExit(f"synth failed: {res.output}")
+    man = manifest_or_root(root)
+    return [man.load_frame(i) for i in range(min(frames, len(man)))]
+
+
+def middlebury_frame(name: str) -> StereoFrame:
+    """Cones / Teddy quarter size; GT = value / 4 px.  The calibration is a placeholder (no metric use)."""
+    folder = MIDDLEBURY / name
+    left = cv2.imread(str(folder / "im2.png"))[..., ::-1].copy()
+    right = cv2.imread(str(folder / "im6.png"))[..., ::-1].copy()
+    gt = cv2.imread(str(folder / "disp2.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) / 4.0
+    h, w = gt.shape
+    return StereoFrame(f"middlebury_{name}", "middlebury", left, right, Calibration(1, 1, w / 2, h / 2, 1, w, h), gt)
+
+
+def accuracy(backends: dict, frames: list[StereoFrame], metric_depth: bool = True) -> dict:
+    return {name: summarize(evaluate_frames(frames, b, metric_depth)) for name, b in backends.items()}
+
+
+def speed(backends: dict, frame: StereoFrame, reps: int, threads: int) -> dict:
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    out = {}
+    for name, backend in backends.items():
+        backend(frame)  # warm-up (allocations, oneDNN kernel choice)
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            backend(frame)
+            times.append(time.perf_counter() - t0)
+        out[name] = {"s_per_pair_median": float(np.median(times)), "s_per_pair_min": float(np.min(times))}
+    return out
+
+
+def _fmt(v: float) -> str:
+    return f"{v:8.3f}" if np.isfinite(v) else "       -"
+
+
+def print_table(report: dict) -> None:
+    print(f"{'set':<22}{'backend':<11}{'frames':>7}{'EPE px':>9}{'D1-all':>9}{'bad-1':>9}{'bad-3':>9}"
+          f"{'density':>9}{'absrel':>9}{'delta1':>9}")
+    for set_name, by_backend in report["accuracy"].items():
+        for name, s in by_backend.items():
+            print(f"{set_name:<22}{name:<11}{s['frames']:>7d}" + "".join(
+                f" {_fmt(s[k])}" for k in ("epe", "d1_all", "bad1", "bad3", "density", "abs_rel", "delta1")))
+    print(f"\nspeed at 1242x375 (load average {report['load_average']:.1f} on {report['cpus']} CPUs at the start):")
+    for threads, by_backend in report["speed"].items():
+        for name, s in by_backend.items():
+            print(f"  {threads} thread(s)  {name:<10} {s['s_per_pair_median']:.3f} s/pair (median), "
+                  f"{s['s_per_pair_min']:.3f} s (min)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", default=str(REPO / "runs/stereonet/stereonet.pt"))
+    parser.add_argument("--heldout", default=str(REPO / "runs/stereonet/heldout"))
+    parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=1000, help="synth seed of the held-out frames")
+    parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=1, help="threads for the accuracy part")
+    parser.add_argument("--speed-threads", default="1,2", help="thread counts to time, comma-separated")
+    parser.add_argument("--out", default=str(REPO / "benchmarks/out/stereonet.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    if not Path(args.checkpoint).is_file():
+        raise SystemExit(f"{args.checkpoint}: no checkpoint; run `make stereonet` first")
+    backends = {"stereonet": make_backend("stereonet", args.checkpoint, "cpu"), "sgbm": make_backend("sgbm")}
+    kitti = manifest_or_root(KITTI).load_frame(0)
+    load_average = os.getloadavg()[0]
+    report = {
+        "qseg_version": __version__, "threads": args.threads, "load_average": load_average,
+        "cpus": os.cpu_count(),
+        "backends": {n: b.config() for n, b in backends.items()},
+        "heldout": {"root": args.heldout, "seed": args.seed, "frames": args.frames},
+        "accuracy": {
+            "synthetic held-out": accuracy(backends, heldout_frames(Path(args.heldout), args.frames, args.seed)),
+            "KITTI 2015 000005_10": accuracy(backends, [kitti]),
+            "Middlebury Cones": accuracy(backends, [middlebury_frame("cones")], metric_depth=False),
+            "Middlebury Teddy": accuracy(backends, [middlebury_frame("teddy")], metric_depth=False),
+        },
+    }
+    report["speed"] = {int(t): speed(backends, kitti, args.reps, int(t)) for t in args.speed_threads.split(",")}
+    print_table(report)
+    clean = json.loads(json.dumps(report, default=float).replace("NaN", "null"))
+    atomic_write_text(args.out, json.dumps(clean, indent=1))
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
