@@ -39,11 +39,13 @@ install:
 	@$(PYTHON) -c "import torch" 2>/dev/null || $(PIP) install torch==2.13.0
 	$(PIP) install -e '.[dev]'
 
+# One OpenMP thread per test process: the tests' tensors are small, and on a 2-core machine torch's
+# default of one thread per core is several times slower under any other load.
 test:
-	$(PYTHON) -m pytest -q
+	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q
 
 test-fast:
-	$(PYTHON) -m pytest -q -m "not slow"
+	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q -m "not slow"
 
 synth:
 	qseg-pipeline synth $(SYNTH_ROOT) --frames $(SYNTH_FRAMES) --size $(SYNTH_SIZE) --layout raw --seed 0
@@ -77,9 +79,9 @@ DEMO_OUT ?= demo_out
 DEMO_FRAMES ?= 240
 DEMO_DRIVES ?= 12
 DEMO_SIZE ?= 640x192
-DEMO_STEREONET_ARGS ?= --minutes 4
-DEMO_TRAIN_STEPS ?= 200
-DEMO_TRAIN_ARGS ?= --set data.batch_size=4 --set run.threads=2 --set data.num_workers=1
+DEMO_STEREONET_ARGS ?= --minutes 4 --threads 2
+DEMO_TRAIN_STEPS ?= 120
+DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=
 D := $(DEMO_OUT)
 DEMO_TRAIN = $(MAKE) --no-print-directory train SHARDS=$(D)/shards-stereonet ENCODER=resnet18 \

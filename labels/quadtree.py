@@ -26,7 +26,8 @@ IGNORE = 255
 NUM_CLASSES = 4
 CLASS_NAMES = ["ground", "close", "middle", "far"]
 # RGB colours for pictures: ground green, close red, middle orange, far blue (mixed grey, ignore black).
-CLASS_COLORS = [[0, 170, 0], [220, 30, 30], [255, 160, 0], [40, 90, 230]]
+# RGB per class, the paper's colours (figs. 1-2): ground gray, close red, middle yellow, far green.
+CLASS_COLORS = [[128, 128, 128], [255, 0, 0], [255, 255, 0], [0, 200, 0]]
 
 
 class QuadtreeError(ValueError):

@@ -17,6 +17,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
+from labels import quadtree
 from labels.quadtree import CLASS_NAMES, IGNORE, MIXED
 from pipeline.io_utils import atomic_path
 
@@ -28,13 +29,9 @@ __all__ = [
 ]
 
 # The paper's colours (figs. 1-2): ground gray, close red, middle yellow, far green; mixed white,
-# ignore black.  RGB.  (Class ids and names come from labels.quadtree, the stage that defines them.)
-CLASS_COLORS: dict[int, tuple[int, int, int]] = {
-    0: (128, 128, 128),
-    1: (255, 0, 0),
-    2: (255, 255, 0),
-    3: (0, 200, 0),
-}
+# ignore black.  RGB.  Class ids, names and colours come from labels.quadtree, the stage that defines
+# them (the shards record the same colours in their `class_colors` attribute).
+CLASS_COLORS: dict[int, tuple[int, int, int]] = {i: tuple(rgb) for i, rgb in enumerate(quadtree.CLASS_COLORS)}
 MIXED_COLOR = (255, 255, 255)
 IGNORE_COLOR = (0, 0, 0)
 

@@ -14,7 +14,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
-__all__ = ["atomic_path", "atomic_write_text", "sha256_file", "canonical_json", "config_hash", "TMP_SUFFIX"]
+__all__ = ["atomic_path", "atomic_write_text", "sha256_file", "canonical_json", "config_hash", "first_sentence",
+           "TMP_SUFFIX"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -68,3 +69,13 @@ def canonical_json(obj: Any) -> str:
 def config_hash(obj: Any) -> str:
     """sha256 hex digest of `canonical_json(obj)`."""
     return hashlib.sha256(canonical_json(obj).encode()).hexdigest()
+
+
+def first_sentence(exc: BaseException) -> str:
+    """The first sentence of an exception's message (its type name if it has none).
+
+    Library errors such as torch.load's run to a paragraph of advice; a one-line error for the
+    user keeps what is wrong and drops the rest.
+    """
+    text = str(exc).strip()
+    return text.splitlines()[0].split(". ")[0] if text else type(exc).__name__

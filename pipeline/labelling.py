@@ -33,7 +33,7 @@ from pipeline.frames import FrameError
 from pipeline.io_utils import TMP_SUFFIX, atomic_path, config_hash
 from pipeline.labelling_work import STEPS, FrameOutcome, FrameWork, target_size
 from pipeline.shards import (
-    INDEX_NAME, SCHEMA_VERSION, ShardWriter, index_entry, read_index, shard_name, shard_status, umask_mode,
+    INDEX_NAME, SCHEMA_VERSION, ShardWriter, index_entry, read_index, shard_name, shard_status,
     write_index,
 )
 
@@ -325,7 +325,6 @@ def merge_index(directory: str | Path) -> Path:
     failures = first.get("skipped", []) + sorted((f for p in parts for f in p["failures"]), key=lambda f: f[0])
     with atomic_path(out / "failures.csv") as tmp:
         tmp.write_text(_failures_csv(failures))
-        os.chmod(tmp, umask_mode())
     keep = ("schema_version", "qseg_version", "config_hash", "manifest_hash", "config", "image_width",
             "image_height", "num_levels", "frames_per_shard")
     index = {**{k: first[k] for k in keep}, "num_frames": sum(s["frames"] for s in shards),

@@ -29,7 +29,7 @@ from pipeline.shard_codec import encode_chunk
 
 __all__ = [
     "SCHEMA_VERSION", "INDEX_NAME", "ShardError", "LabelledFrame", "ShardWriter", "ShardReader", "encode_frame",
-    "shard_name", "shard_status", "umask_mode", "index_entry", "read_index", "write_index",
+    "shard_name", "shard_status", "index_entry", "read_index", "write_index",
 ]
 
 SCHEMA_VERSION = 1
@@ -102,13 +102,6 @@ def _ascii(value: str, what: str) -> bytes:
     return raw
 
 
-def umask_mode() -> int:
-    """0o666 minus the process umask: temp files are created 0600, the renamed result should not be."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
 def _filters(chunks: tuple[int, ...], level: int = GZIP_LEVEL) -> dict[str, Any]:
     return dict(chunks=chunks, compression="gzip", compression_opts=level, shuffle=True, fletcher32=True)
 
@@ -145,7 +138,6 @@ class ShardWriter:
     def __enter__(self) -> "ShardWriter":
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
-        os.chmod(tmp, umask_mode())
         self._file = h5py.File(tmp, "w", track_order=False)
         h, w = self.height, self.width
         self._big = {"image": (h, w, 3), "label": (h, w)}
@@ -420,7 +412,6 @@ def write_index(directory: str | os.PathLike, index: dict[str, Any], name: str =
     path = Path(directory) / name
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(index, indent=1, sort_keys=True) + "\n")
-        os.chmod(tmp, umask_mode())
     return path
 
 

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 
 from pipeline import __version__
-from pipeline.io_utils import atomic_path
+from pipeline.io_utils import atomic_path, first_sentence
 from stereonet.config import ConfigError, StereoNetConfig
 from stereonet.errors import CheckpointError
 from stereonet.model import StereoNet, build_model
@@ -50,7 +50,7 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for damaged files; all mean the same here
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {exc}") from exc
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {first_sentence(exc)}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format: {found!r})")

@@ -182,7 +182,10 @@ class StereoNet(nn.Module):
             scale = 2 ** (self.cfg.downsample - 1 - k)
             l_s = left_n if scale == 1 else F.avg_pool2d(left_n, scale)
             r_s = right_n if scale == 1 else F.avg_pool2d(right_n, scale)
-            disp = stage(disp, l_s, r_s, scale)
+            # detached: each stage learns to refine what it is given, while the matcher learns only
+            # from its own losses (photometric gradients through the refinement, which only see a
+            # few pixels around the estimate, kept the matcher from converging)
+            disp = stage(disp.detach(), l_s, r_s, scale)
             disparities.append(disp)
         return StereoOutput(disparities, prob)
 

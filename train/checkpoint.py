@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from pipeline import __version__
-from pipeline.io_utils import atomic_path, canonical_json, config_hash
+from pipeline.io_utils import atomic_path, canonical_json, config_hash, first_sentence
 
 __all__ = ["CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_model_weights",
            "restore_rng"]
@@ -89,8 +89,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: unreadable checkpoint, truncated or not a torch file ({first})") from None
+        raise CheckpointError(f"{path}: unreadable checkpoint, truncated or not a torch file "
+                              f"({first_sentence(exc)})") from None
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a qseg-train checkpoint (no format={FORMAT!r} entry)")
     if raw.get("version") != VERSION:

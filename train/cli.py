@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import click
@@ -15,6 +17,18 @@ from train.fit_config import ConfigError, load_fit_config
 
 # Library errors a user can cause (bad flags, files, shards); anything else is a bug and keeps its traceback.
 USER_ERRORS = (ConfigError, CheckpointError, ShardDataError, ShardError, ValueError, FileNotFoundError)
+
+
+@contextlib.contextmanager
+def _user_errors(*extra: type[Exception]) -> Iterator[None]:
+    """Turn USER_ERRORS (and `extra`) into one-line click errors.  Other OSErrors (an --out with a
+    file in the way, no permission, disk full) become one line naming the path and the cause."""
+    try:
+        yield
+    except (*USER_ERRORS, *extra) as exc:
+        raise click.ClickException(str(exc)) from None
+    except OSError as exc:
+        raise click.ClickException(f"{exc.filename or '?'}: {exc.strerror or exc}") from None
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -47,17 +61,13 @@ def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
       qseg-train fit --set data.shards=data/shards --set model.arch=sparse \\
           --set model.encoder=resnet18 --set run.epochs=20 --out runs/sparse
       qseg-train fit --config run.toml --out runs/sparse --resume
-      torchrun --nproc_per_node 4 $(which qseg-train) fit --config run.toml --out runs/ddp
+      torchrun --nproc_per_node 4 -m train.cli fit --config run.toml --out runs/ddp
     """
     from train.trainer import TrainingDiverged, fit as run_fit
 
-    try:
+    with _user_errors(TrainingDiverged):
         config = load_fit_config(config_file, overrides)
         summary = run_fit(config, out, resume=resume, progress=not no_progress)
-    except TrainingDiverged as exc:
-        raise click.ClickException(str(exc)) from None
-    except USER_ERRORS as exc:
-        raise click.ClickException(str(exc)) from None
     if summary["rank"] != 0:  # under torchrun only rank 0 reports
         return
     if as_json:
@@ -91,14 +101,12 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
     from pipeline.io_utils import atomic_write_text
     from train.evaluate import EvalConfig, evaluate, render_markdown
 
-    try:
+    with _user_errors():
         cfg = EvalConfig(tuple(shards), split, structure, batch_size, 0, max_frames, device=device)
         report = evaluate(checkpoint, cfg)
-    except USER_ERRORS as exc:
-        raise click.ClickException(str(exc)) from None
-    text = json.dumps(report, indent=1, sort_keys=True)
-    if out_file is not None:
-        atomic_write_text(out_file, text + "\n")
+        text = json.dumps(report, indent=1, sort_keys=True)
+        if out_file is not None:
+            atomic_write_text(out_file, text + "\n")
     click.echo(text if as_json else render_markdown(report))
 
 
@@ -122,10 +130,8 @@ def predict(checkpoint, images, out, device, as_json) -> None:
     """
     from train.predict import predict_paths
 
-    try:
+    with _user_errors():
         written = predict_paths(checkpoint, images, out, device)
-    except USER_ERRORS as exc:
-        raise click.ClickException(str(exc)) from None
     if as_json:
         click.echo(json.dumps([{k: str(v) for k, v in w.items()} for w in written], indent=1))
     else:

@@ -2,8 +2,8 @@
 
 Launch one process per GPU (or several CPU processes) with torchrun, e.g.
 
-    torchrun --nproc_per_node 4 $(which qseg-train) fit --set data.shards=data/shards --out runs/a
-    torchrun --nnodes 2 --node_rank 0 --master_addr HOST --nproc_per_node 8 $(which qseg-train) fit ...
+    torchrun --nproc_per_node 4 -m train.cli fit --set data.shards=data/shards --out runs/a
+    torchrun --nnodes 2 --node_rank 0 --master_addr HOST --nproc_per_node 8 -m train.cli fit ...
 
 torchrun sets RANK / WORLD_SIZE / LOCAL_RANK; without them the run is a single process and none of
 this does anything.  Backend: nccl when the process drives a GPU, gloo on CPU.  Only rank 0 writes

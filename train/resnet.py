@@ -13,6 +13,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from pipeline.io_utils import first_sentence
+
 __all__ = ["ResNet", "resnet18", "resnet50", "load_encoder_weights", "EncoderWeightsError", "SKIP_CHANNELS"]
 
 # Channels of the maps at strides 4, 8, 16, 32.
@@ -133,7 +135,7 @@ def load_encoder_weights(model: nn.Module, path: str | os.PathLike) -> list[str]
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt files; report them as one
-        raise EncoderWeightsError(f"{path}: not a readable torch state-dict file ({exc.__class__.__name__}: {exc})") from exc
+        raise EncoderWeightsError(f"{path}: not a readable torch state-dict file ({first_sentence(exc)})") from None
     if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
         state = state["state_dict"]
     if not isinstance(state, dict):

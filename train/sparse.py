@@ -158,6 +158,12 @@ def subm_conv(x: Tensor, weight: Tensor, active: ActiveSet) -> Tensor:
     k = weight.shape[-1]
     if k == 1:
         return sparse_linear(x, weight)
+    device = x.device.type
+    if torch.is_autocast_enabled(device):
+        # A custom autograd Function is invisible to autocast: cast both operands to the autocast
+        # dtype ourselves (the casts are autograd ops, so gradients come back in each one's dtype).
+        dtype = torch.get_autocast_dtype(device)
+        x, weight = x.to(dtype), weight.to(dtype)
     return _SubmConv.apply(x, weight, active.neighbours(k))
 
 

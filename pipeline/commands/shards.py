@@ -58,10 +58,13 @@ def stats(inputs: tuple[Path, ...], by: str | None, as_json: bool, csv_path: Pat
         grouped = lib.summarize(loaded.table, by=by) if by else None
     except lib.StatsError as err:
         raise click.ClickException(str(err)) from None
-    if csv_path:
-        atomic_write_text(csv_path, lib.summary_to_csv(overall, grouped))
-    if plot_path:
-        save_png(plot_path, lib.plot_summary(overall, grouped))
+    try:
+        if csv_path:
+            atomic_write_text(csv_path, lib.summary_to_csv(overall, grouped))
+        if plot_path:
+            save_png(plot_path, lib.plot_summary(overall, grouped))
+    except OSError as err:
+        raise click.ClickException(_write_error(err)) from None
     if as_json:
         doc = lib.summary_to_json(overall, grouped)
         doc["shards"] = [str(p) for p in loaded.used]
@@ -110,7 +113,14 @@ def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_jso
         info = lib.describe(shard)
     except (ShardError, lib.InspectError) as err:
         raise click.ClickException(str(err)) from None
+    except OSError as err:  # --png into a folder that cannot be made or written
+        raise click.ClickException(_write_error(err)) from None
     click.echo(json.dumps(info, indent=1) if as_json else lib.format_description(info))
+
+
+def _write_error(err: OSError) -> str:
+    """One line naming the output path and the cause, e.g. 'out/x.png: cannot write (Not a directory)'."""
+    return f"{err.filename or '?'}: cannot write ({err.strerror or err})"
 
 
 @click.command("verify")
