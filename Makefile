@@ -79,7 +79,7 @@ DEMO_OUT ?= demo_out
 DEMO_FRAMES ?= 240
 DEMO_DRIVES ?= 12
 DEMO_SIZE ?= 640x192
-DEMO_STEREONET_ARGS ?= --minutes 4 --threads 2
+DEMO_STEREONET_ARGS ?= --minutes 8 --threads 2
 DEMO_TRAIN_STEPS ?= 120
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=
