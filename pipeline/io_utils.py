@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 __all__ = ["atomic_path", "atomic_write_text", "sha256_file", "canonical_json", "config_hash", "first_sentence",
-           "TMP_SUFFIX"]
+           "write_error", "TMP_SUFFIX"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -79,3 +79,11 @@ def first_sentence(exc: BaseException) -> str:
     """
     text = str(exc).strip()
     return text.splitlines()[0].split(". ")[0] if text else type(exc).__name__
+
+
+def write_error(err: OSError, path: object = "?") -> str:
+    """One line naming the output path and the cause, e.g. 'out/x.png: cannot write (Not a directory)'.
+
+    `path` names the output when the error carries no file name of its own.
+    """
+    return f"{err.filename or path}: cannot write ({err.strerror or err})"

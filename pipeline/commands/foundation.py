@@ -8,6 +8,7 @@ import time
 import click
 
 from pipeline.frames import FrameError
+from pipeline.io_utils import write_error
 from pipeline.kitti import LayoutError
 from pipeline.manifest import ManifestConfig, ManifestError, build_manifest, split_name_for, write_manifest
 from pipeline.splits import SplitFileError
@@ -50,7 +51,7 @@ def manifest(kitti_root, output, val_ratio, test_ratio, seed, split_files, stric
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None
     except OSError as exc:
-        raise click.ClickException(f"{exc.filename or output}: cannot write ({exc.strerror})") from None
+        raise click.ClickException(write_error(exc, output)) from None
     meta = result.meta
     if as_json:
         click.echo(json.dumps(dict(output=output, root=meta["root"], layout=meta["layout"],
@@ -92,7 +93,7 @@ def synth(out, frames, layout, size, seed, drives, overwrite, as_json) -> None:
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None
     except OSError as exc:
-        raise click.ClickException(f"{exc.filename or out}: cannot write ({exc.strerror})") from None
+        raise click.ClickException(write_error(exc, out)) from None
     summary = dict(out=out, seconds=time.perf_counter() - start, **summary)
     if as_json:
         click.echo(json.dumps(summary, indent=1))

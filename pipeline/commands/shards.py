@@ -16,7 +16,7 @@ from tqdm import tqdm
 from pipeline import inspect_shard
 from pipeline import stats as stats_lib
 from pipeline.draw import save_png
-from pipeline.io_utils import atomic_write_text
+from pipeline.io_utils import atomic_write_text, write_error
 from pipeline.shards import ShardError
 from pipeline.stats import shard_files
 from pipeline.verify import verify_paths
@@ -64,7 +64,7 @@ def stats(inputs: tuple[Path, ...], by: str | None, as_json: bool, csv_path: Pat
         if plot_path:
             save_png(plot_path, lib.plot_summary(overall, grouped))
     except OSError as err:
-        raise click.ClickException(_write_error(err)) from None
+        raise click.ClickException(write_error(err)) from None
     if as_json:
         doc = lib.summary_to_json(overall, grouped)
         doc["shards"] = [str(p) for p in loaded.used]
@@ -114,13 +114,8 @@ def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_jso
     except (ShardError, lib.InspectError) as err:
         raise click.ClickException(str(err)) from None
     except OSError as err:  # --png into a folder that cannot be made or written
-        raise click.ClickException(_write_error(err)) from None
+        raise click.ClickException(write_error(err)) from None
     click.echo(json.dumps(info, indent=1) if as_json else lib.format_description(info))
-
-
-def _write_error(err: OSError) -> str:
-    """One line naming the output path and the cause, e.g. 'out/x.png: cannot write (Not a directory)'."""
-    return f"{err.filename or '?'}: cannot write ({err.strerror or err})"
 
 
 @click.command("verify")
