@@ -9,13 +9,14 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
 __all__ = ["atomic_path", "atomic_write_text", "sha256_file", "canonical_json", "config_hash", "first_sentence",
-           "write_error", "TMP_SUFFIX"]
+           "write_error", "json_safe", "TMP_SUFFIX"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -29,17 +30,42 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp: Path | None = None
     try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+        os.close(fd)
+        tmp = Path(tmp_name)
         yield tmp
         # mkstemp makes the file 0600; give the result the mode any newly created file would get.
         os.chmod(tmp, 0o666 & ~_current_umask())
         os.replace(tmp, path)
+    except OSError as err:
+        _name_real_path(err, tmp, path)
+        raise
     finally:
-        if tmp.exists():
+        if tmp is not None and tmp.exists():
             tmp.unlink()
+
+
+def _name_real_path(err: OSError, tmp: Path | None, path: Path) -> None:
+    """Make an error about the hidden temporary file name the file the user asked for.
+
+    The temp name (`.m.csv.n9x0nn83.tmp`) means nothing to the user and is gone once we clean up;
+    mkstemp's own errors name a temp file too.  The error object is edited in place so that its
+    type, errno and traceback stay as they were.
+    """
+    def hidden(name: object) -> bool:
+        base = Path(str(name)).name
+        return str(name) == str(tmp) or (base.startswith(f".{path.name}.") and base.endswith(TMP_SUFFIX))
+
+    if err.filename is not None and hidden(err.filename):
+        err.filename = str(path)
+    if err.filename2 is not None and hidden(err.filename2):  # os.replace(tmp, path) names both
+        err.filename2 = None
+    if tmp is not None and err.strerror and str(tmp) in err.strerror:
+        err.strerror = err.strerror.replace(str(tmp), str(path))
+    if tmp is not None and err.strerror is None and len(err.args) == 1 and str(tmp) in str(err.args[0]):
+        err.args = (str(err.args[0]).replace(str(tmp), str(path)),)  # h5py puts the name in its message
 
 
 def _current_umask() -> int:
@@ -86,4 +112,29 @@ def write_error(err: OSError, path: object = "?") -> str:
 
     `path` names the output when the error carries no file name of its own.
     """
-    return f"{err.filename or path}: cannot write ({err.strerror or err})"
+    name = _real_name(err.filename) if err.filename is not None else path
+    return f"{name}: cannot write ({err.strerror or err})"
+
+
+def _real_name(name: object) -> str:
+    """The user's path behind one of atomic_path's temporary names (`d/.m.csv.n9x0nn83.tmp` -> `d/m.csv`)."""
+    p = Path(str(name))
+    parts = p.name.split(".")
+    if p.name.startswith(".") and p.name.endswith(TMP_SUFFIX) and len(parts) >= 4:
+        return str(p.with_name(".".join(parts[1:-2])))
+    return str(name)
+
+
+def json_safe(obj: Any) -> Any:
+    """`obj` with every non-finite float (nan, inf) replaced by None, recursively (dicts, lists, tuples).
+
+    Python's json writes bare `NaN`/`Infinity`, which strict JSON readers refuse; dump the result
+    with `allow_nan=False` so that anything missed fails here instead of in the reader.
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj

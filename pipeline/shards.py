@@ -399,11 +399,11 @@ def shard_status(path: str | os.PathLike) -> dict[str, Any] | None:
 
 
 def index_entry(path: str | os.PathLike) -> dict[str, Any]:
-    """The index.json row of one complete shard: file, frames, sha256, splits {split: frames}."""
+    """The index.json row of one complete shard: file, bytes (file size), frames, sha256, splits {split: frames}."""
     with ShardReader(path) as reader:
         splits = pd.Series(reader.frame_table()["split"]).value_counts()
         n = len(reader)
-    return {"file": Path(path).name, "frames": n, "sha256": sha256_file(path),
+    return {"file": Path(path).name, "bytes": Path(path).stat().st_size, "frames": n, "sha256": sha256_file(path),
             "splits": {k: int(splits[k]) for k in sorted(splits.index)}}
 
 

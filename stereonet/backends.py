@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from pipeline.devices import resolve_device
 from pipeline.frames import StereoFrame
 from pipeline.io_utils import sha256_file
 from stereonet.checkpoint import load_model
@@ -68,7 +69,7 @@ class StereoNetBackend:
     name = "stereonet"
 
     def __init__(self, checkpoint: str | os.PathLike, device: str | None = None) -> None:
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = resolve_device(device)
         self.checkpoint = Path(checkpoint)
         self.model, payload = load_model(self.checkpoint, self.device)
         self._sha256 = sha256_file(self.checkpoint)

@@ -1,7 +1,10 @@
 """StereoNet checkpoints: one file holding the weights and the config that rebuilds the model.
 
 Loaded with `torch.load(weights_only=True)`, so a checkpoint can hold only tensors and plain
-Python containers/scalars, never arbitrary pickled objects.
+Python containers/scalars, never arbitrary pickled objects.  Every tensor of the payload is covered
+by a sha256 stored under `tensor_sha256` (pipeline.tensor_checksum) and checked on read, so a
+damaged file is refused instead of predicting garbage; checkpoints written before that entry
+existed are read unverified, with a warning on stderr.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import torch
 
 from pipeline import __version__
 from pipeline.io_utils import atomic_path, first_sentence
+from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, tensor_checksum
 from stereonet.config import ConfigError, StereoNetConfig
 from stereonet.errors import CheckpointError
 from stereonet.model import StereoNet, build_model
@@ -35,6 +39,7 @@ def save_checkpoint(path: str | os.PathLike, model: StereoNet, **extra: Any) -> 
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         **extra,
     }
+    payload[CHECKSUM_KEY] = tensor_checksum(payload)
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
 
@@ -58,6 +63,7 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(
             f"{path}: checkpoint format_version {payload.get('format_version')!r}, this code reads {FORMAT_VERSION}"
         )
+    check_checkpoint_tensors(payload, path, CheckpointError)
     return payload
 
 

@@ -17,6 +17,7 @@ import torch
 from tqdm import tqdm
 
 from pipeline import __version__
+from pipeline.devices import resolve_device
 from stereonet.checkpoint import read_checkpoint, save_checkpoint
 from stereonet.config import ConfigError, StereoNetConfig
 from stereonet.data import PairBank
@@ -135,7 +136,7 @@ def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfi
     the arguments).  Raises TrainingDiverged on a non-finite loss, leaving last.pt as it was.
     """
     out.mkdir(parents=True, exist_ok=True)
-    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dev = resolve_device(device)
     model, opt, state = _setup(out, cfg, model_cfg, resume, dev, log)
     amp = dev.type == "cuda"  # mixed precision only where it pays; CPU autocast is slower here
     scaler = torch.amp.GradScaler("cuda", enabled=amp)

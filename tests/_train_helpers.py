@@ -26,32 +26,32 @@ def scene_label(rng: np.random.Generator, height: int, width: int) -> np.ndarray
     return label
 
 
-def make_frame(seed: int, split: str, height: int, width: int) -> LabelledFrame:
+def make_frame(seed: int, split: str, height: int, width: int, num_levels: int = 6) -> LabelledFrame:
     rng = np.random.default_rng(seed)
     label = scene_label(rng, height, width)
     colours = PALETTE[np.minimum(label, 3)] + rng.normal(0, 12, (height, width, 3))
     return LabelledFrame(
         frame_id=f"train_test_{seed:06d}", drive=f"drive_{seed % 4}", split=split,
-        image=np.clip(colours, 0, 255).astype(np.uint8), label=label, levels=compile_quadtree(label, 6),
+        image=np.clip(colours, 0, 255).astype(np.uint8), label=label, levels=compile_quadtree(label, num_levels),
         calib=np.array([100.0, 100.0, width / 2, height / 2, 0.54]),
         crop=np.array([0, 0, width, height], np.int32), orig_size=np.array([width, height], np.int32),
         ground_plane=np.array([0.0, 1.0, 0.0, -1.65]), ground_source=0)
 
 
 def make_train_shards(out: Path, frames: int = 12, height: int = 64, width: int = 128, per_shard: int = 5,
-                      val_every: int = 4, seed: int = 0) -> Path:
+                      val_every: int = 4, seed: int = 0, num_levels: int = 6) -> Path:
     """Write `frames` frames (every `val_every`-th one in val) into shards of `per_shard` + index.json."""
     out.mkdir(parents=True, exist_ok=True)
     entries = []
     for k, start in enumerate(range(0, frames, per_shard)):
         path = out / f"shard-{k:05d}.h5"
-        with ShardWriter(path, height=height, width=width, num_levels=6, attrs=ATTRS) as writer:
+        with ShardWriter(path, height=height, width=width, num_levels=num_levels, attrs=ATTRS) as writer:
             for i in range(start, min(frames, start + per_shard)):
                 writer.add(make_frame(seed * 1000 + i, "val" if i % val_every == val_every - 1 else "train",
-                                      height, width))
+                                      height, width, num_levels))
         entries.append(index_entry(path))
     write_index(out, {"schema_version": 1, "config_hash": "test", "manifest_hash": "test",
-                      "num_frames": frames, "image_height": height, "image_width": width, "num_levels": 6,
+                      "num_frames": frames, "image_height": height, "image_width": width, "num_levels": num_levels,
                       "shards": entries})
     return out
 

@@ -9,6 +9,7 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main
+from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
 from stereonet.checkpoint import load_model, read_checkpoint, save_checkpoint
 from stereonet.data import PairBank, mirror_swap
 from stereonet.errors import CheckpointError
@@ -95,6 +96,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     other = tmp_path / "other.pt"  # right format, but weights of a different architecture
     payload = read_checkpoint(good)
     payload["state_dict"] = build_model().state_dict()
+    payload[CHECKSUM_KEY] = tensor_checksum(payload)  # a consistent file, only the architecture is wrong
     torch.save(payload, other)
     with pytest.raises(CheckpointError, match="other.pt: weights do not match"):
         load_model(other)

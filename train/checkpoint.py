@@ -10,6 +10,9 @@ A checkpoint is a plain dict of tensors and JSON-able values (so the safe loader
     batch_in_epoch batches of `epoch` already consumed (resume skips them)
     rng            {"torch": ByteTensor, "cuda": [ByteTensor, ...]}
     metrics        last logged values (floats), e.g. {"loss": ..., "val_miou": ...}
+    tensor_sha256  pipeline.tensor_checksum over every tensor above, verified by load_checkpoint
+No checkpoint holding a nan/inf weight or optimizer moment is ever written (NonFiniteCheckpoint).
+Checkpoints written before tensor_sha256 existed still load, unverified, with a warning on stderr.
 The config alone rebuilds the model: `build_model(load_checkpoint(p).fit_config().model)`.
 """
 
@@ -26,9 +29,10 @@ import torch
 
 from pipeline import __version__
 from pipeline.io_utils import atomic_path, canonical_json, config_hash, first_sentence
+from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
 
-__all__ = ["CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_model_weights",
-           "restore_rng"]
+__all__ = ["CheckpointError", "NonFiniteCheckpoint", "Checkpoint", "save_checkpoint", "load_checkpoint",
+           "load_model_weights", "restore_rng"]
 
 FORMAT = "qseg-train-checkpoint"
 VERSION = 1
@@ -37,6 +41,14 @@ _REQUIRED = ("format", "version", "config", "model", "step", "epoch", "batch_in_
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, not ours, or does not fit the model."""
+
+
+class NonFiniteCheckpoint(CheckpointError):
+    """Refused to save: the model or optimizer holds nan/inf (the run diverged); `.names` lists them."""
+
+    def __init__(self, path: Path, names: list[str]) -> None:
+        super().__init__(f"{path}: not saved, non-finite values in {', '.join(names)}")
+        self.names = names
 
 
 @dataclass(frozen=True)
@@ -76,9 +88,31 @@ def save_checkpoint(path: str | Path, *, config: dict, model: torch.nn.Module, o
         "step": int(step), "epoch": int(epoch), "batch_in_epoch": int(batch_in_epoch),
         "rng": rng, "metrics": {k: float(v) for k, v in (metrics or {}).items()},
     }
-    with atomic_path(path) as tmp:
-        torch.save(raw, tmp)
+    bad = non_finite_tensors({"model": raw["model"], "optimizer": raw["optimizer"]})
+    if bad:
+        raise NonFiniteCheckpoint(path, bad)
+    raw[CHECKSUM_KEY] = tensor_checksum(raw)
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(raw, tmp)
+    except (OSError, RuntimeError) as exc:  # torch reports a full disk as RuntimeError "file write failed"
+        raise CheckpointError(f"{path}: cannot write checkpoint ({_write_cause(exc)})") from None
     return path
+
+
+def _write_cause(exc: BaseException) -> str:
+    """The useful cause of a failed torch.save: the OSError's text if one is in the chain, else a
+    plain reading of torch's "[enforce fail ...] file write failed" / "unexpected pos" messages."""
+    chain, seen = [], exc
+    while seen is not None and len(chain) < 8:
+        chain.append(seen)
+        seen = seen.__cause__ or seen.__context__
+    for e in chain:
+        if isinstance(e, OSError) and e.strerror:
+            return e.strerror
+    if any("write failed" in str(e) or "unexpected pos" in str(e) for e in chain):
+        return "write failed: disk full or file system error"
+    return first_sentence(exc)
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
@@ -98,6 +132,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     missing = [k for k in _REQUIRED if k not in raw]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {missing}")
+    check_checkpoint_tensors(raw, path, CheckpointError)
     return Checkpoint(path, raw)
 
 

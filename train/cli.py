@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
 import click
 
 from pipeline import __version__
+from pipeline.io_utils import json_safe
 from pipeline.shards import ShardError
 from train.checkpoint import CheckpointError
 from train.data import ShardDataError
@@ -26,9 +28,24 @@ def _user_errors(*extra: type[Exception]) -> Iterator[None]:
     try:
         yield
     except (*USER_ERRORS, *extra) as exc:
-        raise click.ClickException(str(exc)) from None
+        raise click.ClickException(_one_line(exc)) from None
     except OSError as exc:
         raise click.ClickException(f"{exc.filename or '?'}: {exc.strerror or exc}") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    """The error's message; for one re-raised from a DataLoader worker (torch puts the worker's
+    whole traceback in it) only the worker's own message, its traceback's last line."""
+    text = str(exc)
+    if "Original Traceback" not in text:
+        return text
+    last = text.strip().splitlines()[-1]
+    return re.sub(r"^[\w.]+(Error|Exception): ", "", last)
+
+
+def _dumps(obj) -> str:
+    """Strict JSON: nan/inf become null (Python's json would write bare NaN)."""
+    return json.dumps(json_safe(obj), indent=1, sort_keys=True, allow_nan=False)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -63,18 +80,19 @@ def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
       qseg-train fit --config run.toml --out runs/sparse --resume
       torchrun --nproc_per_node 4 -m train.cli fit --config run.toml --out runs/ddp
     """
-    from train.trainer import TrainingDiverged, fit as run_fit
+    from train.trainer import LoaderFailed, TrainingDiverged, fit as run_fit
 
-    with _user_errors(TrainingDiverged):
+    with _user_errors(TrainingDiverged, LoaderFailed):
         config = load_fit_config(config_file, overrides)
         summary = run_fit(config, out, resume=resume, progress=not no_progress)
     if summary["rank"] != 0:  # under torchrun only rank 0 reports
         return
     if as_json:
-        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        click.echo(_dumps(summary))
     else:
-        click.echo(f"{out}: {summary['step']} steps, best val mIoU {100 * summary['best_val_miou']:.1f}% "
-                   f"({summary['seconds']:.0f} s)")
+        best = summary["best_val_miou"]
+        val = "no validation (no val frames)" if best is None else f"best val mIoU {100 * best:.1f}%"
+        click.echo(f"{out}: {summary['step']} steps, {val} ({summary['seconds']:.0f} s)")
 
 
 @main.command("eval")
@@ -104,7 +122,7 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
     with _user_errors():
         cfg = EvalConfig(tuple(shards), split, structure, batch_size, 0, max_frames, device=device)
         report = evaluate(checkpoint, cfg)
-        text = json.dumps(report, indent=1, sort_keys=True)
+        text = _dumps(report)
         if out_file is not None:
             atomic_write_text(out_file, text + "\n")
     click.echo(text if as_json else render_markdown(report))
@@ -123,6 +141,8 @@ def predict(checkpoint, images, out, device, as_json) -> None:
     Each image is cropped as in labelling (bottom rows kept, centred horizontally, to multiples
     of 32), then written as OUT/<name>.png (colourised map, quadtree cells outlined, beside the
     input) and OUT/<name>.npz (per level q5..q0: yx (N, 2) int16, value (N,) uint8, 4 = mixed).
+    Images sharing a name (x.png, x.jpg) are written as x_png.*, x_jpg.*.  A bad image
+    (unreadable, smaller than one 32x32 cell) is named and skipped; the exit status is then 1.
 
     \b
     Example:
@@ -131,11 +151,16 @@ def predict(checkpoint, images, out, device, as_json) -> None:
     from train.predict import predict_paths
 
     with _user_errors():
-        written = predict_paths(checkpoint, images, out, device)
+        written, failed = predict_paths(checkpoint, images, out, device)
     if as_json:
         click.echo(json.dumps([{k: str(v) for k, v in w.items()} for w in written], indent=1))
     else:
         click.echo(f"{out}: {len(written)} image(s) predicted")
+    for message in failed:
+        click.echo(f"skipped {message}", err=True)
+    if failed:
+        raise click.ClickException(f"{len(failed)} of {len(written) + len(failed)} image(s) could not be "
+                                   "predicted (listed above)")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from pipeline.io_utils import first_sentence
 from pipeline.shards import ShardError, ShardReader, read_index
 
 __all__ = ["ShardDataError", "Augment", "LevelTarget", "Batch", "ShardDataset", "collate",
@@ -149,12 +150,25 @@ class ShardDataset(Dataset):
         return self._readers[path]
 
     def read_raw(self, i: int) -> tuple[np.ndarray, np.ndarray, list[tuple[int, np.ndarray, np.ndarray]]]:
-        """Frame i un-augmented: image (H, W, 3) uint8, label (H, W) uint8, levels (level, yx, value)."""
+        """Frame i un-augmented: image (H, W, 3) uint8, label (H, W) uint8, levels (level, yx, value).
+
+        A read that fails (a flipped byte fails the fletcher32 check) raises ShardDataError naming
+        the shard, the frame and the dataset; h5py's own message names none of them.
+        """
         path, j = self._entries[i]
         reader = self._reader(path)
+
+        def read(dataset: str, fn):
+            try:
+                return fn(j)
+            except (OSError, KeyError) as exc:
+                raise ShardDataError(f"{path}: frame {j} ({self.frame_ids[i]}), dataset {dataset}: cannot read "
+                                     f"({first_sentence(exc)}); `qseg-pipeline verify {path.parent}` "
+                                     "lists every damaged frame") from None
+
         levels = [(int(q.level), np.asarray(q.yx, dtype=np.int64), np.asarray(q.value, dtype=np.int64))
-                  for q in reader.read_levels(j)]
-        return reader.read_image(j), reader.read_label(j), levels
+                  for q in read("quadtree/q*", reader.read_levels)]
+        return read("image", reader.read_image), read("label", reader.read_label), levels
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict:
         i, epoch = (key, 0) if isinstance(key, (int, np.integer)) else key

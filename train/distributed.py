@@ -21,6 +21,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DistributedSampler
 
+from pipeline.devices import resolve_device
+
 __all__ = ["DistContext", "setup_distributed", "cleanup_distributed", "wrap_model", "ResumableSampler",
            "all_reduce_sum", "gather_floats"]
 
@@ -42,11 +44,10 @@ class DistContext:
 
 
 def _pick_device(pref: str, local_rank: int) -> torch.device:
-    if pref == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("run.device='cuda' but torch sees no CUDA device")
-    if pref == "cpu" or not torch.cuda.is_available():
-        return torch.device("cpu")
-    return torch.device("cuda", local_rank)
+    """run.device resolved (DeviceError, one line, when CUDA is asked for and unusable); under
+    torchrun each process drives the GPU of its LOCAL_RANK."""
+    device = resolve_device(pref, "run.device")
+    return torch.device("cuda", local_rank) if device.type == "cuda" else device
 
 
 def setup_distributed(device_pref: str = "auto") -> DistContext:

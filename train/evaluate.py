@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from pipeline.devices import resolve_device
 from train.checkpoint import Checkpoint, load_checkpoint, load_model_weights
 from train.cost import inference_cost
 from train.data import ShardDataError, ShardDataset, collate
@@ -27,6 +28,7 @@ from train.metrics import (CLASS_NAMES, confusion_matrix, confusion_percent_by_r
                            level_distribution, pixel_accuracy)
 from train.model import build_model
 from train.paint import paint
+from train.shard_check import check_levels, check_shards_against_index
 
 __all__ = ["EvalConfig", "evaluate", "predict_maps", "model_from_checkpoint", "leaf_area", "render_markdown",
            "resolve_device"]
@@ -55,12 +57,6 @@ class EvalConfig:
         if self.batch_size < 1 or self.cost_frames < 0 or self.max_frames < 0:
             raise ValueError(f"batch_size={self.batch_size}, cost_frames={self.cost_frames}, "
                              f"max_frames={self.max_frames}: need batch_size >= 1, the others >= 0")
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def model_from_checkpoint(path: str | Path, device: torch.device) -> tuple[torch.nn.Module, Checkpoint]:
@@ -114,7 +110,9 @@ def evaluate(checkpoint: str | Path, config: EvalConfig) -> dict:
     """Run the checkpoint over the split; returns the report dict (see `render_markdown`)."""
     device = resolve_device(config.device)
     model, ckpt = model_from_checkpoint(checkpoint, device)
+    check_shards_against_index(config.shards)  # a replaced or changed shard is refused, not scored
     dataset = _pick_split(tuple(config.shards), config.split, config.max_frames)
+    check_levels(dataset, config.shards, ckpt.fit_config().model.num_levels, f"{checkpoint}'s model.num_levels")
     loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=False, collate_fn=collate,
                         num_workers=config.num_workers)
     conf = np.zeros((5, 4), dtype=np.int64)

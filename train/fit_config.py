@@ -27,6 +27,7 @@ store it that way so a model can be rebuilt with no flags).
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import typing
 from dataclasses import dataclass, field
@@ -75,6 +76,7 @@ class DataConfig:
         if isinstance(self.shards, str):  # `--set data.shards=DIR` gives one string
             object.__setattr__(self, "shards", (self.shards,))
         object.__setattr__(self, "shards", tuple(str(s) for s in self.shards))
+        _check_finite(self, "data")
         _check(self.batch_size >= 1, "data.batch_size", self.batch_size, "must be >= 1")
         _check(self.num_workers >= 0, "data.num_workers", self.num_workers, "must be >= 0")
         _check(0.0 <= self.hflip <= 1.0, "data.hflip", self.hflip, "must be a probability in [0, 1]")
@@ -103,6 +105,7 @@ class OptimConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        _check_finite(self, "optim")
         _check(self.lr > 0, "optim.lr", self.lr, "must be > 0")
         _check(self.weight_decay >= 0, "optim.weight_decay", self.weight_decay, "must be >= 0")
         _check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "optim.betas", self.betas,
@@ -180,12 +183,22 @@ def _check(ok: bool, key: str, value: Any, cause: str) -> None:
         raise ConfigError(f"{key}={value!r}: {cause}")
 
 
+def _check_finite(config: Any, section: str) -> None:
+    """Refuse inf/nan in any float field (or tuple of floats): comparisons with nan are all False,
+    so the range checks alone would let it through."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        items = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in items):
+            raise ConfigError(f"{section}.{f.name}={value!r}: must be finite")
+
+
 def _coerce(key: str, value: Any, hint: Any) -> Any:
     """Convert a TOML/override value to the field's annotated type (lists -> tuples, int -> float)."""
     origin = typing.get_origin(hint)
     if origin is tuple:
-        if isinstance(value, str):
-            value = [v for v in value.split(",") if v]
+        if isinstance(value, str):  # `--set model.decoder_channels=16,16,8`: each item is a TOML value
+            value = [_parse_value(v.strip()) for v in value.split(",") if v.strip()]
         if not isinstance(value, (list, tuple)):
             value = [value]
         args = typing.get_args(hint)
@@ -199,6 +212,8 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
         raise ConfigError(f"{key}={value!r}: expected a number ({hint.__name__})")
     if hint is int and isinstance(value, float):
         raise ConfigError(f"{key}={value!r}: expected an integer")
+    if hint is float and not math.isfinite(value):  # inf/nan pass every range check below and poison training
+        raise ConfigError(f"{key}={value!r}: must be a finite number")
     if hint is str and not isinstance(value, str):
         raise ConfigError(f"{key}={value!r}: expected a string")
     return value

@@ -6,10 +6,14 @@ bottom rows kept, centred horizontally, to multiples of 2**(L-1)), predict, and 
     OUT/NAME.npz   q5_yx .. q0_yx (N, 2) int16 [row, col] in the level grid, q5_value .. q0_value
                    (N,) uint8 (0..3 class, 4 mixed: its children are on the next level),
                    crop (4,) int32 x0, y0, w, h in the original image, orig_size (2,) int32 W, H
+Two inputs with the same stem (x.png, x.jpg) are written as x_png.* and x_jpg.*, never one over
+the other.  An image that cannot be read or is smaller than one top-level cell is reported and
+skipped; the others are still predicted.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import cv2
@@ -24,7 +28,7 @@ from pipeline.io_utils import atomic_path
 from train.data import image_to_tensor
 from train.evaluate import model_from_checkpoint, predict_maps, resolve_device
 
-__all__ = ["IMAGE_SUFFIXES", "list_images", "output_levels", "predict_image", "predict_paths"]
+__all__ = ["IMAGE_SUFFIXES", "list_images", "output_stems", "output_levels", "predict_image", "predict_paths"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
 MIXED = 4
@@ -38,6 +42,17 @@ def list_images(path: Path) -> list[Path]:
     if not found:
         raise FrameError(f"{path}: no image files ({', '.join(IMAGE_SUFFIXES)})")
     return found
+
+
+def output_stems(paths: list[Path]) -> dict[Path, str]:
+    """The output name (without suffix) of each input: its stem, or stem_ext for inputs that share a
+    stem (x.png, x.jpg -> x_png, x_jpg).  Names that would still collide raise FrameError."""
+    counts = Counter(p.stem for p in paths)
+    stems = {p: p.stem if counts[p.stem] == 1 else f"{p.stem}_{p.suffix.lstrip('.')}" for p in paths}
+    clash = sorted(s for s, n in Counter(stems.values()).items() if n > 1)
+    if clash:
+        raise FrameError(f"{paths[0].parent}: several images would be written as {clash[0]}.png; rename them")
+    return stems
 
 
 def _read_rgb(path: Path) -> np.ndarray:
@@ -85,20 +100,32 @@ def _write_npz(path: Path, levels: list[QuadtreeLevel], geom) -> None:
             np.savez_compressed(f, **arrays)
 
 
-def predict_paths(checkpoint: str | Path, images: str | Path, out: str | Path, device: str = "auto") -> list[dict]:
-    """Predict every image of `images`; returns [{"image", "png", "npz"}] for the files written."""
+def predict_paths(checkpoint: str | Path, images: str | Path, out: str | Path,
+                  device: str = "auto") -> tuple[list[dict], list[str]]:
+    """Predict every image of `images` -> ([{"image", "png", "npz"}] written, ["PATH: cause"] skipped).
+
+    A bad image (unreadable, too small) is skipped and named in the second list; errors that are
+    not about one image (checkpoint, --out not writable) raise.
+    """
     dev = resolve_device(device)
     model, ckpt = model_from_checkpoint(checkpoint, dev)
     num_levels = ckpt.fit_config().model.num_levels
     out = Path(out)
+    paths = list_images(Path(images))
+    stems = output_stems(paths)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for path in list_images(Path(images)):
-        geom, crop, label, levels = predict_image(model, _read_rgb(path), num_levels, dev)
+    written, failed = [], []
+    for path in paths:
+        try:
+            geom, crop, label, levels = predict_image(model, _read_rgb(path), num_levels, dev)
+        except FrameError as exc:
+            message = str(exc)
+            failed.append(message if message.startswith(str(path)) else f"{path}: {message}")
+            continue
         overlay = draw_quadtree_borders(colourise(label), levels)
         picture = tile([titled(crop, path.name), titled(overlay, "prediction + quadtree leaves")], cols=2)
-        png, npz = out / f"{path.stem}.png", out / f"{path.stem}.npz"
+        png, npz = out / f"{stems[path]}.png", out / f"{stems[path]}.npz"
         save_png(png, picture)
         _write_npz(npz, levels, geom)
         written.append({"image": path, "png": png, "npz": npz})
-    return written
+    return written, failed

@@ -7,9 +7,16 @@ Per step: AdamW, learning rate from `lr_at(step)` (linear warmup, then constant 
 over the horizon epochs * steps_per_epoch, so stopping early with run.max_steps and resuming does
 not change the schedule), global-norm clipping, float16 autocast + grad scaling on CUDA.  Each
 epoch ends with validation (teacher-forced loss and mIoU of the predicted structure) and an atomic
-`last.pt`; `best.pt` keeps the best validation mIoU.  A non-finite loss stops the run with
-`TrainingDiverged` naming the step; the checkpoints on disk are the last good ones.
-Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/).
+`last.pt`; `best.pt` keeps the best validation mIoU.  A run that stops inside an epoch
+(run.max_steps) validates there too, so every run ends validated.  Validation runs on a fork of the
+RNG, so it never changes what training draws (a resumed run stays bit-exact).
+
+Numerics: the first non-finite training or validation loss stops the run with `TrainingDiverged`
+naming the step, and a checkpoint is never written with a non-finite tensor (checked on every
+save), so the checkpoints on disk are the last good ones.  Before the first step every shard is
+checked against its index (size, sha256), and temporary files that a killed save left in OUT are
+removed.  Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/);
+summary.json is strict JSON (a missing value is null, never NaN).
 """
 
 from __future__ import annotations
@@ -26,9 +33,9 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from pipeline.io_utils import atomic_write_text, canonical_json
-from train.checkpoint import (CheckpointError, load_checkpoint, load_model_weights, restore_rng,
-                              save_checkpoint)
+from pipeline.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
+from train.checkpoint import (CheckpointError, NonFiniteCheckpoint, load_checkpoint, load_model_weights,
+                              restore_rng, save_checkpoint)
 from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
 from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
                                gather_floats, setup_distributed, wrap_model)
@@ -39,8 +46,12 @@ from train.loss import quadtree_loss
 from train.metrics import confusion_matrix, iou_per_class, mean_iou
 from train.model import build_model
 from train.resnet import load_encoder_weights
+from train.shard_check import check_levels, check_shards_against_index
 
-__all__ = ["fit", "lr_at", "TrainingDiverged", "RESUMABLE_KEYS"]
+__all__ = ["fit", "lr_at", "TrainingDiverged", "LoaderFailed", "RESUMABLE_KEYS", "remove_stale_temp_files"]
+
+# What a run writes into OUT (each through a temporary `.NAME.*.tmp` first).
+ARTIFACTS = ("last.pt", "best.pt", "config.json", "summary.json")
 
 # Keys that may differ between a run and its resumption without changing what is computed.
 RESUMABLE_KEYS = {("run", "max_steps"), ("run", "log_every"), ("run", "checkpoint_every"),
@@ -49,12 +60,20 @@ RESUMABLE_KEYS = {("run", "max_steps"), ("run", "log_every"), ("run", "checkpoin
 
 
 class TrainingDiverged(RuntimeError):
-    """The loss became NaN or infinite; `.step` is the step that produced it."""
+    """The loss, validation loss or weights became NaN or infinite; `.step` is the step of it.
 
-    def __init__(self, step: int, loss: float, checkpoint: Path | None) -> None:
+    `what` says which, e.g. "loss is nan"; `checkpoint` is the last (finite) checkpoint written.
+    """
+
+    def __init__(self, step: int, what: str, checkpoint: Path | None) -> None:
         kept = f"last good checkpoint {checkpoint}" if checkpoint else "no checkpoint written yet"
-        super().__init__(f"loss is {loss} at step {step}: training stopped ({kept})")
+        super().__init__(f"{what} at step {step}: training stopped ({kept}); lower optim.lr or "
+                         "raise optim.warmup_steps")
         self.step = step
+
+
+class LoaderFailed(RuntimeError):
+    """A DataLoader worker process died (killed, e.g. by the out-of-memory killer, or crashed)."""
 
 
 @dataclass
@@ -90,6 +109,7 @@ def _seed_everything(config: FitConfig) -> None:
 
 def _datasets(config: FitConfig) -> tuple[ShardDataset, ShardDataset | None]:
     d = config.data
+    check_shards_against_index(d.shards)  # before any frame is used: a replaced shard is refused
     train = ShardDataset(d.shards, d.train_split, Augment(d.hflip, d.jitter), config.run.seed, d.max_frames)
     try:
         val = ShardDataset(d.shards, d.val_split, None, config.run.seed, d.max_frames)
@@ -122,6 +142,26 @@ def _resume(out: Path, config: FitConfig, model, optimizer, scaler) -> _State:
     return _State(ckpt.step, int(ckpt.raw["epoch"]), int(ckpt.raw["batch_in_epoch"]), m.get("best_miou", -1.0))
 
 
+def remove_stale_temp_files(out: Path) -> list[Path]:
+    """Delete the `.last.pt.*.tmp`-style files a killed save left in `out` (a checkpoint's can be
+    100+ MB); returns what was removed.  Only names this trainer writes are touched."""
+    stale = [p for name in ARTIFACTS for p in out.glob(f".{name}.*{TMP_SUFFIX}") if p.is_file()]
+    for p in stale:
+        p.unlink()
+    return stale
+
+
+def _loader_failure(exc: RuntimeError, last_ckpt: Path | None) -> LoaderFailed | None:
+    """LoaderFailed for torch's "DataLoader worker (pid X) is killed by signal" / "exited
+    unexpectedly" errors (kill -9, the OOM killer), else None.  torch raises them from its SIGCHLD
+    handler, so anywhere in the loop, not only where a batch is fetched."""
+    if "DataLoader worker" not in str(exc):
+        return None
+    kept = f"--resume continues from {last_ckpt}" if last_ckpt else "no checkpoint written yet"
+    return LoaderFailed(f"{str(exc).strip().splitlines()[0]}: out of memory? lower data.num_workers or "
+                        f"data.batch_size ({kept})")
+
+
 def _to_device(batch: Batch, device: torch.device) -> Batch:
     targets = [t._replace(coords=t.coords.to(device), value=t.value.to(device)) for t in batch.targets]
     return batch._replace(images=batch.images.to(device, non_blocking=True), targets=targets)
@@ -138,6 +178,7 @@ class _Run:
         if self.steps_per_epoch == 0:
             raise ShardDataError(f"{len(self.train_ds)} training frames over {ctx.world_size} process(es) "
                                  f"is less than one batch of {config.data.batch_size}")
+        check_levels(self.train_ds, config.data.shards, config.model.num_levels, "model.num_levels")
         if self.val_ds is None and ctx.is_main:
             print(f"warning: no {config.data.val_split!r} frames in the shards: no validation", file=sys.stderr)
         self.horizon = config.run.epochs * self.steps_per_epoch
@@ -177,7 +218,7 @@ class _Run:
         total, per_level = self.forward_loss(batch)
         bad = float(not torch.isfinite(total.detach()).item())
         if all_reduce_sum(np.array([bad]), self.ctx)[0] > 0:  # every rank stops together
-            raise TrainingDiverged(s.step + 1, float(total.detach()), self.last_ckpt)
+            raise TrainingDiverged(s.step + 1, f"loss is {float(total.detach())}", self.last_ckpt)
         opt.zero_grad(set_to_none=True)
         self.scaler.scale(total).backward()
         self.scaler.unscale_(opt)
@@ -196,15 +237,28 @@ class _Run:
         if not self.ctx.is_main:
             return
         s = self.state
-        self.last_ckpt = save_checkpoint(
-            self.out / name, config=self.config.to_dict(), model=self.model, optimizer=self.optimizer,
-            scaler=self.scaler if self.amp else None, step=s.step, epoch=s.epoch,
-            batch_in_epoch=s.batch_in_epoch, metrics={"best_miou": s.best_miou})
+        try:
+            self.last_ckpt = save_checkpoint(
+                self.out / name, config=self.config.to_dict(), model=self.model, optimizer=self.optimizer,
+                scaler=self.scaler if self.amp else None, step=s.step, epoch=s.epoch,
+                batch_in_epoch=s.batch_in_epoch, metrics={"best_miou": s.best_miou})
+        except NonFiniteCheckpoint as exc:  # the weights diverged although the loss still looked finite
+            raise TrainingDiverged(s.step, f"non-finite values in {', '.join(exc.names)}", self.last_ckpt) from None
 
-    @torch.no_grad()
     def validate(self) -> dict:
+        """The validation row; on a fork of the RNG (the loader draws a seed), so that validating
+        more or less often never changes training.  A non-finite loss raises TrainingDiverged."""
         if self.val_ds is None:
             return {}
+        cuda = [self.ctx.device] if self.ctx.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=cuda):
+            row = self._validate()
+        if not math.isfinite(row["val_loss"]):
+            raise TrainingDiverged(self.state.step, f"validation loss is {row['val_loss']}", self.last_ckpt)
+        return row
+
+    @torch.no_grad()
+    def _validate(self) -> dict:
         self.model.eval()
         sampler = ResumableSampler(self.val_ds, self.ctx, shuffle=False, seed=0)
         conf = np.zeros((5, 4), dtype=np.int64)
@@ -252,16 +306,20 @@ class _Run:
             if every and s.step % every == 0:
                 self.save()
         bar.close()
-        if s.batch_in_epoch >= self.steps_per_epoch:
-            self.end_epoch()
+        epoch_done = s.batch_in_epoch >= self.steps_per_epoch
+        if epoch_done or s.step >= self.stop_at:
+            self.validate_and_save(epoch_done)
         else:
-            self.save()  # stopped mid-epoch by max_steps: resumable from this batch
+            self.save()
         return s.step >= self.stop_at
 
-    def end_epoch(self) -> None:
+    def validate_and_save(self, epoch_done: bool) -> None:
+        """Validate, write last.pt, and best.pt when the mIoU improved: at the end of every epoch and
+        at the run's last step (run.max_steps inside an epoch: last.pt then resumes from that batch)."""
         s = self.state
         row = self.validate()
-        s.epoch, s.batch_in_epoch = s.epoch + 1, 0
+        if epoch_done:
+            s.epoch, s.batch_in_epoch = s.epoch + 1, 0
         improved = bool(row) and row["val_miou"] > s.best_miou
         if improved:
             s.best_miou = row["val_miou"]
@@ -272,19 +330,29 @@ class _Run:
                 tqdm.write(f"epoch {s.epoch} step {s.step}: val loss {row['val_loss']:.4f} "
                            f"mIoU {100 * row['val_miou']:.1f}%", file=sys.stderr)
         if improved and self.ctx.is_main:
-            shutil.copyfile(self.out / "last.pt", self.out / ".best.pt.tmp")
-            (self.out / ".best.pt.tmp").replace(self.out / "best.pt")
+            with atomic_path(self.out / "best.pt") as tmp:
+                shutil.copyfile(self.out / "last.pt", tmp)
         self.last_val = row
 
     def summary(self) -> dict:
         params = [p.detach().double() for p in self.model.parameters()]
         checksum = [float(sum(p.sum() for p in params)), float(sum((p * p).sum() for p in params))]
         ranks = gather_floats(checksum, self.ctx)
-        return {"step": self.state.step, "epoch": self.state.epoch, "best_val_miou": self.state.best_miou,
+        best = self.state.best_miou if self.state.best_miou >= 0 else None  # None: never validated
+        return {"step": self.state.step, "epoch": self.state.epoch, "best_val_miou": best,
                 "last_val": getattr(self, "last_val", {}), "train_frames": len(self.train_ds),
                 "val_frames": len(self.val_ds) if self.val_ds is not None else 0,
                 "world_size": self.ctx.world_size, "rank_weight_checksums": ranks, "rank": self.ctx.rank,
                 "seconds": time.perf_counter() - self.t0}
+
+
+def _prepare_out(out: Path, config: FitConfig) -> None:
+    """Create OUT, remove what an interrupted save left there, write config.json."""
+    stale = remove_stale_temp_files(out) if out.is_dir() else []
+    if stale:
+        print(f"removed {len(stale)} temporary file(s) left in {out} by an interrupted save", file=sys.stderr)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.json", canonical_json(config.to_dict()) + "\n")
 
 
 def fit(config: FitConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
@@ -299,14 +367,19 @@ def fit(config: FitConfig, out: str | Path, resume: bool = False, progress: bool
         elif (out / "last.pt").exists():  # every rank checks, so that all of them stop
             raise CheckpointError(f"{out / 'last.pt'} exists: pass --resume to continue it, or another --out")
         if ctx.is_main:
-            out.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(out / "config.json", canonical_json(config.to_dict()) + "\n")
+            _prepare_out(out, config)
         run.model.train()
-        while run.state.step < run.stop_at and run.state.epoch < config.run.epochs and not run.run_epoch():
-            pass
+        try:
+            while run.state.step < run.stop_at and run.state.epoch < config.run.epochs and not run.run_epoch():
+                pass
+        except RuntimeError as exc:
+            failure = _loader_failure(exc, run.last_ckpt)
+            if failure is None:
+                raise
+            raise failure from None
         summary = run.summary()
         if ctx.is_main:
-            atomic_write_text(out / "summary.json", canonical_json(summary) + "\n")
+            atomic_write_text(out / "summary.json", canonical_json(json_safe(summary)) + "\n")
         run.logger.close()
         return summary
     finally:

@@ -8,6 +8,8 @@ from pathlib import Path
 import click
 
 from labels.config import ConfigError, LabelConfig
+from pipeline.devices import DeviceError, resolve_device
+from pipeline.commands.params import with_flag_names
 from pipeline.frames import FrameError
 from pipeline.labelling import LabellingError, RunConfig, check_writable, merge_index, run_labelling
 from pipeline.shards import ShardError
@@ -73,19 +75,24 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
     from stereonet.backends import BackendError, make_backend
 
     try:
-        config = LabelConfig(
-            num_levels=num_levels, close_max=close_max, middle_max=middle_max, distance=distance,
-            ground_tolerance=ground_tolerance, camera_height=camera_height, resize=_size(resize),
-            disparity_tolerance=DISPARITY_TOLERANCE[depth] if disparity_tolerance is None else disparity_tolerance,
-        )
-        run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
-                        shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
-                        progress=not no_progress)
+        resolve_device(device)  # a bad --device fails now, also with a backend that does not use it
+        try:
+            config = LabelConfig(
+                num_levels=num_levels, close_max=close_max, middle_max=middle_max, distance=distance,
+                ground_tolerance=ground_tolerance, camera_height=camera_height, resize=_size(resize),
+                disparity_tolerance=DISPARITY_TOLERANCE[depth] if disparity_tolerance is None else disparity_tolerance,
+            )
+            run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
+                            shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
+                            progress=not no_progress)
+        except (ConfigError, LabellingError) as err:  # an option's own value: say it as the flag
+            raise click.ClickException(with_flag_names(str(err))) from None
         check_writable(Path(out))  # before scanning a large root, not after
         manifest = manifest_or_root(source)
         backend = make_backend(depth, checkpoint=checkpoint, device=device)
         summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
-    except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError) as err:
+    except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError,
+            DeviceError) as err:
         raise click.ClickException(str(err)) from None
     result = summary.as_dict()
     if as_json:

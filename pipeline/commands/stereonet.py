@@ -13,6 +13,8 @@ import torch
 from tqdm import tqdm
 
 from pipeline import __version__
+from pipeline.commands.params import POSITIVE_FLOAT, FiniteFloat, with_flag_names
+from pipeline.devices import resolve_device
 from pipeline.frames import FrameError
 from pipeline.manifest import ManifestError, manifest_or_root
 from stereonet.backends import BACKENDS, make_backend
@@ -70,11 +72,11 @@ def stereonet() -> None:
 @click.argument("manifest", type=click.Path(exists=True))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory (checkpoints, loss.csv).")
 @click.option("--steps", default=TrainConfig.steps, show_default=True, help="Step budget.")
-@click.option("--minutes", default=TrainConfig.minutes, show_default=True, type=float,
+@click.option("--minutes", default=TrainConfig.minutes, show_default=True, type=FiniteFloat(),
               help="Wall-clock budget; training stops at whichever budget ends first (0 = steps only).")
 @click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
 @click.option("--crop", "crop", default="320x160", show_default=True, help="Random crop WIDTHxHEIGHT.")
-@click.option("--lr", default=TrainConfig.lr, show_default=True, help="Adam learning rate.")
+@click.option("--lr", default=TrainConfig.lr, show_default=True, type=POSITIVE_FLOAT, help="Adam learning rate.")
 @click.option("--supervision", type=click.Choice(["none", "gt"]), default="none", show_default=True,
               help="gt: add a supervised term on frames with GT disparity (off: self-supervised only).")
 @click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
@@ -98,10 +100,14 @@ def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, 
     """
     _threads(threads)
     try:
-        cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
-                          supervision=supervision, seed=seed)
-        model_cfg = StereoNetConfig(max_disparity=max_disparity)
-        loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0)
+        resolve_device(device)  # a bad --device fails now, not after loading every frame
+        try:
+            cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
+                              supervision=supervision, seed=seed)
+            model_cfg = StereoNetConfig(max_disparity=max_disparity)
+            loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0)
+        except (ConfigError, ValueError) as exc:  # an option's own value: say it as the flag
+            raise click.ClickException(with_flag_names(str(exc))) from None
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
@@ -142,6 +148,7 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
     """
     _threads(threads)
     try:
+        resolve_device(device)  # checked for every backend, also those that do not use it
         backend = make_backend(backend_name, checkpoint, device)
         man = manifest_or_root(manifest)
         frames = (man.load_frame(i) for i in _rows(man, split, limit))
@@ -168,7 +175,7 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Folder for <frame_id>.png.")
 @click.option("--split", default="all", show_default=True)
 @click.option("--limit", type=int, default=8, show_default=True, help="At most N frames (0 = all).")
-@click.option("--max-disp", type=float, default=None, help="Disparity (px) at the top of the colour map.")
+@click.option("--max-disp", type=POSITIVE_FLOAT, default=None, help="Disparity (px) at the top of the colour map.")
 @click.option("--device", default=None)
 @_THREADS
 def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp, device, threads) -> None:
@@ -180,6 +187,7 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
     """
     _threads(threads)
     try:
+        resolve_device(device)  # checked for every backend, also those that do not use it
         backend = make_backend(backend_name, checkpoint, device)
         man = manifest_or_root(manifest)
         for i in _rows(man, split, limit or None):
