@@ -34,8 +34,8 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from pipeline.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
-from train.checkpoint import (CheckpointError, NonFiniteCheckpoint, load_checkpoint, load_model_weights,
-                              restore_rng, save_checkpoint)
+from pipeline.tensor_checksum import non_finite_tensors
+from train.checkpoint import CheckpointError, load_checkpoint, load_model_weights, restore_rng, save_checkpoint
 from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
 from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
                                gather_floats, setup_distributed, wrap_model)
@@ -234,16 +234,18 @@ class _Run:
         return row
 
     def save(self, name: str = "last.pt") -> None:
+        s = self.state
+        # Every rank checks its own copy, so that all of them stop together (DDP keeps them equal).
+        bad = non_finite_tensors({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()})
+        if all_reduce_sum(np.array([float(bool(bad))]), self.ctx)[0] > 0:
+            raise TrainingDiverged(s.step, f"non-finite values in {', '.join(bad) or 'another rank'}",
+                                   self.last_ckpt)
         if not self.ctx.is_main:
             return
-        s = self.state
-        try:
-            self.last_ckpt = save_checkpoint(
-                self.out / name, config=self.config.to_dict(), model=self.model, optimizer=self.optimizer,
-                scaler=self.scaler if self.amp else None, step=s.step, epoch=s.epoch,
-                batch_in_epoch=s.batch_in_epoch, metrics={"best_miou": s.best_miou})
-        except NonFiniteCheckpoint as exc:  # the weights diverged although the loss still looked finite
-            raise TrainingDiverged(s.step, f"non-finite values in {', '.join(exc.names)}", self.last_ckpt) from None
+        self.last_ckpt = save_checkpoint(
+            self.out / name, config=self.config.to_dict(), model=self.model, optimizer=self.optimizer,
+            scaler=self.scaler if self.amp else None, step=s.step, epoch=s.epoch,
+            batch_in_epoch=s.batch_in_epoch, metrics={"best_miou": s.best_miou})
 
     def validate(self) -> dict:
         """The validation row; on a fork of the RNG (the loader draws a seed), so that validating
