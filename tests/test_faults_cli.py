@@ -20,8 +20,8 @@ from pipeline.io_utils import atomic_path, write_error
 from stereonet.checkpoint import load_model, read_checkpoint, save_checkpoint as save_stereonet
 from stereonet.errors import CheckpointError
 from stereonet.model import build_model as build_stereonet
+from tests._faults_helpers import flip_tensor_byte, one_line_error
 from tests._train_helpers import fast_overrides, make_train_shards
-from tests.test_faults_train import flip_tensor_byte
 from train.checkpoint import save_checkpoint
 from train.cli import main as train_main
 from train.fit_config import load_fit_config
@@ -31,16 +31,6 @@ from _stereonet_helpers import small_config
 
 NO_CUDA = not torch.cuda.is_available()
 
-
-def _one_line_error(result, *fragments, code: int = 1) -> str:
-    assert result.exit_code == code, result.output
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output, result.output
-    error = [line for line in result.output.splitlines() if line.startswith("Error:")]
-    assert len(error) == 1, result.output
-    for fragment in fragments:
-        assert fragment in error[0], error[0]
-    return error[0]
 
 
 @pytest.fixture(scope="module")
@@ -102,9 +92,9 @@ def test_bad_device_is_one_line_in_every_command(command, device, tmp_path, trai
     group, args = _device_commands(tmp_path, *train_ckpt, *stereo_inputs)[command]
     result = CliRunner().invoke(group, [str(a) for a in args] + ["--device", device])
     if command.startswith("qseg-train") and device == "banana":  # a click.Choice: a usage error (exit 2)
-        _one_line_error(result, "--device", code=2)
+        one_line_error(result, "--device", code=2)
     else:
-        _one_line_error(result, f"--device {device!r}")
+        one_line_error(result, f"--device {device!r}")
 
 
 @pytest.mark.skipif(not NO_CUDA, reason="needs a machine where torch has no CUDA")
@@ -113,7 +103,7 @@ def test_fit_with_run_device_cuda_on_a_cpu_torch(train_ckpt, tmp_path):
     args = ["fit", "--out", str(tmp_path / "run"), "--no-progress"]
     for o in fast_overrides(shards, run__device="cuda"):
         args += ["--set", o]
-    _one_line_error(CliRunner().invoke(train_main, args), "run.device 'cuda'")
+    one_line_error(CliRunner().invoke(train_main, args), "run.device 'cuda'")
 
 
 # -- write errors name the user's path, never the hidden temp file ---------------------------------
@@ -143,7 +133,7 @@ def test_a_manifest_on_a_full_disk_names_the_csv(tmp_path, monkeypatch):
     monkeypatch.setattr(io_utils.os, "replace", full)
     result = CliRunner().invoke(pipeline_main, ["manifest", str(root), "--output", str(tmp_path / "m.csv")])
     monkeypatch.setattr(io_utils.os, "replace", real)
-    error = _one_line_error(result, str(tmp_path / "m.csv"), "No space left on device")
+    error = one_line_error(result, str(tmp_path / "m.csv"), "No space left on device")
     assert ".tmp" not in error
 
 
@@ -165,14 +155,14 @@ def test_set_accepts_comma_lists():
 def test_labels_option_errors_name_the_flag(args, flag, tmp_path):
     result = CliRunner().invoke(pipeline_main, ["labels", str(tmp_path), "--out", str(tmp_path / "out"),
                                                 "--depth", "gt", *args])
-    error = _one_line_error(result, flag)
+    error = one_line_error(result, flag)
     assert not re.search(rf"(?<![-\w]){flag.lstrip('-').replace('-', '_')}", error), error
 
 
 def test_stereonet_train_option_errors_name_the_flag(tmp_path):
     result = CliRunner().invoke(pipeline_main, ["stereonet", "train", str(tmp_path), "--out", str(tmp_path / "o"),
                                                 "--max-disparity", "13"])
-    assert "max_disparity" not in _one_line_error(result, "--max-disparity")
+    assert "max_disparity" not in one_line_error(result, "--max-disparity")
 
 
 @pytest.mark.parametrize("option, value", [("--max-disp", "nan"), ("--max-disp", "inf"), ("--max-disp", "0"),
@@ -180,14 +170,14 @@ def test_stereonet_train_option_errors_name_the_flag(tmp_path):
 def test_stereonet_predict_refuses_a_bad_max_disp(option, value, tmp_path):
     result = CliRunner().invoke(pipeline_main, ["stereonet", "predict", str(tmp_path), "--backend", "sgbm",
                                                 "--out", str(tmp_path / "o"), option, value])
-    _one_line_error(result, option, code=2)
+    one_line_error(result, option, code=2)
 
 
 @pytest.mark.parametrize("option", ["--lr", "--minutes"])
 def test_stereonet_train_refuses_non_finite_numbers(option, tmp_path):
     result = CliRunner().invoke(pipeline_main, ["stereonet", "train", str(tmp_path), "--out", str(tmp_path / "o"),
                                                 option, "nan"])
-    _one_line_error(result, option, code=2)
+    one_line_error(result, option, code=2)
 
 
 # -- qseg-train predict on a folder with bad images ------------------------------------------------
@@ -204,7 +194,7 @@ def test_predict_folder_names_bad_images_and_keeps_every_output(train_ckpt, tmp_
     cv2.imwrite(str(images / "x.jpg"), rng.integers(0, 255, (64, 64, 3), dtype=np.uint8))
     out = tmp_path / "pred"
     result = CliRunner().invoke(train_main, ["predict", str(ckpt), str(images), "--out", str(out)])
-    _one_line_error(result, "2 of 4 image(s) could not be predicted")
+    one_line_error(result, "2 of 4 image(s) could not be predicted")
     assert f"skipped {images / 'a_bad_first.png'}: not a readable image" in result.output
     assert f"skipped {images / 'tiny.png'}: image 20x20 is smaller than one 32x32" in result.output
     assert "2 image(s) predicted" in result.output
@@ -228,5 +218,5 @@ def test_a_flipped_byte_in_a_stereonet_checkpoint_is_refused(tmp_path):
     assert CliRunner().invoke(pipeline_main, ["synth", str(root), "--frames", "2", "--size", "96x64"]).exit_code == 0
     result = CliRunner().invoke(pipeline_main, ["labels", str(root), "--out", str(tmp_path / "shards"),
                                                 "--depth", "stereonet", "--checkpoint", str(bad)])
-    _one_line_error(result, "flipped.pt", "checksum")
+    one_line_error(result, "flipped.pt", "checksum")
     assert not (tmp_path / "shards" / "index.json").exists()

@@ -19,6 +19,7 @@ import train.checkpoint as checkpoint_module
 import train.trainer as trainer
 from pipeline.shards import ShardReader, index_entry, read_index, write_index
 from pipeline.tensor_checksum import CHECKSUM_KEY
+from tests._faults_helpers import flip_tensor_byte, one_line_error
 from tests._train_helpers import fast_overrides, make_train_shards, set_args
 from train.checkpoint import CheckpointError, NonFiniteCheckpoint, load_checkpoint, save_checkpoint
 from train.cli import main
@@ -51,17 +52,6 @@ def _fit(out, overrides, *extra):
     return _invoke("fit", *set_args(overrides), "--out", out, "--no-progress", *extra)
 
 
-def _one_line_error(result, *fragments) -> str:
-    """The run failed with a click error (no traceback) whose text holds every fragment."""
-    assert result.exit_code == 1, result.output
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output, result.output
-    error = [line for line in result.output.splitlines() if line.startswith("Error:")]
-    assert len(error) == 1, result.output
-    for fragment in fragments:
-        assert fragment in error[0], error[0]
-    return error[0]
-
 
 def _all_finite(path) -> bool:
     raw = load_checkpoint(path).raw
@@ -90,7 +80,7 @@ def test_non_finite_config_values_are_refused(override, key):
 def test_lr_inf_on_the_command_line_writes_nothing(shards, tmp_path):
     out = tmp_path / "run"
     result = _fit(out, fast_overrides(shards, optim__lr="inf", run__checkpoint_every=1))
-    _one_line_error(result, "optim.lr=inf: must be a finite number")
+    one_line_error(result, "optim.lr=inf: must be a finite number")
     assert not (out / "last.pt").exists() and not (out / "best.pt").exists()
 
 
@@ -102,7 +92,7 @@ def test_weights_that_turn_non_finite_are_never_saved(shards, tmp_path, monkeypa
                         real(step, optim, horizon))
     out = tmp_path / "run"
     result = _fit(out, fast_overrides(shards, run__checkpoint_every=1))
-    _one_line_error(result, "non-finite values in /model/", "at step 2", "last good checkpoint")
+    one_line_error(result, "non-finite values in /model/", "at step 2", "last good checkpoint")
     assert load_checkpoint(out / "last.pt").step == 1 and _all_finite(out / "last.pt")
     assert not (out / "best.pt").exists()
 
@@ -127,7 +117,7 @@ def test_non_finite_validation_loss_stops_the_run(shards, tmp_path, monkeypatch)
     monkeypatch.setattr(trainer, "quadtree_loss", nan_in_validation)
     out = tmp_path / "run"
     result = _fit(out, fast_overrides(shards, run__epochs=2))
-    _one_line_error(result, "validation loss is nan at step 4")
+    one_line_error(result, "validation loss is nan at step 4")
     assert not (out / "best.pt").exists() and not (out / "summary.json").exists()
 
 
@@ -168,10 +158,10 @@ def replaced(shards, tmp_path):
 
 def test_fit_and_eval_refuse_a_replaced_shard(replaced, checkpoint, tmp_path):
     result = _fit(tmp_path / "run", fast_overrides(replaced, run__max_steps=1))
-    _one_line_error(result, "shard-00001.h5", "bytes, the index says")  # the size differs: no hashing needed
+    one_line_error(result, "shard-00001.h5", "bytes, the index says")  # the size differs: no hashing needed
     assert not (tmp_path / "run" / "last.pt").exists()
     result = _invoke("eval", checkpoint, "--shards", replaced)
-    _one_line_error(result, "shard-00001.h5", "bytes, the index says")
+    one_line_error(result, "shard-00001.h5", "bytes, the index says")
 
 
 def test_an_index_without_sizes_is_checked_by_sha256(replaced, checkpoint, tmp_path):
@@ -180,9 +170,9 @@ def test_an_index_without_sizes_is_checked_by_sha256(replaced, checkpoint, tmp_p
         del entry["bytes"]  # as indexes written before the size was recorded
     write_index(replaced, index)
     result = _invoke("eval", checkpoint, "--shards", replaced)
-    _one_line_error(result, "shard-00001.h5", "sha256", "differs from the index")
+    one_line_error(result, "shard-00001.h5", "sha256", "differs from the index")
     result = _fit(tmp_path / "run", fast_overrides(replaced, run__max_steps=1))
-    _one_line_error(result, "shard-00001.h5", "sha256", "differs from the index")
+    one_line_error(result, "shard-00001.h5", "sha256", "differs from the index")
 
 
 def _flip_image_chunk(path, frame: int) -> None:
@@ -212,15 +202,15 @@ def test_a_corrupt_byte_names_shard_frame_and_dataset(shards, tmp_path):
         dataset[1]
     _reindex(copy)  # get past the index check: the read itself must name the damage
     result = _fit(tmp_path / "run", fast_overrides(copy, data__num_workers=1, data__hflip=0, run__max_steps=4))
-    _one_line_error(result, "shard-00000.h5: frame 1", "dataset image")
+    one_line_error(result, "shard-00000.h5: frame 1", "dataset image")
 
 
 def test_shards_with_other_levels_than_the_model(checkpoint, tmp_path):
     five = make_train_shards(tmp_path / "five", frames=6, height=64, width=64, val_every=3, num_levels=5)
     result = _fit(tmp_path / "run", fast_overrides(five, run__max_steps=1))
-    _one_line_error(result, str(five), "shards have 5 quadtree levels", "model.num_levels=6")
+    one_line_error(result, str(five), "shards have 5 quadtree levels", "model.num_levels=6")
     result = _invoke("eval", checkpoint, "--shards", five)
-    _one_line_error(result, str(five), "shards have 5 quadtree levels", "model.num_levels=6")
+    one_line_error(result, str(five), "shards have 5 quadtree levels", "model.num_levels=6")
 
 
 # -- dying workers, full disks, killed saves ------------------------------------------------------
@@ -235,7 +225,7 @@ def test_a_killed_loader_worker_is_one_line(shards, tmp_path, monkeypatch):
 
     monkeypatch.setattr(ShardDataset, "__getitem__", killed_in_worker)
     result = _fit(tmp_path / "run", fast_overrides(shards, data__num_workers=1, run__max_steps=2))
-    _one_line_error(result, "DataLoader worker", "data.num_workers")
+    one_line_error(result, "DataLoader worker", "data.num_workers")
 
 
 def test_a_full_disk_while_saving_is_one_line(shards, tmp_path, monkeypatch):
@@ -255,7 +245,7 @@ def test_a_full_disk_while_saving_is_one_line(shards, tmp_path, monkeypatch):
     monkeypatch.setattr(checkpoint_module.torch, "save", save_on_full_disk)
     out = tmp_path / "run"
     result = _fit(out, fast_overrides(shards, run__max_steps=1))
-    _one_line_error(result, f"{out / 'last.pt'}: cannot write checkpoint")
+    one_line_error(result, f"{out / 'last.pt'}: cannot write checkpoint")
     assert not list(out.glob(".*.tmp")) and not (out / "last.pt").exists()
 
 
@@ -275,15 +265,6 @@ def test_temp_files_of_a_killed_save_are_removed_at_the_next_start(shards, tmp_p
 
 # -- checkpoints carry a checksum of their tensors ------------------------------------------------
 
-def flip_tensor_byte(path, tensor: torch.Tensor) -> None:
-    """Flip one byte inside `tensor`'s stored bytes in the checkpoint file at `path`."""
-    data = bytearray(path.read_bytes())
-    raw = tensor.detach().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes()
-    at = data.find(raw[:256])
-    assert at >= 0, "tensor bytes not found in the file"
-    data[at + 100] ^= 0x01
-    path.write_bytes(bytes(data))
-
 
 def test_a_flipped_byte_in_a_checkpoint_is_refused(checkpoint, shards, tmp_path):
     bad = tmp_path / "flipped.pt"
@@ -293,7 +274,7 @@ def test_a_flipped_byte_in_a_checkpoint_is_refused(checkpoint, shards, tmp_path)
     torch.load(bad, weights_only=True)  # torch itself notices nothing
     with pytest.raises(CheckpointError, match="flipped.pt: checkpoint tensors do not match their stored checksum"):
         load_checkpoint(bad)
-    _one_line_error(_invoke("eval", bad, "--shards", shards), "flipped.pt", "checksum")
+    one_line_error(_invoke("eval", bad, "--shards", shards), "flipped.pt", "checksum")
 
 
 def test_a_checkpoint_from_before_checksums_loads_with_a_warning(checkpoint, tmp_path, capsys):
