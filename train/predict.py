@@ -111,9 +111,9 @@ def predict_paths(checkpoint: str | Path, images: str | Path, out: str | Path,
     model, ckpt = model_from_checkpoint(checkpoint, dev)
     num_levels = ckpt.fit_config().model.num_levels
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     paths = list_images(Path(images))
     stems = output_stems(paths)
-    out.mkdir(parents=True, exist_ok=True)
     written, failed = [], []
     for path in paths:
         try:
