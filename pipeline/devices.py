@@ -36,7 +36,7 @@ def resolve_device(name: str | None, what: str = "--device"):
         return torch.device("cpu")
     if torch.version.cuda is None:
         raise DeviceError(f"{what} {name!r}: this torch ({torch.__version__}) is built without CUDA; "
-                          "use --device cpu or install a CUDA build of torch")
+                          "use cpu, or install a CUDA build of torch")
     count = torch.cuda.device_count() if torch.cuda.is_available() else 0
     index = int(match.group(2)[1:]) if match.group(2) else 0
     if index >= count:

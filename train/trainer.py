@@ -329,7 +329,9 @@ class _Run:
         if row:
             self.logger.log("val", row)
             if self.ctx.is_main:
-                tqdm.write(f"epoch {s.epoch} step {s.step}: val loss {row['val_loss']:.4f} "
+                where = f"epoch {s.epoch}" if epoch_done else (
+                    f"epoch {s.epoch + 1} ({s.batch_in_epoch}/{self.steps_per_epoch} steps)")
+                tqdm.write(f"{where} step {s.step}: val loss {row['val_loss']:.4f} "
                            f"mIoU {100 * row['val_miou']:.1f}%", file=sys.stderr)
         if improved and self.ctx.is_main:
             with atomic_path(self.out / "best.pt") as tmp:
