@@ -8,8 +8,10 @@ evaluation tables, the figures and REPORT.md; then that a second `make demo` has
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -31,8 +33,12 @@ TINY = [
 
 
 def _make(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["make", "--no-print-directory", *extra, "demo", f"DEMO_OUT={out}", *TINY],
-                          cwd=REPO, capture_output=True, text=True, timeout=1500)
+    # The console scripts and python of the interpreter running the tests come first on PATH, so the
+    # demo exercises the code under test, not whatever qseg happens to be installed elsewhere.
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    return subprocess.run(["make", "--no-print-directory", *extra, "demo", f"DEMO_OUT={out}",
+                           f"PYTHON={sys.executable}", *TINY],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=1500)
 
 
 @pytest.mark.slow
