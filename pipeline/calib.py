@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.frames import Calibration, FrameError
+from pipeline.rig_checks import rig_problem
 
 __all__ = ["read_calib_file", "calib_matrix", "stereo_calibration", "format_calib_line"]
 
@@ -73,7 +74,8 @@ def stereo_calibration(
 
     fx, fy, cx, cy come from the left matrix; baseline (m) = (P_left[0,3] - P_right[0,3]) / fx, the
     KITTI convention (P[0,3] = -fx * camera x offset).  width, height: the image size in pixels.
-    Raises FrameError naming the file on a bad key or a baseline that is not positive.
+    Raises FrameError naming the file on a bad key, a baseline that is not positive, or a rig
+    outside the plausible ranges of `pipeline.rig_checks` (e.g. a baseline of 5.4e-12 m).
     """
     if entries is None:
         entries = read_calib_file(path)
@@ -87,6 +89,9 @@ def stereo_calibration(
         raise FrameError(
             f"{path}: baseline from {left_key}/{right_key} is {baseline:.6g} m, must be positive"
         )
+    problem = rig_problem(fx, fy, baseline, width, height)
+    if problem is not None:
+        raise FrameError(f"{path}: implausible stereo rig: {problem} (see pipeline/rig_checks.py)")
     return Calibration(float(fx), float(fy), float(cx), float(cy), float(baseline), int(width), int(height))
 
 

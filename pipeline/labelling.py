@@ -6,20 +6,20 @@ Shard group g holds manifest frames [g*K, (g+1)*K) in manifest order and is writ
 `index-{i}-of-{M}.json`; `merge_index` (`qseg-pipeline index DIR`) joins the parts into
 `index.json`, which a single-process run (M = 1) writes itself, last.
 
-Resume: a complete shard whose config and manifest hashes match is kept; any other file of a
-group is redone.  Frames that fail go to the shard's `failures` attribute and `failures.csv`.
+Resume: a complete shard whose config and manifest hashes match, and whose bytes match the sha256
+an index of this run lists for it, is kept; any other file of a group is redone.  Frames that fail
+go to the shard's `failures` attribute and `failures.csv`.
+
+Faults: one run per --out at a time (`run_lock`); a dead worker, a full disk or Ctrl-C stop the run
+with one message and leave only complete shards (`labelling_pool`, `run_interrupt`); a run in
+which no frame could be labelled leaves only failures.csv (`labelling_output`).
 """
 
 from __future__ import annotations
 
-import collections
-import contextlib
 import csv
 import io
 import math
-import multiprocessing as mp
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,19 +30,22 @@ from tqdm import tqdm
 from labels.config import LabelConfig
 from pipeline import __version__
 from pipeline.frames import FrameError
-from pipeline.io_utils import TMP_SUFFIX, atomic_path, config_hash
+from pipeline.io_utils import atomic_path, config_hash
+from pipeline.labelling_output import (
+    LabellingError, check_writable, missing_dirs, part_index_name, prepare_output, remove_if_empty, user_path,
+    verified_kept, write_cause,
+)
+from pipeline.labelling_pool import WorkerLost, outcomes
 from pipeline.labelling_work import STEPS, FrameOutcome, FrameWork, target_size
+from pipeline.run_interrupt import interrupt_guard
+from pipeline.run_lock import RunLocked, hold_run_lock, lock_name
 from pipeline.shards import (
     INDEX_NAME, SCHEMA_VERSION, ShardWriter, index_entry, read_index, shard_name, shard_status,
     write_index,
 )
 
 __all__ = ["LabellingError", "RunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
-           "check_writable"]
-
-
-class LabellingError(RuntimeError):
-    """A run that cannot start or finish (unwritable output, differing config, missing index parts)."""
+           "check_writable"]  # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,7 @@ class RunSummary:
     wall_seconds: float = 0.0
     seconds: dict[str, float] = field(default_factory=dict)
     index_path: Path | None = None
+    notes: list[str] = field(default_factory=list)  # what the run did that the user must know
 
     def as_dict(self) -> dict[str, Any]:
         return {"out": str(self.out), "groups": len(self.groups), "kept": len(self.kept),
@@ -90,97 +94,6 @@ class RunSummary:
                 "frames_per_second": round(self.frames / self.wall_seconds, 3) if self.wall_seconds else None,
                 "step_seconds": {k: round(v, 4) for k, v in self.seconds.items()},
                 "index": str(self.index_path) if self.index_path else None}
-
-
-def part_index_name(shard_index: int, num_shards: int) -> str:
-    return f"index-{shard_index}-of-{num_shards}.json"
-
-
-def check_writable(out: Path) -> None:
-    """Create `out` if needed and prove a file can be made in it (LabellingError otherwise)."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test.", suffix=TMP_SUFFIX):
-            pass
-    except OSError as err:
-        raise LabellingError(f"{out}: output directory is not writable ({err.strerror or err})") from None
-
-
-def _existing_hashes(out: Path) -> Iterator[tuple[str, str | None, str | None]]:
-    """(file, config_hash, manifest_hash) of every index and complete shard already in `out`."""
-    for path in sorted(out.glob("index*.json")):
-        try:
-            index = read_index(out, path.name)
-        except ValueError:
-            continue
-        yield path.name, index.get("config_hash"), index.get("manifest_hash")
-    for path in sorted(out.glob("shard-*.h5")):
-        attrs = shard_status(path)
-        if attrs is not None:
-            yield path.name, attrs.get("config_hash"), attrs.get("manifest_hash")
-
-
-def _prepare_output(out: Path, chash: str, mhash: str, run: RunConfig, groups: list[int]) -> None:
-    """Refuse a differing config (or with overwrite, clear this process's files); drop stale temps."""
-    for name, c, m in _existing_hashes(out):
-        if (c, m) != (chash, mhash) and not run.overwrite:
-            what = "config" if c != chash else "manifest"
-            raise LabellingError(f"{out / name}: written with a different {what} (hash {str(c if c != chash else m)[:12]}); "
-                                 "use --overwrite to replace the output, or another --out")
-    mine = [shard_name(g) for g in groups]
-    if run.overwrite:
-        for name in [*mine, INDEX_NAME, part_index_name(run.shard_index, run.num_shards)]:
-            (out / name).unlink(missing_ok=True)
-    # A killed run leaves `.shard-XXXXX.h5.*.tmp`; only this process's groups are cleared, since
-    # other machines of a split run may be writing theirs into the same directory right now.
-    for name in mine:
-        for tmp in out.glob(f".{name}.*{TMP_SUFFIX}"):
-            tmp.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
-def _outcomes(work: FrameWork, indices: list[int], workers: int,
-              depth_in_main: bool) -> Iterator[Iterator[FrameOutcome]]:
-    """Per-frame outcomes in manifest order (results are taken in submission order, so writing
-    stays deterministic).
-
-    The pool is forked here, before any shard is opened: a child that inherited an open HDF5 file
-    would hold its lock until it exits.  fork: the workers inherit the manifest, backend and
-    config without pickling them.
-    """
-    if workers == 1 or len(indices) <= 1:
-        yield map(work, indices)
-        return
-    with mp.get_context("fork").Pool(workers) as pool:
-        if depth_in_main:
-            yield _split_steps(pool, work, indices, window=2 * workers)
-        else:
-            yield pool.imap(work, indices, chunksize=1)
-
-
-def _split_steps(pool: Any, work: FrameWork, indices: list[int], window: int) -> Iterator[FrameOutcome]:
-    """Workers read and finish frames, this process runs the depth backend (on its GPU) in between.
-
-    At most `window` frames wait at each stage, so memory stays bounded whatever the speeds.
-    """
-    pending = iter(indices)
-    reads: collections.deque = collections.deque()
-    finals: collections.deque = collections.deque()
-
-    def submit_read() -> None:
-        index = next(pending, None)
-        if index is not None:
-            reads.append(pool.apply_async(work.read, (index,)))
-
-    for _ in range(window):
-        submit_read()
-    while reads or finals:
-        if reads:
-            part = reads.popleft().get()
-            submit_read()
-            finals.append(pool.apply_async(work.finish, (work.depth(part),)))
-        while finals and (len(finals) >= window or not reads):
-            yield finals.popleft().get()
 
 
 def _depth_in_main(backend: Any) -> bool:
@@ -194,55 +107,105 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
 
     manifest: `.rows` (frame_id, drive, split, width, height), `.content_hash`, `.load_frame(i)`;
     backend: `backend(frame) -> DepthResult` with `.name` and `.config()`; frame_errors: exception
-    types that fail one frame (recorded) rather than the run.
+    types that fail one frame (recorded) rather than the run.  The run holds the lock of `out`
+    (`pipeline.run_lock`) throughout; a run that fails leaves no directory it created empty behind.
+    KeyboardInterrupt (Ctrl-C) propagates; complete shards stay for the rerun.
     """
     start = time.perf_counter()
     out = Path(out)
     check_writable(out)
-    rows = manifest.rows
-    if len(rows) == 0:
+    if len(manifest.rows) == 0:
         raise LabellingError("the manifest has no frames")
+    created = missing_dirs(out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with hold_run_lock(out, lock_name(run.shard_index, run.num_shards)), interrupt_guard():
+            summary = _run_locked(manifest, out, backend, config, run, frame_errors)
+    except RunLocked as err:
+        raise LabellingError(str(err)) from None
+    except WorkerLost as err:
+        raise LabellingError(f"{out}: {err}; complete shards are kept, rerun to resume") from None
+    finally:
+        remove_if_empty(created)  # only if nothing was written
+    summary.wall_seconds = time.perf_counter() - start
+    return summary
+
+
+def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run: RunConfig,
+                frame_errors: tuple[type[BaseException], ...]) -> RunSummary:
+    rows = manifest.rows
     k = run.frames_per_shard
     stage_config = {"labels": config.to_dict(), "depth": {"backend": backend.name, **backend.config()},
                     "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "schema_version": SCHEMA_VERSION}}
     chash, mhash = config_hash(stage_config), manifest.content_hash
     num_groups = math.ceil(len(rows) / k)
     groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
-    _prepare_output(out, chash, mhash, run, groups)
+    part_name = part_index_name(run.shard_index, run.num_shards)
+    prepare_output(out, chash, mhash, run.overwrite, groups, num_groups, run.shard_index, run.num_shards)
     target = target_size([(int(w), int(h)) for w, h in zip(rows["width"], rows["height"])], config)
     summary = RunSummary(out, groups)
-    summary.kept = [g for g in groups if _is_done(out / shard_name(g), chash, mhash)]
+    summary.kept, summary.notes = verified_kept(out, groups, chash, mhash, part_name)
     todo = [g for g in groups if g not in summary.kept]
-    records = [{"frame_id": str(r.frame_id), "drive": str(r.drive), "split": str(r.split)}
-               for r in rows[["frame_id", "drive", "split"]].itertuples()]
+    columns = [c for c in ("frame_id", "drive", "split", "left") if c in rows.columns]
+    records = [{c: str(v) for c, v in zip(columns, r)} for r in rows[columns].itertuples(index=False)]
     work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors)
     attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
     indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
     with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
-        with _outcomes(work, indices, run.workers, run.depth_in_main or _depth_in_main(backend)) as stream:
+        with outcomes(work, indices, run.workers, run.depth_in_main or _depth_in_main(backend)) as stream:
             for g in todo:
                 _write_group(out, g, k, len(rows), stream, attrs, target, config, run, summary, bar)
     summary.seconds = {s: summary.seconds.get(s, 0.0) for s in (*STEPS, "write")}
     skipped = [[str(p), f"skipped by the scan: {r}"] for p, r in getattr(manifest, "skipped", [])]
-    summary.index_path = _finish(out, groups, stage_config, chash, mhash, target, config, run, num_groups, skipped)
     summary.failures = [*map(tuple, skipped), *_failures_of(out, groups)]
-    summary.wall_seconds = time.perf_counter() - start
+    if run.num_shards == 1:
+        _refuse_empty_run(out, groups, summary.failures)
+    try:
+        summary.index_path = _finish(out, groups, stage_config, chash, mhash, target, config, run, num_groups, skipped)
+    except OSError as err:
+        path = user_path(err.filename, out / INDEX_NAME)
+        raise LabellingError(f"{path}: cannot write ({write_cause(err)}); rerun to resume") from None
     return summary
 
 
-def _is_done(path: Path, chash: str, mhash: str) -> bool:
-    """A complete shard written with this config and manifest (resume keeps it)."""
-    attrs = shard_status(path)
-    return attrs is not None and (attrs.get("config_hash"), attrs.get("manifest_hash")) == (chash, mhash)
+def _refuse_empty_run(out: Path, groups: list[int], failures: list[tuple[str, str]]) -> None:
+    """A run in which no frame could be labelled writes no 0-frame shards and no index: only
+    failures.csv, which says why.  (A split run's share may be empty while the others are not.)"""
+    if any((shard_status(out / shard_name(g)) or {}).get("num_frames", 0) for g in groups):
+        return
+    for g in groups:
+        (out / shard_name(g)).unlink(missing_ok=True)
+    with atomic_path(out / "failures.csv") as tmp:
+        tmp.write_text(_failures_csv(failures))
+    first = f"; first: {failures[0][0]}: {failures[0][1]}" if failures else ""
+    raise LabellingError(f"no frame could be labelled ({len(failures)} failed{first}); "
+                         f"every reason is in {out / 'failures.csv'}")
 
 
 def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcome], attrs: dict,
                  target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
                  bar: tqdm) -> None:
-    """Consume group g's outcomes from the ordered stream into shard g (renamed into place on success)."""
+    """Consume group g's outcomes from the ordered stream into shard g (renamed into place on success).
+
+    A write error (disk full) becomes one LabellingError naming the shard; its temp file is gone.
+    """
+    path = out / shard_name(g)
+    try:
+        _fill_shard(path, g, k, n, stream, attrs, target, config, run, summary, bar)
+    except OSError as err:
+        if err.filename and user_path(err.filename, path) != path:
+            raise  # not the shard's own file: not a write error of this run
+        raise LabellingError(f"{path}: cannot write ({write_cause(err)}); complete shards are kept, "
+                             "rerun to resume") from None
+    summary.written.append(g)
+
+
+def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcome], attrs: dict,
+                target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
+                bar: tqdm) -> None:
     failures: list[list[str]] = []
     width, height = target
-    writer = ShardWriter(out / shard_name(g), height=height, width=width, num_levels=config.num_levels,
+    writer = ShardWriter(path, height=height, width=width, num_levels=config.num_levels,
                          attrs=attrs, store_depth=run.store_depth)
     with writer:
         for _ in range(g * k, min((g + 1) * k, n)):
@@ -260,7 +223,6 @@ def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
         writer.attrs["failures"] = failures
         tick = time.perf_counter()
     summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
-    summary.written.append(g)
 
 
 def _failures_of(out: Path, groups: list[int]) -> list[tuple[str, str]]:

@@ -6,6 +6,7 @@ manifest order, which keeps the output independent of the number of workers).
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -26,27 +27,40 @@ STEPS = ("read", "depth", "segment", "quadtree", "encode")
 
 
 def target_size(sizes: list[tuple[int, int]], config: LabelConfig) -> tuple[int, int]:
-    """The one output size (W, H) of a run: `config.resize`, else the largest multiple of
-    2**(L-1) that fits every frame (KITTI's slightly different raw sizes all crop to 1216x352)."""
+    """The one output size (W, H) of a run: `config.resize`, else the crop most frames give.
+
+    Each frame's (W, H) is floored to multiples of the top quadtree cell, 2**(L-1) px (KITTI's
+    slightly different raw sizes all floor to 1216x352), and the most common result wins, ties
+    going to the one met first in manifest order.  So one odd frame never shrinks the run's crop:
+    a frame too small for it fails on its own (see `frame_geometry`).  When no frame holds one
+    cell the answer is one cell, and every frame fails as too small.
+    """
     if config.resize is not None:
         return config.resize
-    if not sizes:
-        raise FrameError("no frames to label")
     cell = 1 << (config.num_levels - 1)
-    w = min(s[0] for s in sizes) // cell * cell
-    h = min(s[1] for s in sizes) // cell * cell
-    if w == 0 or h == 0:
-        raise FrameError(f"the smallest frame, {min(sizes)}, is smaller than one {cell}x{cell} quadtree cell")
-    return w, h
+    floored = [(w // cell * cell, h // cell * cell) for w, h in sizes]
+    votes = collections.Counter(s for s in floored if s[0] > 0 and s[1] > 0)
+    if not votes:
+        return cell, cell
+    most = max(votes.values())
+    return next(s for s in floored if votes.get(s) == most)
 
 
 def frame_geometry(width: int, height: int, target: tuple[int, int], config: LabelConfig) -> Geometry:
-    """Crop (bottom rows, centred) or resize a width x height frame to `target` (W, H)."""
+    """Crop (bottom rows, centred) or resize a width x height frame to `target` (W, H).
+
+    Raises FrameError (cropping only) when the frame is smaller than one quadtree cell or than
+    the run's crop.
+    """
     if config.resize is not None:
         return plan_geometry(width, height, config.num_levels, config.resize)
+    cell = 1 << (config.num_levels - 1)
+    if width < cell or height < cell:
+        raise FrameError(f"frame {width}x{height} is smaller than one {cell}x{cell} quadtree cell")
     tw, th = target
     if width < tw or height < th:
-        raise FrameError(f"frame {width}x{height} is smaller than the run's output size {tw}x{th}")
+        raise FrameError(f"frame {width}x{height} is smaller than the run's crop {tw}x{th} "
+                         "(the size most frames give; use --resize to scale every frame instead)")
     return Geometry(width, height, ((width - tw) // 2, height - th, tw, th), tw, th, False)
 
 
@@ -125,10 +139,17 @@ class FrameWork:
         h0, w0 = frame.left.shape[:2]
         if result.depth.shape != (h0, w0):
             raise FrameError(f"{frame.frame_id}: depth {result.depth.shape} does not match the image {w0}x{h0}")
-        geom = frame_geometry(w0, h0, self.target, self.config)
+        try:
+            geom = frame_geometry(w0, h0, self.target, self.config)
+        except FrameError as err:  # name the image file where the manifest knows it
+            raise FrameError(f"{row['left']}: {err}" if row.get("left") else str(err)) from None
         start = time.perf_counter()
         depth = geom.per_pixel(np.asarray(result.depth, dtype=np.float32))
         valid = geom.per_pixel(np.asarray(result.valid, dtype=bool)) & (depth > 0)
+        if not valid.any():
+            # An all-ignore frame teaches the network nothing and hides a broken GT map or matcher.
+            raise FrameError(f"{frame.frame_id}: the depth ({getattr(self.backend, 'name', 'backend')}) has no "
+                             "valid pixel in the crop; not stored as an all-ignore frame")
         calib = geom.calib(frame.calib)
         label, fit = segment_depth(depth, valid, calib, self.config, frame_seed(frame.frame_id))
         seconds["segment"] = time.perf_counter() - start

@@ -87,6 +87,12 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
         summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
     except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError) as err:
         raise click.ClickException(str(err)) from None
+    except KeyboardInterrupt:
+        # Never exit 0 after Ctrl-C; 130 is the shell's code for a SIGINT ending.
+        click.echo(f"labels: interrupted; the complete shards in {out} are kept, rerun to resume", err=True)
+        raise SystemExit(130) from None
+    for note in summary.notes:
+        click.echo(f"labels: {note}", err=True)
     result = summary.as_dict()
     if as_json:
         click.echo(json.dumps(result, indent=1))
