@@ -27,6 +27,7 @@ from pipeline import __version__
 from pipeline.frames import FrameError, StereoFrame
 from pipeline.io_utils import atomic_write_text, canonical_json
 from pipeline.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan
+from pipeline.rig_checks import BASELINE_M, FOCAL_PX, IMAGE_PX
 from pipeline.splits import SPLITS, SplitFileError, assign_splits, parse_split_file, split_name_for
 
 __all__ = [
@@ -215,7 +216,29 @@ def _parse_body(body: str, where: str) -> pd.DataFrame:
     return rows
 
 
+# Numeric columns: (plausible range, integer?).  The ranges are the rig checks' (pipeline.rig_checks).
+_NUMBERS = {"width": (IMAGE_PX, True), "height": (IMAGE_PX, True), "fx": (FOCAL_PX, False),
+            "baseline": (BASELINE_M, False)}
+
+
+def _check_numbers(rows: pd.DataFrame, path: Path) -> None:
+    """Refuse an impossible number (a negative height, a baseline of 1e-12 m, text) naming the row
+    and column: later stages would otherwise fail deep inside h5py or numpy."""
+    for column, ((low, high), integer) in _NUMBERS.items():
+        values = pd.to_numeric(rows[column], errors="coerce")
+        bad = values.isna() | (values < low) | (values > high)
+        if integer:
+            bad |= values.notna() & (values != values.round())
+        if bad.any():
+            i = int(bad.to_numpy().argmax())
+            kind = "an integer" if integer else "a number"
+            raise ManifestError(f"{path}: row {i} ({rows['frame_id'].iloc[i]}) column {column}: "
+                                f"{rows[column].iloc[i]!r} is not {kind} within {low}..{high}")
+        rows[column] = values.astype(int) if integer else values.astype(float)
+
+
 def _validate_rows(rows: pd.DataFrame, root: Path, path: Path) -> None:
+    _check_numbers(rows, path)
     for i, row in enumerate(rows.itertuples(index=False)):
         if row.layout not in LAYOUTS:
             raise ManifestError(f"{path}: row {i} ({row.frame_id}): unknown layout {row.layout!r}")

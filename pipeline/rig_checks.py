@@ -4,7 +4,7 @@ a real stereo camera can have.
 A calibration far outside these ranges is a typo or a unit error (a baseline in metres written as
 5.4e-12, a focal length in metres), and labelling with it quietly gives nonsense (every pixel
 ground); so it is refused, naming the file.  The ranges are wide on purpose: from a phone-sized
-rig (1 cm baseline, ~50 px focal length on a thumbnail) to a survey rig (5 m, 20000 px).
+rig (1 cm baseline) or a thumbnail (10 px focal length) to a survey rig (5 m, 20000 px).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 __all__ = ["BASELINE_M", "FOCAL_PX", "IMAGE_PX", "rig_problem"]
 
 BASELINE_M = (0.01, 5.0)     # stereo baseline, metres
-FOCAL_PX = (50.0, 20000.0)   # fx, fy, pixels
+FOCAL_PX = (10.0, 20000.0)   # fx, fy, pixels (KITTI's rig scaled to a 64x32 thumbnail: 37 px)
 IMAGE_PX = (32, 20000)       # image width and height, pixels (32: one default quadtree cell)
 
 
