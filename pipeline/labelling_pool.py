@@ -18,7 +18,7 @@ import multiprocessing as mp
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from pipeline.labelling_work import FrameOutcome, FrameWork
 
@@ -95,16 +95,23 @@ def _result(future: Future, in_flight: list[tuple[str, Future]]) -> FrameOutcome
         raise WorkerLost([fid for fid, f in in_flight]) from None
 
 
-def _ordered(pool: ProcessPoolExecutor, work: FrameWork, indices: list[int], window: int) -> Iterator[FrameOutcome]:
-    """Each worker runs all three steps of a frame (CPU backends)."""
+def _submitter(pool: ProcessPoolExecutor, work: FrameWork, indices: list[int], step: str,
+               queue: collections.deque) -> Callable[[], None]:
+    """A function that submits `step` of the next of `indices` (if any) and queues (frame_id, future)."""
     pending = iter(indices)
-    queue: collections.deque[tuple[str, Future]] = collections.deque()
 
     def submit() -> None:
         index = next(pending, None)
         if index is not None:
-            queue.append((work.rows[index]["frame_id"], pool.submit(_call, "__call__", index)))
+            queue.append((work.rows[index]["frame_id"], pool.submit(_call, step, index)))
 
+    return submit
+
+
+def _ordered(pool: ProcessPoolExecutor, work: FrameWork, indices: list[int], window: int) -> Iterator[FrameOutcome]:
+    """Each worker runs all three steps of a frame (CPU backends)."""
+    queue: collections.deque[tuple[str, Future]] = collections.deque()
+    submit = _submitter(pool, work, indices, "__call__", queue)
     for _ in range(window):
         submit()
     while queue:
@@ -119,15 +126,9 @@ def _split_steps(pool: ProcessPoolExecutor, work: FrameWork, indices: list[int],
 
     At most `window` frames wait at each stage, so memory stays bounded whatever the speeds.
     """
-    pending = iter(indices)
     reads: collections.deque[tuple[str, Future]] = collections.deque()
     finals: collections.deque[tuple[str, Future]] = collections.deque()
-
-    def submit_read() -> None:
-        index = next(pending, None)
-        if index is not None:
-            reads.append((work.rows[index]["frame_id"], pool.submit(_call, "read", index)))
-
+    submit_read = _submitter(pool, work, indices, "read", reads)
     for _ in range(window):
         submit_read()
     while reads or finals:

@@ -4,7 +4,6 @@ resume, disk full, runs that label nothing).  Each test failed on main before th
 from __future__ import annotations
 
 import errno
-import hashlib
 import os
 import signal
 import subprocess
@@ -16,27 +15,14 @@ import h5py
 import pytest
 from click.testing import CliRunner
 
-from labels.config import LabelConfig
 from pipeline.cli import main
-from pipeline.labelling import LabellingError, RunConfig, run_labelling
+from pipeline.labelling import LabellingError
 from pipeline.labelling_output import user_path, write_cause
 from pipeline.shards import ShardReader, ShardWriter, read_index
 from pipeline.synth import SynthConfig, write_synth
-from stereonet.backends import make_backend
 from tests._labels_helpers import FakeManifest
 
-REPO = Path(__file__).resolve().parents[1]
-CONFIG = LabelConfig(disparity_tolerance=0.1)
-
-
-def run(out, manifest=None, **kwargs):
-    kwargs.setdefault("frames_per_shard", 3)
-    kwargs.setdefault("progress", False)
-    return run_labelling(manifest or FakeManifest(8), out, make_backend("gt"), CONFIG, RunConfig(**kwargs))
-
-
-def file_hashes(directory: Path) -> dict[str, str]:
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(directory.glob("shard-*.h5"))}
+from tests.test_labels_run import REPO, file_hashes, run  # run: FakeManifest(8), 3 frames per shard, gt
 
 
 def leftovers(directory: Path) -> list[str]:
