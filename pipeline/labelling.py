@@ -93,7 +93,7 @@ class RunSummary:
                 "wall_seconds": round(self.wall_seconds, 3),
                 "frames_per_second": round(self.frames / self.wall_seconds, 3) if self.wall_seconds else None,
                 "step_seconds": {k: round(v, 4) for k, v in self.seconds.items()},
-                "index": str(self.index_path) if self.index_path else None}
+                "index": str(self.index_path) if self.index_path else None, "notes": self.notes}
 
 
 def _depth_in_main(backend: Any) -> bool:
@@ -158,9 +158,9 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     summary.seconds = {s: summary.seconds.get(s, 0.0) for s in (*STEPS, "write")}
     skipped = [[str(p), f"skipped by the scan: {r}"] for p, r in getattr(manifest, "skipped", [])]
     summary.failures = [*map(tuple, skipped), *_failures_of(out, groups)]
-    if run.num_shards == 1:
-        _refuse_empty_run(out, groups, summary.failures)
     try:
+        if run.num_shards == 1:
+            _refuse_empty_run(out, groups, summary.failures)
         summary.index_path = _finish(out, groups, stage_config, chash, mhash, target, config, run, num_groups, skipped)
     except OSError as err:
         path = user_path(err.filename, out / INDEX_NAME)

@@ -10,6 +10,7 @@ import click
 from labels.config import ConfigError, LabelConfig
 from pipeline.frames import FrameError
 from pipeline.labelling import LabellingError, RunConfig, check_writable, merge_index, run_labelling
+from pipeline.run_interrupt import interrupt_guard
 from pipeline.shards import ShardError
 
 # A disparity error of this many pixels is tolerated on the road when --disparity-tolerance is not
@@ -57,7 +58,8 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
            disparity_tolerance, camera_height, as_json, no_progress) -> None:
     """Label SOURCE (a manifest CSV or a KITTI root) into per-level HDF5 shards in --out.
 
-    Every frame gets depth from the backend, a crop to multiples of 2^(L-1) (1242x375 -> 1216x352),
+    Every frame gets depth from the backend, a crop to multiples of 2^(L-1) (1242x375 -> 1216x352;
+    the run's crop is the size most frames give, a frame too small for it fails),
     a road-plane fit, a 0 ground / 1 close / 2 middle / 3 far / 255 ignore map and its quadtree.
     Rerunning resumes; frames that fail are listed in failures.csv (exit status 1 unless
     --allow-failures).  Layout: docs/SHARDS.md.
@@ -82,9 +84,10 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
                         shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
                         progress=not no_progress)
         check_writable(Path(out))  # before scanning a large root, not after
-        manifest = manifest_or_root(source)
-        backend = make_backend(depth, checkpoint=checkpoint, device=device)
-        summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
+        with interrupt_guard():  # from here on a SIGINT always ends the command (exit 130)
+            manifest = manifest_or_root(source)
+            backend = make_backend(depth, checkpoint=checkpoint, device=device)
+            summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
     except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError) as err:
         raise click.ClickException(str(err)) from None
     except KeyboardInterrupt:
