@@ -9,7 +9,8 @@ SYNTH_SIZE ?= 640x192
 KITTI_ROOT ?= $(SYNTH_ROOT)
 STEREONET_DIR ?= runs/stereonet
 STEREONET_CKPT ?= $(STEREONET_DIR)/stereonet.pt
-STEREONET_ARGS ?=
+# A step budget (the same checkpoint on any machine); --minutes N adds an optional wall-clock cap.
+STEREONET_ARGS ?= --steps 300
 DEPTH ?= stereonet
 OUT ?= data/shards
 LABELS_ARGS ?=
@@ -79,7 +80,8 @@ DEMO_OUT ?= demo_out
 DEMO_FRAMES ?= 240
 DEMO_DRIVES ?= 12
 DEMO_SIZE ?= 640x192
-DEMO_STEREONET_ARGS ?= --minutes 8 --threads 2
+# 300 steps: the previous 8-minute budget made ~310 steps on an idle 2-core CPU (~1.55 s/step).
+DEMO_STEREONET_ARGS ?= --steps 300 --threads 2
 DEMO_TRAIN_STEPS ?= 120
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=

@@ -1,6 +1,6 @@
 """Depth backends behind one interface (CONTRACTS section 4).
 
-    backend = make_backend("sgbm")            # or "stereonet" with checkpoint=..., or "gt"
+    backend = make_backend("sgbm")            # or "stereonet" / "fused" with checkpoint=..., or "gt"
     result = backend(frame)                   # DepthResult: disparity px, valid, depth m
 
 Every backend maps a rectified StereoFrame to disparity of the left view, a validity mask and
@@ -25,7 +25,7 @@ from stereonet.sgbm import SgbmConfig, sgbm_disparity
 
 __all__ = [
     "DepthResult", "BackendError", "BACKENDS", "make_backend", "depth_from_disparity",
-    "StereoNetBackend", "SgbmBackend", "GtBackend",
+    "StereoNetBackend", "SgbmBackend", "GtBackend", "FusedBackend",
 ]
 
 
@@ -125,21 +125,53 @@ class GtBackend:
         return depth_from_disparity(gt, gt > 0, frame.calib.fx, frame.calib.baseline)
 
 
+class FusedBackend:
+    """SGBM where its left-right check trusts it, the network everywhere else (`--depth fused`).
+
+    On real KITTI SGBM is wrong on 2-3 % of the pixels it keeps but keeps only 57-65 % of them;
+    the network answers everywhere, so the fusion keeps SGBM's precision and the network's density.
+    """
+
+    name = "fused"
+
+    def __init__(self, checkpoint: str | os.PathLike, device: str | None = None,
+                 sgbm: SgbmConfig | None = None) -> None:
+        self.net = StereoNetBackend(checkpoint, device)
+        self.sgbm = SgbmBackend(sgbm)
+
+    def config(self) -> dict[str, Any]:
+        return {"backend": self.name, "stereonet": self.net.config(), "sgbm": self.sgbm.config()}
+
+    def __call__(self, frame: StereoFrame) -> DepthResult:
+        _check_frame(frame)
+        classic = self.sgbm(frame)
+        net = self.net(frame)
+        disp = np.where(classic.valid, classic.disparity, net.disparity)
+        return depth_from_disparity(disp, classic.valid | net.valid, frame.calib.fx, frame.calib.baseline)
+
+
 def _make_stereonet(checkpoint: str | os.PathLike | None, device: str | None) -> StereoNetBackend:
     if checkpoint is None:
         raise BackendError("backend 'stereonet' needs a checkpoint file (e.g. runs/stereonet/stereonet.pt)")
     return StereoNetBackend(checkpoint, device)
 
 
+def _make_fused(checkpoint: str | os.PathLike | None, device: str | None) -> FusedBackend:
+    if checkpoint is None:
+        raise BackendError("backend 'fused' needs a stereonet checkpoint file (e.g. runs/stereonet-real/stereonet.pt)")
+    return FusedBackend(checkpoint, device)
+
+
 BACKENDS: dict[str, Callable[..., Any]] = {
     "stereonet": _make_stereonet,
+    "fused": _make_fused,
     "sgbm": lambda checkpoint, device: SgbmBackend(),
     "gt": lambda checkpoint, device: GtBackend(),
 }
 
 
 def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device: str | None = None):
-    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' only.
+    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' and 'fused'.
 
     Raises BackendError for an unknown name or a missing/unusable checkpoint.
     """

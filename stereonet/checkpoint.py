@@ -18,7 +18,7 @@ from stereonet.config import ConfigError, StereoNetConfig
 from stereonet.errors import CheckpointError
 from stereonet.model import StereoNet, build_model
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint", "load_model"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint", "load_model", "load_init"]
 
 FORMAT = "qseg-stereonet"
 FORMAT_VERSION = 1
@@ -79,3 +79,18 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
         first = str(exc).strip().splitlines()[:3]
         raise CheckpointError(f"{path}: weights do not match the stored architecture: {' '.join(first)}") from exc
     return model.to(device).eval(), payload
+
+
+def load_init(path: str | os.PathLike, model_cfg: StereoNetConfig) -> StereoNet:
+    """The model of checkpoint `path` (train mode, CPU) to start a run from (`--init`).
+
+    Its max_disparity and downsample must equal `model_cfg`'s: they fix what the disparity values
+    and the cost volume mean, so a mismatch would silently train another model.  The other
+    architecture fields come from the checkpoint.  Raises CheckpointError naming the file.
+    """
+    model, _payload = load_model(path)
+    for field in ("max_disparity", "downsample"):
+        have, want = getattr(model.cfg, field), getattr(model_cfg, field)
+        if have != want:
+            raise CheckpointError(f"{path}: checkpoint has {field}={have}, this run asks for {want}")
+    return model.train()

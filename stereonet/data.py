@@ -1,7 +1,9 @@
 """Training pairs held in memory and random crops / mirror-swaps of them.
 
-A batch is a dict of float tensors: `left`, `right` `(B, 3, h, w)` in [0, 1] and `gt` `(B, 1, h, w)`
-disparity px of the left view (0 = unknown; all zero for frames without GT and for mirrored samples).
+A batch is a dict of float tensors: `left`, `right` `(B, 3, h, w)` in [0, 1], `gt` `(B, 1, h, w)`
+disparity px of the left view (0 = unknown; all zero for frames without GT and for mirrored samples)
+and `proxy` `(B, 1, h, w)` px, the trusted SGBM disparity of the sample's left view (0 = untrusted;
+all zero when the bank holds no proxies), mirrored samples included.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import torch
 from tqdm import tqdm
 
 from pipeline.frames import StereoFrame
+from stereonet.proxy import proxy_stack
+from stereonet.sgbm import SgbmConfig
 
 __all__ = ["PairBank", "mirror_swap", "select_rows", "load_frames"]
 
@@ -33,11 +37,14 @@ class PairBank:
     """Stereo pairs as uint8 tensors `(N, 3, H, W)` (all frames must share one size).
 
     gt: `(N, 1, H, W)` float32 px, 0 where unknown.
+    proxy: `(N, 2, H, W)` float32 px, the trusted SGBM disparities of the left (0) and right (1)
+    views (stereonet.proxy), 0 where untrusted; None when training without proxy targets.
     """
 
     left: torch.Tensor
     right: torch.Tensor
     gt: torch.Tensor
+    proxy: torch.Tensor | None = None
 
     @classmethod
     def from_frames(cls, frames: list[StereoFrame]) -> "PairBank":
@@ -54,6 +61,12 @@ class PairBank:
             torch.stack([to_t(f.right) for f in frames]),
             torch.stack([torch.from_numpy(g.astype(np.float32))[None] for g in gts]),
         )
+
+    def with_proxies(self, cfg: SgbmConfig, show_progress: bool = True) -> "PairBank":
+        """The same bank with SGBM proxy targets of every pair (computed once, before training)."""
+        as_np = lambda t: [np.ascontiguousarray(x.permute(1, 2, 0).numpy()) for x in t]  # noqa: E731
+        stack = proxy_stack(as_np(self.left), as_np(self.right), cfg, show_progress)
+        return PairBank(self.left, self.right, self.gt, torch.from_numpy(stack))
 
     def __len__(self) -> int:
         return self.left.shape[0]
@@ -74,20 +87,25 @@ class PairBank:
         ys = torch.randint(h - ch + 1, (batch_size,), generator=gen)
         xs = torch.randint(w - cw + 1, (batch_size,), generator=gen)
         flips = torch.rand(batch_size, generator=gen) < flip_prob
-        lefts, rights, gts = [], [], []
+        lefts, rights, gts, proxies = [], [], [], []
         for i, y, x, flip in zip(idx.tolist(), ys.tolist(), xs.tolist(), flips.tolist()):
             win = (slice(None), slice(y, y + ch), slice(x, x + cw))
             left, right, gt = self.left[i][win], self.right[i][win], self.gt[i][win]
+            proxy = torch.zeros_like(gt) if self.proxy is None else self.proxy[i, :1][win]
             if flip:
                 left, right = mirror_swap(left, right)
                 gt = torch.zeros_like(gt)
+                # the mirrored sample's left view is the flipped right view: its proxy is that view's
+                proxy = torch.zeros_like(gt) if self.proxy is None else self.proxy[i, 1:][win].flip(-1)
             lefts.append(left)
             rights.append(right)
             gts.append(gt)
+            proxies.append(proxy)
         return {
             "left": torch.stack(lefts).float() / 255.0,
             "right": torch.stack(rights).float() / 255.0,
             "gt": torch.stack(gts),
+            "proxy": torch.stack(proxies),
         }
 
 

@@ -29,6 +29,9 @@ class LossConfig:
     cost_volume: expected candidate photometric error under the soft-argmin weights; it decays
         linearly to 0 at `cost_volume_until` of the training budget (it only bootstraps the matcher).
     supervised: smooth-L1 to GT disparity (px) where GT exists (`--supervision gt`).
+    proxy: L1 (px) to the trusted SGBM disparities of the batch's `proxy` (`--supervision sgbm`; the
+        confidence-weighted L1 of Tonioni et al. with SGBM's binary left-right confidence), every
+        scale, mirrored samples included.
     """
 
     photometric: float = 1.0
@@ -38,6 +41,7 @@ class LossConfig:
     cost_volume: float = 0.5
     cost_volume_until: float = 0.5
     supervised: float = 0.0
+    proxy: float = 0.0
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
@@ -96,5 +100,9 @@ def compute_loss(model: StereoNet, batch: dict[str, torch.Tensor], cfg: LossConf
         sup = sum(masked_mean(F.smooth_l1_loss(_full(d[:b], size), gt, reduction="none"), gt > 0)
                   for d in out.disparities)
         parts["supervised"] = cfg.supervised * sup / n
+    if cfg.proxy:
+        target = batch["proxy"]
+        term = sum(masked_mean((_full(d[:b], size) - target).abs(), target > 0) for d in out.disparities)
+        parts["proxy"] = cfg.proxy * term / n
     total = sum(parts.values())
     return total, {k: float(v.detach()) for k, v in parts.items()}

@@ -1,13 +1,19 @@
-"""The training loop: random crops of in-memory pairs, Adam, a step or wall-clock budget.
+"""The training loop: random crops of in-memory pairs, Adam, a step budget (and an optional wall-clock cap).
 
 Writes into `out/`: `last.pt` (atomic, every `checkpoint_every` steps: resumable), `stereonet.pt`
-(only when the budget is spent: the finished model), `loss.csv` (one row per `log_every` steps).
+(only when the run ends: the finished model), `loss.csv` (one row per `log_every` steps).
+
+Every schedule (the lr drop, the cost-volume decay) is a function of the step alone, so the same
+command with the same seed and thread count gives the same checkpoint on a fast or a slow machine.
+The wall-clock cap only decides whether the run ends early; when it does, the run says so (a
+warning) and the checkpoint records it under `"budget"`.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -17,17 +23,17 @@ import torch
 from tqdm import tqdm
 
 from pipeline import __version__
-from stereonet.checkpoint import read_checkpoint, save_checkpoint
+from stereonet.checkpoint import load_init, read_checkpoint, save_checkpoint
 from stereonet.config import ConfigError, StereoNetConfig
 from stereonet.data import PairBank
 from stereonet.model import StereoNet, build_model
 from stereonet.objective import LossConfig, compute_loss
 
-__all__ = ["TrainConfig", "TrainingDiverged", "train", "LAST", "FINAL", "LOG"]
+__all__ = ["TrainConfig", "TrainingDiverged", "train", "budget_record", "LAST", "FINAL", "LOG"]
 
 LAST, FINAL, LOG = "last.pt", "stereonet.pt", "loss.csv"
 _LOG_FIELDS = ["step", "elapsed_s", "lr", "total", "photometric", "smoothness", "lr_consistency",
-               "cost_volume", "supervised"]
+               "cost_volume", "supervised", "proxy"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -36,14 +42,16 @@ class TrainingDiverged(RuntimeError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """steps / minutes: the budget, whichever ends first (minutes=None: steps only).
+    """steps: the budget.  minutes: an optional wall-clock cap of one invocation (None: no cap); a run
+    it stops early is marked `stopped_early` in the checkpoint's `"budget"` entry.
     crop: (height, width) px of the random crops, clipped to the frame size and rounded down to the
-    model's multiple.  lr: Adam's rate, divided by 10 once `lr_drop_at` of the budget is used.
+    model's multiple.  lr: Adam's rate, divided by 10 from step `lr_drop_at * steps` on.
     flip_prob: probability of the mirror swap (flip both, swap L/R).
-    supervision: "none" (self-supervised) or "gt" (add the supervised term where frames have GT)."""
+    supervision: "none" (self-supervised), "gt" (add the supervised term where frames have GT) or
+    "sgbm" (add trusted SGBM disparities as proxy targets, computed once per pair: no labels needed)."""
 
     steps: int = 3000
-    minutes: float | None = 14.0
+    minutes: float | None = None
     batch_size: int = 4
     crop: tuple[int, int] = (160, 320)
     lr: float = 1e-3
@@ -61,8 +69,8 @@ class TrainConfig:
             raise ConfigError(f"minutes must be positive, got {self.minutes}")
         if self.batch_size <= 0 or min(self.crop) <= 0:
             raise ConfigError(f"batch_size and crop must be positive, got {self.batch_size}, {self.crop}")
-        if self.supervision not in ("none", "gt"):
-            raise ConfigError(f"supervision must be 'none' or 'gt', got {self.supervision!r}")
+        if self.supervision not in ("none", "gt", "sgbm"):
+            raise ConfigError(f"supervision must be 'none', 'gt' or 'sgbm', got {self.supervision!r}")
         if not (0 < self.lr and 0 < self.lr_drop_at <= 1 and 0 <= self.flip_prob <= 1):
             raise ConfigError(f"bad lr / lr_drop_at / flip_prob: {self.lr}, {self.lr_drop_at}, {self.flip_prob}")
         if self.checkpoint_every <= 0 or self.log_every <= 0:
@@ -82,9 +90,15 @@ def _fit_crop(crop: tuple[int, int], size: tuple[int, int], m: int) -> tuple[int
     return tuple(max(m, (min(c, s) // m) * m) for c, s in zip(crop, size))  # type: ignore[return-value]
 
 
-def _progress(cfg: TrainConfig, step: int, elapsed: float) -> float:
-    by_time = elapsed / (cfg.minutes * 60) if cfg.minutes else 0.0
-    return min(1.0, max(step / cfg.steps, by_time))
+def _progress(cfg: TrainConfig, step: int) -> float:
+    """Fraction of the step budget done before `step`, in [0, 1]: the clock of every schedule."""
+    return min(1.0, step / cfg.steps)
+
+
+def budget_record(cfg: TrainConfig, steps_done: int, stopped_early: bool) -> dict[str, Any]:
+    """The checkpoint's `"budget"` entry: what was planned, what was done and why the run ended."""
+    return {"steps": cfg.steps, "steps_done": steps_done, "minutes_cap": cfg.minutes,
+            "stopped_early": stopped_early, "reason": "minutes" if stopped_early else "steps"}
 
 
 def _append_log(path: Path, row: dict[str, Any]) -> None:
@@ -106,13 +120,19 @@ def _trim_log(path: Path, step: int) -> None:
             _append_log(path, row)
 
 
-def _setup(out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, resume: bool, dev: torch.device,
-           log: Callable[[str], None]) -> tuple[StereoNet, torch.optim.Optimizer, _State]:
-    """A fresh model and optimizer, or both restored from out/last.pt (whose config wins)."""
+def _setup(out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, resume: bool, init: Path | None,
+           dev: torch.device, log: Callable[[str], None]) -> tuple[StereoNet, torch.optim.Optimizer, _State]:
+    """A fresh model (random, or the weights of `init`) and optimizer, or both restored from
+    out/last.pt (whose config wins; `init` is then ignored: the run already started from it)."""
     if not resume:
         (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
         torch.manual_seed(cfg.seed)
-        model = build_model(model_cfg).to(dev)
+        if init is None:
+            model = build_model(model_cfg)
+        else:
+            model = load_init(init, model_cfg)
+            log(f"starting from the weights of {init}")
+        model.to(dev)
         return model, torch.optim.Adam(model.parameters(), lr=cfg.lr), _State()
     payload = read_checkpoint(out / LAST)
     model = build_model(StereoNetConfig.from_dict(payload["model_config"]))
@@ -126,31 +146,45 @@ def _setup(out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, resume: bool
     return model, opt, state
 
 
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
 def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfig, loss_cfg: LossConfig,
           provenance: dict[str, Any], resume: bool = False, device: str | None = None,
-          show_progress: bool = True, log: Callable[[str], None] = print) -> Path:
+          show_progress: bool = True, log: Callable[[str], None] = print,
+          init: str | Path | None = None, warn: Callable[[str], None] = _warn) -> Path:
     """Train on `bank` into `out`; returns the path of the finished checkpoint (out/stereonet.pt).
 
     resume: continue from out/last.pt (its model config, optimizer, step and elapsed time win over
-    the arguments).  Raises TrainingDiverged on a non-finite loss, leaving last.pt as it was.
+    the arguments).  init: a stereonet checkpoint to start from (its max_disparity and downsample
+    must equal model_cfg's; CheckpointError otherwise).  When `cfg.minutes` ends the run before
+    `cfg.steps`, `warn` is called and stereonet.pt records `budget.stopped_early`.
+    Raises TrainingDiverged on a non-finite loss, leaving last.pt as it was.
     """
     out.mkdir(parents=True, exist_ok=True)
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, opt, state = _setup(out, cfg, model_cfg, resume, dev, log)
+    model, opt, state = _setup(out, cfg, model_cfg, resume, Path(init) if init else None, dev, log)
     amp = dev.type == "cuda"  # mixed precision only where it pays; CPU autocast is slower here
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     crop = _fit_crop(cfg.crop, bank.size, model.cfg.factor)
     gen = torch.Generator().manual_seed(cfg.seed + state.step)  # resumed runs draw fresh crops
-    extra = {"train_config": cfg.to_dict(), "loss_config": loss_cfg.to_dict(), "provenance": provenance}
+    extra = {"train_config": cfg.to_dict(), "loss_config": loss_cfg.to_dict(), "provenance": provenance,
+             "init": str(init) if init else None}
     t0 = time.monotonic()
+    stopped_early = False
 
     def save(path: Path) -> None:
         save_checkpoint(path, model, step=state.step, elapsed_s=state.elapsed + time.monotonic() - t0,
-                        optimizer=opt.state_dict(), **extra)
+                        optimizer=opt.state_dict(), budget=budget_record(cfg, state.step, stopped_early), **extra)
 
     bar = tqdm(total=cfg.steps, initial=state.step, desc="stereonet train", unit="step", disable=not show_progress)
     model.train()
-    while (progress := _progress(cfg, state.step, state.elapsed + time.monotonic() - t0)) < 1.0:
+    while state.step < cfg.steps:
+        if cfg.minutes is not None and time.monotonic() - t0 >= cfg.minutes * 60:
+            stopped_early = True
+            break
+        progress = _progress(cfg, state.step)
         lr = cfg.lr * (0.1 if progress >= cfg.lr_drop_at else 1.0)
         for group in opt.param_groups:
             group["lr"] = lr
@@ -179,5 +213,8 @@ def train(bank: PairBank, out: Path, cfg: TrainConfig, model_cfg: StereoNetConfi
     bar.close()
     save(out / LAST)
     save(out / FINAL)
+    if stopped_early:
+        warn(f"the {cfg.minutes:g}-minute cap stopped training after {state.step} of {cfg.steps} steps; "
+             f"{out / FINAL} is under-trained (recorded as budget.stopped_early; rerun with --resume to finish)")
     log(f"trained {state.step} steps in {state.elapsed + time.monotonic() - t0:.0f} s -> {out / FINAL}")
     return out / FINAL

@@ -30,7 +30,7 @@ def _check_result(res: DepthResult, frame: StereoFrame) -> None:
 
 
 def test_backend_names():
-    assert set(BACKENDS) == {"stereonet", "sgbm", "gt"}
+    assert set(BACKENDS) == {"stereonet", "sgbm", "gt", "fused"}
 
 
 def test_gt_backend_returns_the_frames_gt():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 
 import pytest
 import torch
@@ -139,7 +140,7 @@ def test_cli_train_eval_predict(tmp_path):
     res = runner.invoke(main, ["synth", str(root), "--frames", "3", "--size", "160x64", "--seed", "0"])
     assert res.exit_code == 0, res.output
     out = tmp_path / "run"
-    res = runner.invoke(main, ["stereonet", "train", str(root), "--out", str(out), "--steps", "2", "--minutes", "0",
+    res = runner.invoke(main, ["stereonet", "train", str(root), "--out", str(out), "--steps", "2",
                                "--batch-size", "1", "--crop", "64x32", "--split", "all", "--no-progress"])
     assert res.exit_code == 0, res.output
     model, payload = load_model(out / "stereonet.pt")
@@ -157,3 +158,82 @@ def test_cli_train_eval_predict(tmp_path):
     assert res.exit_code == 1 and "bad.pt: not a readable checkpoint" in res.output
     res = runner.invoke(main, ["stereonet", "train", str(root), "--out", str(out), "--crop", "64"])
     assert res.exit_code == 2 and "WIDTHxHEIGHT" in res.output
+
+
+def test_two_runs_of_the_same_command_give_bit_identical_weights(bank, tmp_path):
+    torch.set_num_threads(1)  # the same thread count: the promise is per seed and thread count
+    runs = [train(bank, tmp_path / f"run{i}", _cfg(steps=3), small_config(), LossConfig(), {},
+                  show_progress=False, log=lambda s: None) for i in range(2)]
+    a, b = (read_checkpoint(p)["state_dict"] for p in runs)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    budget = read_checkpoint(runs[0])["budget"]
+    assert budget == {"steps": 3, "steps_done": 3, "minutes_cap": None, "stopped_early": False, "reason": "steps"}
+
+
+def test_schedules_follow_the_step_not_the_clock(bank, tmp_path, monkeypatch):
+    seen = []
+    real = train_module.compute_loss
+
+    def spy(model, batch, cfg, progress):
+        seen.append(progress)
+        return real(model, batch, cfg, progress)
+
+    monkeypatch.setattr(train_module, "compute_loss", spy)
+    train(bank, tmp_path / "run", _cfg(steps=4, minutes=60.0), small_config(), LossConfig(), {},
+          show_progress=False, log=lambda s: None)
+    assert seen == [0.0, 0.25, 0.5, 0.75]
+
+
+def test_a_cap_that_stops_the_run_warns_and_is_recorded(bank, tmp_path, monkeypatch):
+    clock = {"t": 0.0}
+
+    def fake_monotonic() -> float:  # every call is one simulated minute: the cap ends after 2 steps
+        clock["t"] += 20.0
+        return clock["t"]
+
+    monkeypatch.setattr(train_module.time, "monotonic", fake_monotonic)
+    warnings = []
+    final = train(bank, tmp_path / "run", _cfg(steps=50, minutes=1.0), small_config(), LossConfig(), {},
+                  show_progress=False, log=lambda s: None, warn=warnings.append)
+    budget = read_checkpoint(final)["budget"]
+    assert budget["stopped_early"] is True and budget["reason"] == "minutes"
+    assert budget["steps"] == 50 and 0 < budget["steps_done"] < 50 and budget["minutes_cap"] == 1.0
+    assert len(warnings) == 1 and "stopped training after" in warnings[0]
+
+
+def test_init_starts_from_a_checkpoint_and_refuses_bad_ones(bank, tmp_path):
+    src = tmp_path / "src.pt"
+    model = build_model(small_config())
+    save_checkpoint(src, model)
+    final = train(bank, tmp_path / "run", _cfg(steps=1, lr=1e-12), small_config(), LossConfig(), {},
+                  show_progress=False, log=lambda s: None, init=src)
+    payload = read_checkpoint(final)
+    assert payload["init"] == str(src)
+    key = "tower.net.0.weight"
+    assert torch.allclose(payload["state_dict"][key], model.state_dict()[key], atol=1e-6)
+    other = dataclasses.replace(small_config(), max_disparity=2 * small_config().max_disparity)
+    with pytest.raises(CheckpointError, match=r"src.pt: checkpoint has max_disparity=\d+, this run asks for"):
+        train(bank, tmp_path / "run2", _cfg(steps=1), other, LossConfig(), {}, show_progress=False,
+              log=lambda s: None, init=src)
+
+
+def test_cli_init_errors_are_one_line(tmp_path):
+    runner = CliRunner()
+    root = tmp_path / "synth"
+    assert runner.invoke(main, ["synth", str(root), "--frames", "2", "--size", "160x64"]).exit_code == 0
+    base = ["stereonet", "train", str(root), "--out", str(tmp_path / "run"), "--steps", "1", "--split", "all",
+            "--crop", "64x32", "--batch-size", "1", "--no-progress"]
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"junk")
+    wrong_kind = tmp_path / "wrong.pt"
+    torch.save({"format": "qseg-segnet", "state_dict": {}}, wrong_kind)
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, build_model(small_config()))
+    cases = [(tmp_path / "missing.pt", "missing.pt: no such checkpoint"),
+             (corrupt, "corrupt.pt: not a readable checkpoint"),
+             (wrong_kind, "wrong.pt: not a qseg-stereonet checkpoint"),
+             (good, "good.pt: checkpoint has max_disparity=")]
+    for path, message in cases:
+        res = runner.invoke(main, base + ["--init", str(path)])
+        assert res.exit_code == 1 and message in res.output, res.output
+        assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1

@@ -14,7 +14,7 @@ from pipeline.shards import ShardError
 
 # A disparity error of this many pixels is tolerated on the road when --disparity-tolerance is not
 # given: exact (ground-truth) depth needs almost none, stereo matchers are good to about a pixel.
-DISPARITY_TOLERANCE = {"gt": 0.1, "sgbm": 1.0, "stereonet": 1.0}
+DISPARITY_TOLERANCE = {"gt": 0.1, "sgbm": 1.0, "stereonet": 1.0, "fused": 1.0}
 
 
 def _size(text: str | None) -> tuple[int, int] | None:
@@ -31,7 +31,7 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output directory of the shards.")
 @click.option("--depth", "depth", type=click.Choice(sorted(DISPARITY_TOLERANCE)), default="stereonet", show_default=True,
               help="Depth backend.")
-@click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False), help="stereonet checkpoint (--depth stereonet).")
+@click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False), help="stereonet checkpoint (--depth stereonet or fused).")
 @click.option("--device", default=None, help="torch device of the stereonet backend (default: cuda if available).")
 @click.option("--frames-per-shard", default=256, show_default=True, help="Frames per shard file (K).")
 @click.option("--workers", default=1, show_default=True, help="Parallel worker processes.")

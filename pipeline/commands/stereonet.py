@@ -22,6 +22,7 @@ from stereonet.data import PairBank, load_frames, select_rows
 from stereonet.errors import BackendError
 from stereonet.evaluate import METRICS, evaluate_frames, summarize
 from stereonet.objective import LossConfig
+from stereonet.sgbm import SgbmConfig
 from stereonet.train import TrainConfig, TrainingDiverged, train
 
 _USER_ERRORS = (ManifestError, FrameError, BackendError, ConfigError, TrainingDiverged, ValueError, OSError)
@@ -61,7 +62,7 @@ def stereonet() -> None:
 
     \b
     Example:
-      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --minutes 5
+      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
       qseg-pipeline stereonet eval data/heldout --backend sgbm --json
     """
 
@@ -69,14 +70,18 @@ def stereonet() -> None:
 @stereonet.command("train")
 @click.argument("manifest", type=click.Path(exists=True))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory (checkpoints, loss.csv).")
-@click.option("--steps", default=TrainConfig.steps, show_default=True, help="Step budget.")
-@click.option("--minutes", default=TrainConfig.minutes, show_default=True, type=float,
-              help="Wall-clock budget; training stops at whichever budget ends first (0 = steps only).")
+@click.option("--steps", default=TrainConfig.steps, show_default=True,
+              help="Step budget: every schedule follows the step, so a run is reproducible on any machine.")
+@click.option("--minutes", default=None, type=float,
+              help="Optional wall-clock cap (0: none); a run it stops early warns and is marked stopped_early in the checkpoint.")
+@click.option("--init", "init", type=click.Path(dir_okay=False),
+              help="Start from this stereonet checkpoint's weights (same max-disparity and downsample).")
 @click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
 @click.option("--crop", "crop", default="320x160", show_default=True, help="Random crop WIDTHxHEIGHT.")
 @click.option("--lr", default=TrainConfig.lr, show_default=True, help="Adam learning rate.")
-@click.option("--supervision", type=click.Choice(["none", "gt"]), default="none", show_default=True,
-              help="gt: add a supervised term on frames with GT disparity (off: self-supervised only).")
+@click.option("--supervision", type=click.Choice(["none", "gt", "sgbm"]), default="none", show_default=True,
+              help="gt: add a supervised term on frames with GT disparity; sgbm: add SGBM's left-right "
+                   "consistent disparities as proxy targets (no labels needed); none: self-supervised only.")
 @click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
 @click.option("--max-disparity", default=StereoNetConfig.max_disparity, show_default=True,
               help="Disparity range of the network, px at full resolution (multiple of 8).")
@@ -85,7 +90,7 @@ def stereonet() -> None:
 @click.option("--device", default=None, help="torch device (default: cuda if available, else cpu).")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 @_THREADS
-def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, split, max_disparity, seed,
+def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervision, split, max_disparity, seed,
               resume, device, no_progress, threads) -> None:
     """Train the stereo network on MANIFEST (a manifest CSV or a KITTI root) without labels.
 
@@ -94,20 +99,27 @@ def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, 
 
     \b
     Example:
-      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --minutes 3
+      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
     """
     _threads(threads)
     try:
         cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
                           supervision=supervision, seed=seed)
         model_cfg = StereoNetConfig(max_disparity=max_disparity)
-        loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0)
+        loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0,
+                              proxy=1.0 if supervision == "sgbm" else 0.0)
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
                       "frames": len(frames), "qseg_version": __version__}
-        final = train(PairBank.from_frames(frames), Path(out), cfg, model_cfg, loss_cfg, provenance,
-                      resume=resume, device=device, show_progress=not no_progress, log=click.echo)
+        bank = PairBank.from_frames(frames)
+        if supervision == "sgbm":
+            proxy_cfg = SgbmConfig()
+            bank = bank.with_proxies(proxy_cfg, not no_progress)
+            provenance["proxy_sgbm_config"] = proxy_cfg.to_dict()
+        final = train(bank, Path(out), cfg, model_cfg, loss_cfg, provenance,
+                      resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
+                      warn=lambda m: click.echo(f"warning: {m}", err=True))
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None
     click.echo(f"checkpoint: {final}")
