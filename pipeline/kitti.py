@@ -11,8 +11,11 @@ Layouts (paths relative to the root; `<sub>` is `training` or `testing`):
                 the colour images are rectified onto the grey cameras 0/1, whose GT they share),
                 GT <sub>/disp_occ (else disp_noc)/<id>_10.png
     object      <sub>/image_2|image_3/<6 digits>.png, calibration <sub>/calib/<id>.txt (P2, P3), no GT
+    odometry    [dataset/][sequences/]<NN>/image_2|image_3/<6 digits>.png, calibration <NN>/calib.txt
+                (P2, P3), no GT; the root may be the folder holding dataset/, dataset/ or sequences/
+                (details in pipeline.kitti_odometry)
 
-Only this module knows these paths; everything else receives `FrameRecord`s and `StereoFrame`s.
+Only this module (with pipeline.kitti_odometry) knows these paths; everything else receives `FrameRecord`s and `StereoFrame`s.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 from pipeline.calib import read_calib_file, stereo_calibration
 from pipeline.frames import Calibration, FrameError, StereoFrame
+from pipeline.kitti_odometry import ODOMETRY_KEYS, is_sequence_folder, odometry_candidates, sequences_prefix
 from pipeline.pngio import png_size, read_rgb, read_uint16_scaled
 
 __all__ = [
@@ -34,7 +38,7 @@ __all__ = [
     "RAW_DATE", "RAW_DRIVE",
 ]
 
-LAYOUTS = ("raw", "stereo2015", "stereo2012", "object")
+LAYOUTS = ("raw", "stereo2015", "stereo2012", "object", "odometry")
 RAW_DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_\d{4}_sync$")
 _SUBSETS = ("training", "testing")
@@ -64,13 +68,16 @@ _BENCHMARKS = {
     "object": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})\.png$"), "calib", ("P2", "P3"), ()),
 }
 _RAW_KEYS = ("P_rect_02", "P_rect_03")
+# layout -> the (left, right) projection-matrix keys of its calibration files
+_CALIB_KEYS = {"raw": _RAW_KEYS, "odometry": ODOMETRY_KEYS, **{k: v.calib_keys for k, v in _BENCHMARKS.items()}}
 
 
 @dataclass(frozen=True)
 class FrameRecord:
     """One stereo frame found in a root: ids, paths relative to the root ('' = none), size, intrinsics.
 
-    `subset` is training/testing for the benchmark layouts ('' for raw); `side` 'l' or 'r' picks the
+    `subset` is training/testing for the benchmark layouts ('' for raw and odometry); `drive` is the
+    raw drive folder, the odometry sequence folder (`00`) or, for benchmark frames, the frame id; `side` 'l' or 'r' picks the
     reference camera (`r`: load_frame mirrors the pair so the right camera becomes the left one).
     """
 
@@ -96,8 +103,11 @@ class FrameRecord:
 
     @property
     def folder(self) -> str:
-        """The first field of a monodepth2 split-file line: `<date>/<drive>` for raw, else the subset."""
-        return f"{self.date}/{self.drive}" if self.layout == "raw" else self.subset
+        """The first field of a monodepth2 split-file line: `<date>/<drive>` for raw, the sequence as a
+        bare integer for odometry (monodepth2's odometry splits write `9 0 l`), else the subset."""
+        if self.layout == "raw":
+            return f"{self.date}/{self.drive}"
+        return str(int(self.drive)) if self.layout == "odometry" else self.subset
 
     def as_row(self) -> dict[str, Any]:
         row = asdict(self)
@@ -124,6 +134,11 @@ def detect_layout(root: str | os.PathLike) -> str:
                 return "stereo2015"
             if any(_BENCHMARKS["object"].pattern.match(n) for n in names):
                 return "object"
+    if sequences_prefix(root) is not None:
+        return "odometry"
+    if is_sequence_folder(root):
+        raise LayoutError(f"{root}: is one odometry sequence folder; pass its parent {root.parent} "
+                          "(the sequences/ folder) as the KITTI root")
     if RAW_DATE.match(root.name) and any(RAW_DRIVE.match(d.name) for d in _children(root)):
         raise LayoutError(f"{root}: is a raw date folder; pass its parent {root.parent} as the KITTI root")
     if root.name in _SUBSETS or (root / "image_2").is_dir() or (root / "colored_0").is_dir():
@@ -131,7 +146,8 @@ def detect_layout(root: str | os.PathLike) -> str:
                           "training/ (and testing/) as the KITTI root")
     raise LayoutError(
         f"{root}: unknown KITTI layout (expected <date>/<date>_drive_NNNN_sync/ for raw, or "
-        "training|testing/ with image_2 (stereo 2015, object) or colored_0 (stereo 2012))"
+        "training|testing/ with image_2 (stereo 2015, object) or colored_0 (stereo 2012), or "
+        "[dataset/]sequences/NN/image_2 for odometry)"
     )
 
 
@@ -144,8 +160,14 @@ def scan(root: str | os.PathLike, decode: bool = False) -> tuple[list[FrameRecor
     """
     root = Path(root)
     layout = detect_layout(root)
-    candidates = _raw_candidates(root) if layout == "raw" else _benchmark_candidates(root, layout)
-    records, skipped = [], []
+    skipped: list[tuple[str, str]] = []
+    if layout == "raw":
+        candidates = _raw_candidates(root)
+    elif layout == "odometry":
+        candidates, skipped = odometry_candidates(root)  # whole sequences skipped for a bad calib.txt
+    else:
+        candidates = _benchmark_candidates(root, layout)
+    records = []
     calib_cache: dict[str, dict[str, str] | FrameError] = {}
     for cand in candidates:
         try:
@@ -218,7 +240,7 @@ def _children(path: Path) -> list[Path]:
 
 
 def _calibration(path: Path, layout: str, width: int, height: int) -> Calibration:
-    keys = _RAW_KEYS if layout == "raw" else _BENCHMARKS[layout].calib_keys
+    keys = _CALIB_KEYS[layout]
     return stereo_calibration(path, keys[0], keys[1], width, height)
 
 
@@ -291,6 +313,6 @@ def _check_candidate(root: Path, cand: dict[str, str], calib_cache: dict) -> Fra
         calib_cache[cand["calib"]] = entries
     if isinstance(entries, FrameError):
         raise entries
-    keys = _RAW_KEYS if cand["layout"] == "raw" else _BENCHMARKS[cand["layout"]].calib_keys
+    keys = _CALIB_KEYS[cand["layout"]]
     calib = stereo_calibration(calib_path, keys[0], keys[1], left_w, left_h, entries=entries)
     return FrameRecord(width=left_w, height=left_h, fx=calib.fx, baseline=calib.baseline, **cand)

@@ -243,7 +243,8 @@ def _from_split_files(root: Path, records: list[FrameRecord], split_files) -> tu
             where = f"{file}:{lineno}"
             if os.path.isabs(folder) or ".." in Path(folder).parts:
                 raise ManifestError(f"{where}: folder {folder!r} escapes the KITTI root {root}")
-            rec = by_key.get((folder, index))
+            # odometry sequences are named `09` on disk and `9` in monodepth2's split files: accept both
+            rec = by_key.get((str(int(folder)) if folder.isdigit() else folder, index))
             if rec is None:
                 skipped.append((where, f"frame {folder} {index} is not in the root (or was skipped)"))
                 continue

@@ -13,6 +13,7 @@ from pipeline.synth import SynthConfig, write_synth
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 KITTI2015_REAL = REALDATA / "kitti2015-huyaoyu-Tutorial2020_Stereo"
+ODOMETRY_REAL = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 SMALL = dict(width=320, height=96)
 
 
@@ -56,6 +57,22 @@ def to_object(src2015: Path, dst: Path) -> Path:
                        dst / "training" / "calib" / f"{idx}.txt", ("P0", "P1", "P2", "P3"))
         (dst / "training" / "velodyne").mkdir(exist_ok=True)
         np.zeros((4, 4), np.float32).tofile(dst / "training" / "velodyne" / f"{idx}.bin")
+    return dst
+
+
+def to_odometry(src2015: Path, dst: Path, sequences: tuple[str, ...] = ("00",), prefix: str = "dataset/sequences") -> Path:
+    """Re-file a synthetic stereo-2015 root in the odometry layout: every sequence gets all its frames
+    as <prefix>/NN/image_2|image_3/<6 digits>.png, with a calib.txt (P0..P3) and no GT."""
+    lefts = sorted((src2015 / "training" / "image_2").glob("*_10.png"))
+    for seq in sequences:
+        seq_dir = dst / prefix / seq
+        for i, left in enumerate(lefts):
+            for a in ("image_2", "image_3"):
+                (seq_dir / a).mkdir(parents=True, exist_ok=True)
+                shutil.copy(src2015 / "training" / a / left.name, seq_dir / a / f"{i:06d}.png")
+        _write_p_calib(src2015 / "training" / "calib_cam_to_cam" / f"{lefts[0].name[:6]}.txt",
+                       seq_dir / "calib.txt", ("P0", "P1", "P2", "P3"))
+        (seq_dir / "times.txt").write_text("".join(f"{0.1 * i:e}\n" for i in range(len(lefts))))
     return dst
 
 

@@ -32,8 +32,8 @@ _USER_ERRORS = (FrameError, LayoutError, ManifestError, SplitFileError, SynthErr
 @click.option("--decode", is_flag=True, help="Decode every image while scanning (slow; catches corrupt PNG data).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (and every skip) as JSON.")
 def manifest(kitti_root, output, val_ratio, test_ratio, seed, split_files, strict, decode, as_json) -> None:
-    """List the stereo frames of KITTI_ROOT (raw, stereo 2015, stereo 2012 or object layout,
-    detected automatically) as a CSV manifest, split train/val/test by drive.
+    """List the stereo frames of KITTI_ROOT (raw, stereo 2015, stereo 2012, object or odometry layout,
+    detected automatically) as a CSV manifest, split train/val/test by drive (odometry: by sequence).
 
     \b
     Example:

@@ -1,0 +1,87 @@
+"""The KITTI odometry layout: finding its sequences and listing their frames (used by pipeline.kitti).
+
+Layout (the official `data_odometry_color` download; paths relative to the sequences folder):
+
+    NN/image_2/<6 digits>.png   left colour camera
+    NN/image_3/<6 digits>.png   right colour camera
+    NN/calib.txt                P0..P3 (3x4 each); P2/P3 are the colour cameras, no GT disparity
+
+The root handed to qseg may be the folder that holds `dataset/`, the `dataset/` folder itself, or the
+`sequences/` folder: every path stored in a record stays relative to that root.  Each sequence is one
+"drive" for split purposes (its frames are consecutive, 10 Hz, so frames of one sequence in two splits
+would leak near-duplicates).  Calibration is checked once per sequence: a calib.txt that is missing,
+malformed or lacks P2/P3 skips that sequence with one entry naming the file and the cause.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from pipeline.calib import read_calib_file, stereo_calibration
+from pipeline.frames import FrameError
+
+__all__ = ["ODOMETRY_KEYS", "SEQUENCE", "sequences_prefix", "is_sequence_folder", "odometry_candidates"]
+
+ODOMETRY_KEYS = ("P2", "P3")
+SEQUENCE = re.compile(r"^\d{2}$")
+_FRAME = re.compile(r"^(\d{6})\.png$")
+# Where the sequence folders may sit below the root, most specific first ('' = the root itself).
+_PREFIXES = ("dataset/sequences", "sequences", "")
+
+
+def _is_sequence(path: Path) -> bool:
+    return bool(SEQUENCE.match(path.name)) and (path / "image_2").is_dir()
+
+
+def _sequence_dirs(base: Path) -> list[Path]:
+    try:
+        return sorted(p for p in base.iterdir() if p.is_dir() and _is_sequence(p))
+    except OSError:
+        return []
+
+
+def sequences_prefix(root: Path) -> str | None:
+    """The path from `root` to the folder holding the NN/ sequences ('' = root itself), or None."""
+    for prefix in _PREFIXES:
+        if _sequence_dirs(root / prefix if prefix else root):
+            return prefix
+    return None
+
+
+def is_sequence_folder(path: Path) -> bool:
+    """True for one odometry sequence folder (`.../sequences/00`), a common wrong root."""
+    return _is_sequence(path) and (path / "calib.txt").is_file()
+
+
+def odometry_candidates(root: Path) -> tuple[list[dict[str, str]], list[tuple[str, str]]]:
+    """Candidate frames of every sequence under `root`, and (path, reason) for each sequence skipped.
+
+    A candidate is the dict of FrameRecord fields except size and intrinsics: frame_id
+    `odometry_<NN>_<6 digits>`, drive = the sequence folder name `NN`, no date, subset or GT.
+    """
+    prefix = sequences_prefix(root)
+    if prefix is None:
+        return [], []
+    out, skipped = [], []
+    for seq_dir in _sequence_dirs(root / prefix if prefix else root):
+        seq = seq_dir.name
+        rel = f"{prefix}/{seq}" if prefix else seq
+        names = sorted(p.name for p in (seq_dir / "image_2").iterdir() if _FRAME.match(p.name))
+        if not names:
+            skipped.append((f"{rel}/image_2", f"sequence {seq}: no <6 digits>.png frames in image_2"))
+            continue
+        calib_rel = f"{rel}/calib.txt"
+        try:
+            # width/height do not matter here: only the keys and the baseline are being checked
+            stereo_calibration(root / calib_rel, *ODOMETRY_KEYS, 1, 1, entries=read_calib_file(root / calib_rel))
+        except FrameError as exc:
+            skipped.append((calib_rel, f"sequence {seq} ({len(names)} frames) skipped: {exc}"))
+            continue
+        for name in names:
+            idx = _FRAME.match(name).group(1)
+            out.append(dict(
+                layout="odometry", date="", drive=seq, frame=idx, subset="", frame_id=f"odometry_{seq}_{idx}",
+                left=f"{rel}/image_2/{name}", right=f"{rel}/image_3/{name}", calib=calib_rel, gt="",
+            ))
+    return out, skipped
