@@ -1,8 +1,18 @@
-"""Agreement between two labellings of the same frames (e.g. stereonet labels against `gt` labels).
+"""Agreement between two labellings of the same frames (e.g. SGBM or stereonet labels against `gt` labels).
 
-This is how the demo measures label noise: the self-supervised reference maps, scored as if they
-were a prediction, against the maps made from the scenes' exact disparity.  Frames are matched by
-frame id; a frame present in only one of the two runs is counted and left out.
+This is how label noise is measured: the maps made from one depth backend (A, scored) against the
+maps made from exact or GT disparity (B, reference), twice:
+
+- on the pixels of `/label` (the dense 4-class map the segmenter wrote), and
+- on the painted quadtree leaves (`/levels` decoded to a map), which is what the quadtree network is
+  trained on: a pure cell paints its ignore pixels with its class, so the two views differ.
+
+Per class it reports IoU and coverage: of the pixels B gives class c, the share A gives any class
+(A's ignore counts against it), which is what a backend with holes (SGBM) loses.
+
+Frames are paired by frame id; a frame present in only one of the two runs is counted and left
+out.  Runs labelled from different manifests are flagged (`same_manifest`), and a pair whose stored
+images differ is refused: same id, different pictures means the runs came from different data.
 """
 
 from __future__ import annotations
@@ -13,24 +23,26 @@ from pathlib import Path
 
 import numpy as np
 
-from labels.quadtree import IGNORE
+from labels.quadtree import decode_quadtree
 from pipeline.shards import ShardReader, read_index
 from train.metrics import CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou
 
-__all__ = ["Agreement", "compare_label_dirs"]
+__all__ = ["ClassAgreement", "Agreement", "CompareError", "compare_label_dirs", "frame_confusions"]
+
+NUM = len(CLASS_NAMES)
+
+
+class CompareError(ValueError):
+    """Two runs that cannot be compared (sizes or images differ for a frame id); names the frame."""
 
 
 @dataclass(frozen=True)
-class Agreement:
-    """Pixel agreement of labelling A (scored) with labelling B (reference) over the shared frames.
+class ClassAgreement:
+    """Agreement on one view (pixels or painted leaves) from its confusion matrix.
 
-    confusion: (5, 4) int64 [A class or 'other' (A ignore), B class] over pixels B labels.
-    coverage: fraction of B's valid pixels that A labels too (A's ignore is 'other').
+    confusion: (5, 4) int64 [A class or 'other' (A ignore), B class] over the pixels B labels.
     """
 
-    frames: int
-    only_in_a: int
-    only_in_b: int
     confusion: np.ndarray
 
     @property
@@ -43,21 +55,69 @@ class Agreement:
 
     @property
     def coverage(self) -> float:
+        """Fraction of B's labelled pixels that A labels with any class."""
         total = self.confusion.sum()
-        return float(self.confusion[: len(CLASS_NAMES)].sum() / total) if total else float("nan")
+        return float(self.confusion[:NUM].sum() / total) if total else float("nan")
+
+    @property
+    def coverage_per_class(self) -> dict[str, float]:
+        """Per B class c: the fraction of B's c pixels that A labels with any class (NaN: B has none)."""
+        per_ref = self.confusion.sum(axis=0).astype(np.float64)
+        labelled = self.confusion[:NUM].sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cov = np.where(per_ref > 0, labelled / np.where(per_ref > 0, per_ref, 1), np.nan)
+        return dict(zip(CLASS_NAMES, map(float, cov)))
 
     def to_dict(self) -> dict:
-        return {
-            "frames": self.frames, "only_in_a": self.only_in_a, "only_in_b": self.only_in_b,
-            "iou": self.iou, "miou": self.miou, "coverage": self.coverage,
-            "confusion": self.confusion.tolist(),
-            "confusion_percent_by_row": np.round(confusion_percent_by_row(self.confusion), 3).tolist(),
-        }
+        return {"iou": self.iou, "miou": self.miou, "coverage": self.coverage,
+                "coverage_per_class": self.coverage_per_class, "confusion": self.confusion.tolist(),
+                "confusion_percent_by_row": np.round(confusion_percent_by_row(self.confusion), 3).tolist()}
 
 
-def _frame_locations(directory: Path) -> dict[str, tuple[Path, int]]:
-    """frame id -> (shard path, row) over the shards listed in DIR/index.json."""
-    index = read_index(directory)
+@dataclass(frozen=True)
+class Agreement:
+    """Labelling A (scored) against labelling B (reference) over the frames both hold.
+
+    pixels: on `/label`; leaves: on the painted quadtree leaves.  manifest_hashes: (A's, B's) as
+    recorded in their index.json.  The top-level iou / miou / coverage are the pixel view's.
+    """
+
+    frames: int
+    only_in_a: int
+    only_in_b: int
+    pixels: ClassAgreement
+    leaves: ClassAgreement
+    manifest_hashes: tuple[str | None, str | None] = (None, None)
+
+    @property
+    def same_manifest(self) -> bool:
+        return self.manifest_hashes[0] == self.manifest_hashes[1]
+
+    @property
+    def confusion(self) -> np.ndarray:
+        return self.pixels.confusion
+
+    @property
+    def iou(self) -> dict[str, float]:
+        return self.pixels.iou
+
+    @property
+    def miou(self) -> float:
+        return self.pixels.miou
+
+    @property
+    def coverage(self) -> float:
+        return self.pixels.coverage
+
+    def to_dict(self) -> dict:
+        return {"frames": self.frames, "only_in_a": self.only_in_a, "only_in_b": self.only_in_b,
+                "manifest_hash_a": self.manifest_hashes[0], "manifest_hash_b": self.manifest_hashes[1],
+                "same_manifest": self.same_manifest,
+                **self.pixels.to_dict(), "leaves": self.leaves.to_dict()}
+
+
+def _frame_locations(directory: Path, index: dict) -> dict[str, tuple[Path, int]]:
+    """frame id -> (shard path, row) over the shards listed in the run's index."""
     locations: dict[str, tuple[Path, int]] = {}
     for entry in index["shards"]:
         path = directory / entry["file"]
@@ -67,17 +127,34 @@ def _frame_locations(directory: Path) -> dict[str, tuple[Path, int]]:
     return locations
 
 
+def frame_confusions(a: ShardReader, ia: int, b: ShardReader, ib: int, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
+    """(pixel confusion, painted-leaf confusion) of frame `frame_id`, row ia of A against row ib of B."""
+    la, lb = a.read_label(ia), b.read_label(ib)
+    if la.shape != lb.shape:
+        raise CompareError(f"frame {frame_id}: label maps differ in size {la.shape} vs {lb.shape}")
+    if not np.array_equal(a.read_image(ia), b.read_image(ib)):
+        raise CompareError(f"frame {frame_id}: the stored images differ between {a.path} and {b.path} "
+                           "(the runs were labelled from different data)")
+    h, w = la.shape
+    pa, pb = decode_quadtree(a.read_levels(ia), h, w), decode_quadtree(b.read_levels(ib), h, w)
+    # A's ignore pixels fall in the 'other' row (confusion_matrix maps 255 there): missing labels cost.
+    return confusion_matrix(la, lb), confusion_matrix(pa, pb)
+
+
 def compare_label_dirs(a_dir: str | os.PathLike, b_dir: str | os.PathLike,
                        split: str | None = None) -> Agreement:
-    """Score the dense maps of shard directory A against those of B, frame by frame.
+    """Score the maps of shard directory A against those of B, frame by frame, on pixels and leaves.
 
     split: only frames of that split (as stored in B), or all frames when None.
-    Both runs must share the image size (same crop); a mismatch raises ValueError naming the frame.
+    Raises CompareError naming the frame when a pair's sizes or images differ.
     """
-    a_loc, b_loc = _frame_locations(Path(a_dir)), _frame_locations(Path(b_dir))
+    a_dir, b_dir = Path(a_dir), Path(b_dir)
+    a_index, b_index = read_index(a_dir), read_index(b_dir)
+    a_loc, b_loc = _frame_locations(a_dir, a_index), _frame_locations(b_dir, b_index)
     shared = sorted(set(a_loc) & set(b_loc))
     readers: dict[Path, ShardReader] = {}
-    confusion = np.zeros((len(CLASS_NAMES) + 1, len(CLASS_NAMES)), dtype=np.int64)
+    pixels = np.zeros((NUM + 1, NUM), dtype=np.int64)
+    leaves = np.zeros_like(pixels)
     used = 0
     try:
         for frame_id in shared:
@@ -86,13 +163,14 @@ def compare_label_dirs(a_dir: str | os.PathLike, b_dir: str | os.PathLike,
             rb = readers.setdefault(pb, ShardReader(pb))
             if split is not None and rb.read_meta(ib)["split"] != split:
                 continue
-            la, lb = ra.read_label(ia), rb.read_label(ib)
-            if la.shape != lb.shape:
-                raise ValueError(f"frame {frame_id}: label maps differ in size {la.shape} vs {lb.shape}")
-            # A's ignore pixels fall in the 'other' row: missing labels cost agreement.
-            confusion += confusion_matrix(np.where(la == IGNORE, 255, la), lb)
+            cp, cl = frame_confusions(ra, ia, rb, ib, frame_id)
+            pixels += cp
+            leaves += cl
             used += 1
     finally:
         for reader in readers.values():
             reader.close()
-    return Agreement(used, len(set(a_loc) - set(b_loc)), len(set(b_loc) - set(a_loc)), confusion)
+    return Agreement(used, len(set(a_loc) - set(b_loc)), len(set(b_loc) - set(a_loc)),
+                     ClassAgreement(pixels), ClassAgreement(leaves),
+                     (a_index.get("manifest_hash"), b_index.get("manifest_hash")))
+
