@@ -83,13 +83,16 @@ DEMO_STEREONET_ARGS ?= --minutes 8 --threads 2
 DEMO_TRAIN_STEPS ?= 120
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=
+# fail: `make demo` exits 1 when a quality gate fails (REPORT.md is still written, with a warning
+# block on top); warn: only the warning block (pipeline/quality_gates.py holds the thresholds).
+DEMO_GATES ?= fail
 D := $(DEMO_OUT)
 DEMO_TRAIN = $(MAKE) --no-print-directory train SHARDS=$(D)/shards-stereonet ENCODER=resnet18 \
 	TRAIN_ARGS="--set run.max_steps=$(DEMO_TRAIN_STEPS) --no-progress $(DEMO_TRAIN_ARGS) $(if $(wildcard $(D)/train-$(1)/last.pt),--resume)" \
 	ARCH=$(1) TRAIN_OUT=$(D)/train-$(1)
 
 .PHONY: demo
-demo: $(D)/REPORT.md
+demo: $(D)/REPORT.md $(D)/quality-gates.json
 
 $(D)/scenes/.complete:
 	qseg-pipeline synth $(D)/scenes --frames $(DEMO_FRAMES) --drives $(DEMO_DRIVES) --size $(DEMO_SIZE) --seed 0 --overwrite
@@ -143,6 +146,10 @@ $(D)/figures/.complete: $(D)/eval-sparse.json $(D)/eval-dense.json
 $(D)/REPORT.md: $(D)/stereonet-eval.json $(D)/stats.json $(D)/label-noise.json \
 		$(D)/eval-sparse.json $(D)/eval-dense.json $(D)/figures/.complete
 	$(PYTHON) -m pipeline.demo_report report $(D)
+
+# Written only when the gates pass (or DEMO_GATES=warn), so a failed check runs again next time.
+$(D)/quality-gates.json: $(D)/REPORT.md
+	$(PYTHON) -m pipeline.demo_gates $(D) --on-failure $(DEMO_GATES)
 
 clean-demo:
 	rm -rf $(D)

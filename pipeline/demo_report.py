@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from pipeline.demo_gates import demo_gate_results
 from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
 from pipeline.inspect_shard import render_frame
 from pipeline.io_utils import atomic_write_text
+from pipeline.quality_gates import warning_block
 from pipeline.shards import ShardReader, read_index
 from train.evaluate import model_from_checkpoint
 from train.predict import predict_image
@@ -215,7 +217,7 @@ def _figures_section(out: Path) -> list[str]:
 def render_report(out: Path) -> str:
     """The markdown of REPORT.md for the demo run in `out`."""
     index = read_index(out / "shards-stereonet")
-    head = ["# qseg demo report", "",
+    head = ["# qseg demo report", "", *warning_block(demo_gate_results(out)),  # loud when the reference is broken
             f"Synthetic KITTI-format scenes, {index['num_frames']} frames at "
             f"{index['image_width']}x{index['image_height']}; self-supervised stereonet depth -> labels -> "
             "quadtree shards -> sparse and dense ResNet-18 quadtree networks trained for the same steps. "

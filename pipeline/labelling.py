@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from labels.config import LabelConfig
 from pipeline import __version__
+from pipeline.depth_scores import DepthScorer, labels_gates, summarize_scores
 from pipeline.frames import FrameError
 from pipeline.io_utils import TMP_SUFFIX, atomic_path, config_hash
 from pipeline.labelling_work import STEPS, FrameOutcome, FrameWork, target_size
@@ -50,7 +51,8 @@ class RunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
     this machine's share (shard_index of num_shards), depth stored, overwrite, progress bar, and
     whether the depth backend runs in the main process while workers read and label (automatic for
-    a CUDA backend, which forked workers cannot use)."""
+    a CUDA backend, which forked workers cannot use), and whether SGBM is also scored on the frames
+    with GT beside a backend that is not SGBM (pipeline.depth_scores; one SGBM pass per GT frame)."""
 
     frames_per_shard: int = 256
     workers: int = 1
@@ -60,6 +62,7 @@ class RunConfig:
     overwrite: bool = False
     progress: bool = True
     depth_in_main: bool = False  # also chosen automatically for a CUDA backend
+    score_sgbm: bool = True
 
     def __post_init__(self) -> None:
         if self.frames_per_shard < 1 or self.workers < 1:
@@ -215,7 +218,8 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     todo = [g for g in groups if g not in summary.kept]
     records = [{"frame_id": str(r.frame_id), "drive": str(r.drive), "split": str(r.split)}
                for r in rows[["frame_id", "drive", "split"]].itertuples()]
-    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors)
+    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors,
+                     scorer=DepthScorer(backend.name, run.score_sgbm))
     attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
     indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
     with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
@@ -241,6 +245,7 @@ def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
                  bar: tqdm) -> None:
     """Consume group g's outcomes from the ordered stream into shard g (renamed into place on success)."""
     failures: list[list[str]] = []
+    scores: list[list] = []  # [frame_id, score row] of the group's frames with GT
     width, height = target
     writer = ShardWriter(out / shard_name(g), height=height, width=width, num_levels=config.num_levels,
                          attrs=attrs, store_depth=run.store_depth)
@@ -255,9 +260,12 @@ def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
             else:
                 writer.add(outcome.frame)
                 summary.frames += 1
+                if outcome.scores:
+                    scores.append([outcome.frame_id, outcome.scores])
             summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
             bar.update(1)
         writer.attrs["failures"] = failures
+        writer.attrs["depth_scores"] = scores
         tick = time.perf_counter()
     summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
     summary.written.append(g)
@@ -327,6 +335,10 @@ def merge_index(directory: str | Path) -> Path:
         tmp.write_text(_failures_csv(failures))
     keep = ("schema_version", "qseg_version", "config_hash", "manifest_hash", "config", "image_width",
             "image_height", "num_levels", "frames_per_shard")
+    # Scores come from the shards themselves, so kept shards of a resumed run count too.
+    scores = [row for s in shards for row in (shard_status(out / s["file"]) or {}).get("depth_scores", [])]
+    depth_scores = summarize_scores(scores, first["config"]["depth"]["backend"])
     index = {**{k: first[k] for k in keep}, "num_frames": sum(s["frames"] for s in shards),
-             "num_failures": len(failures), "shards": shards}
+             "num_failures": len(failures), "shards": shards, "depth_scores": depth_scores,
+             "quality_gates": [g.to_dict() for g in labels_gates(depth_scores)]}
     return write_index(out, index)  # last: the commit of the whole run

@@ -7,7 +7,7 @@ manifest order, which keeps the output independent of the number of workers).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -22,7 +22,7 @@ from pipeline.shards import LabelledFrame, encode_frame
 
 __all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry"]
 
-STEPS = ("read", "depth", "segment", "quadtree", "encode")
+STEPS = ("read", "depth", "segment", "quadtree", "score", "encode")
 
 
 def target_size(sizes: list[tuple[int, int]], config: LabelConfig) -> tuple[int, int]:
@@ -55,6 +55,7 @@ class FrameOutcome:
     """What a worker sends back for manifest row `index`: the frame or the failure, and timings [s].
 
     Between the steps of a split run `frame` holds the step's product (see FrameWork.read/depth).
+    scores: the depth scores of a frame with GT (pipeline.depth_scores), else None.
     """
 
     index: int
@@ -62,6 +63,7 @@ class FrameOutcome:
     frame: Any
     error: str | None
     seconds: dict[str, float]
+    scores: dict | None = None
 
 
 class FrameWork:
@@ -69,14 +71,16 @@ class FrameWork:
 
     load: row index -> StereoFrame; backend: StereoFrame -> DepthResult; rows: per row the
     frame_id, drive and split the shards record; errors: the exception types that mark one frame
-    as failed (anything else is a bug and stops the run).
+    as failed (anything else is a bug and stops the run); scorer: (frame, depth result) -> score
+    row or None, for frames with GT (pipeline.depth_scores.DepthScorer), or None for no scoring.
     """
 
     def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
                  config: LabelConfig, target: tuple[int, int], store_depth: bool,
-                 errors: tuple[type[BaseException], ...]) -> None:
+                 errors: tuple[type[BaseException], ...], scorer: Callable | None = None) -> None:
         self.load, self.backend, self.rows = load, backend, rows
         self.config, self.target, self.store_depth, self.errors = config, target, store_depth, errors
+        self.scorer = scorer
 
     def __call__(self, index: int) -> FrameOutcome:
         """All three steps in this process (CPU backends: each worker runs its own depth)."""
@@ -101,8 +105,12 @@ class FrameWork:
         if part.error is not None:
             return part
         frame, result = part.frame
-        return self._guard(part.index, part.seconds,
+        done = self._guard(part.index, part.seconds,
                            lambda: self._label(frame, result, self.rows[part.index], part.seconds))
+        if done.error is not None:
+            return done
+        encoded, scores = done.frame
+        return replace(done, frame=encoded, scores=scores)
 
     def _guard(self, index: int, seconds: dict[str, float], step: Callable[[], Any]) -> FrameOutcome:
         """Run one step; an expected per-frame error becomes a failed outcome naming its cause."""
@@ -121,7 +129,9 @@ class FrameWork:
         seconds[step] = seconds.get(step, 0.0) + time.perf_counter() - start
         return out
 
-    def _label(self, frame: StereoFrame, result: Any, row: dict[str, str], seconds: dict[str, float]) -> LabelledFrame:
+    def _label(self, frame: StereoFrame, result: Any, row: dict[str, str],
+               seconds: dict[str, float]) -> tuple[LabelledFrame, dict | None]:
+        """(the encoded LabelledFrame, the frame's depth scores or None)."""
         h0, w0 = frame.left.shape[:2]
         if result.depth.shape != (h0, w0):
             raise FrameError(f"{frame.frame_id}: depth {result.depth.shape} does not match the image {w0}x{h0}")
@@ -140,5 +150,6 @@ class FrameWork:
             ground_plane=fit.plane, ground_source=fit.source,
             depth=np.where(valid, depth, 0) if self.store_depth else None,
         )
+        scores = self._timed(seconds, "score", self.scorer, frame, result) if self.scorer else None
         # Compressing the chunks here keeps the one writing process light (see shard_codec).
-        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth)
+        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth), scores

@@ -42,7 +42,7 @@ IMAGE_GZIP_LEVEL = 1
 GZIP_LEVEL = 6
 SMALL_CHUNK = 4096     # frames per chunk of the small per-frame datasets
 NODE_CHUNK = 1 << 16   # nodes per chunk of the quadtree datasets
-JSON_ATTRS = ("class_names", "class_colors", "config", "failures")
+JSON_ATTRS = ("class_names", "class_colors", "config", "failures", "depth_scores")
 
 
 class ShardError(ValueError):

@@ -17,6 +17,23 @@ from pipeline.shards import ShardError
 DISPARITY_TOLERANCE = {"gt": 0.1, "sgbm": 1.0, "stereonet": 1.0}
 
 
+def _report_depth(index: dict, as_json: bool) -> None:
+    """The run's depth scores (frames with GT) as one line (not with --json: they are in the JSON),
+    and a loud block on stderr for a failed quality gate (always)."""
+    from pipeline.quality_gates import GateResult, warning_block
+
+    scores = index.get("depth_scores")
+    if scores and not as_json:
+        parts = [f"{who} D1-all {100 * scores[who]['d1_all']:.1f} %, EPE {scores[who]['epe']:.2f} px"
+                 for who in ("backend", "sgbm") if who in scores]
+        click.echo(f"depth on the {scores['frames']} frames with GT: " + "; ".join(parts).replace(
+            "backend", scores["backend_name"], 1))
+    block = warning_block([GateResult(**g) for g in index.get("quality_gates", [])])
+    if block:
+        text = "\n".join(line.removeprefix("> ").removeprefix(">") for line in block)
+        click.echo(text.replace("**", "").rstrip(), err=True)
+
+
 def _size(text: str | None) -> tuple[int, int] | None:
     if text is None:
         return None
@@ -50,17 +67,21 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--disparity-tolerance", type=float, default=None,
               help="Disparity error (px) tolerated on the road [default: 0.1 for gt, 1.0 otherwise].")
 @click.option("--camera-height", default=1.65, show_default=True, help="Rig prior: camera height above the road (m).")
+@click.option("--no-sgbm-score", is_flag=True,
+              help="On frames with GT, score only the backend (not SGBM beside it; no depth gate).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, num_shards, shard_index, store_depth,
            overwrite, allow_failures, resize, num_levels, close_max, middle_max, distance, ground_tolerance,
-           disparity_tolerance, camera_height, as_json, no_progress) -> None:
+           disparity_tolerance, camera_height, no_sgbm_score, as_json, no_progress) -> None:
     """Label SOURCE (a manifest CSV or a KITTI root) into per-level HDF5 shards in --out.
 
     Every frame gets depth from the backend, a crop to multiples of 2^(L-1) (1242x375 -> 1216x352),
     a road-plane fit, a 0 ground / 1 close / 2 middle / 3 far / 255 ignore map and its quadtree.
     Rerunning resumes; frames that fail are listed in failures.csv (exit status 1 unless
-    --allow-failures).  Layout: docs/SHARDS.md.
+    --allow-failures).  Layout: docs/SHARDS.md.  Frames with GT disparity are scored (the backend's
+    D1-all and EPE, and SGBM's beside it) into index.json; a backend clearly worse than SGBM there
+    prints a warning block (thresholds: pipeline/quality_gates.py).
 
     \b
     Example:
@@ -80,14 +101,18 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
         )
         run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
                         shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
-                        progress=not no_progress)
+                        progress=not no_progress, score_sgbm=not no_sgbm_score)
         check_writable(Path(out))  # before scanning a large root, not after
         manifest = manifest_or_root(source)
         backend = make_backend(depth, checkpoint=checkpoint, device=device)
         summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
     except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError) as err:
         raise click.ClickException(str(err)) from None
+    from pipeline.shards import INDEX_NAME, read_index
+
     result = summary.as_dict()
+    index = read_index(out) if summary.index_path is not None and summary.index_path.name == INDEX_NAME else {}
+    result.update(depth_scores=index.get("depth_scores"), quality_gates=index.get("quality_gates", []))
     if as_json:
         click.echo(json.dumps(result, indent=1))
     else:
@@ -96,6 +121,8 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
                    f"({len(summary.kept)} kept) in {summary.wall_seconds:.1f} s "
                    f"({result['frames_per_second'] or 0:.2f} frames/s); ms/frame: {steps}")
         click.echo(f"index: {summary.index_path}")
+    if index:
+        _report_depth(index, as_json)
     if summary.failures:
         click.echo(f"{len(summary.failures)} frames failed (see {out}/failures.csv or the index parts); "
                    f"first: {summary.failures[0][0]}: {summary.failures[0][1]}", err=True)
@@ -128,3 +155,4 @@ def index(directory, as_json) -> None:
     else:
         click.echo(f"{path}: {merged['num_frames']} frames in {len(merged['shards'])} shards, "
                    f"{merged['num_failures']} failures")
+    _report_depth(merged, as_json)

@@ -1,0 +1,127 @@
+"""The quality gates: pure verdicts from numbers, the demo's gate step, and a `labels` run whose
+stereo backend is a random-weights network (broken on purpose) warning loudly."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from pipeline.cli import main
+from pipeline.demo_gates import GATES_FILE, demo_gate_results
+from pipeline.demo_gates import main as gates_main
+from pipeline.quality_gates import (
+    QualityThresholds, budget_gate, depth_gate, failed, label_noise_gate, warning_block,
+)
+from pipeline.shards import read_index
+from pipeline.synth import SynthConfig, write_synth
+from stereonet.checkpoint import save_checkpoint
+from stereonet.model import build_model
+
+from _stereonet_helpers import small_config
+
+SGBM = {"d1_all": 0.141, "epe": 1.30, "frames": 20}  # the README's demo numbers
+
+
+def test_depth_gate_passes_a_working_network_and_fails_a_broken_one():
+    assert depth_gate({"d1_all": 0.081, "frames": 20}, SGBM).status == "pass"  # README demo run
+    assert depth_gate({"d1_all": 0.0, "frames": 20}, SGBM, name="gt").status == "pass"  # --depth gt
+    assert depth_gate({"d1_all": 0.19, "frames": 20}, SGBM).status == "pass"  # within SGBM + 5 points
+    broken = depth_gate({"d1_all": 0.979, "frames": 20}, SGBM)  # issue 14's 35-step checkpoint
+    assert broken.status == "fail" and "97.9 %" in broken.message and "14.1 %" in broken.message
+    assert depth_gate({"d1_all": 0.2, "frames": 20}, SGBM).status == "fail"
+    assert depth_gate({"d1_all": 0.2, "frames": 20}, SGBM, th=QualityThresholds(d1_margin=0.1)).status == "pass"
+    assert depth_gate(None, SGBM).status == "skipped" and depth_gate(None, SGBM).passed
+    assert depth_gate({"d1_all": float("nan"), "frames": 3}, SGBM).status == "skipped"
+    assert depth_gate({"d1_all": 0.5, "frames": 0}, SGBM).status == "skipped"
+
+
+def test_label_noise_gate():
+    assert label_noise_gate(0.751).status == "pass"
+    assert label_noise_gate(0.087).status == "fail"
+    assert label_noise_gate(None).status == "skipped"
+
+
+def test_budget_gate_reads_old_and_new_checkpoints():
+    assert budget_gate(None).status == "skipped"
+    done = {"steps": 300, "steps_done": 300, "minutes_cap": 8.0, "stopped_early": False, "reason": "steps"}
+    assert budget_gate(done).status == "pass"
+    early = budget_gate({**done, "steps_done": 35, "stopped_early": True, "reason": "minutes"})
+    assert early.status == "fail" and early.severity == "warn" and "8-minute cap" in early.message
+    assert "35 of 300" in early.message
+    assert budget_gate({"stopped_early": True}).status == "fail"  # missing keys do not crash
+    assert failed([early]) == [] and failed([early], "warn") == [early]
+
+
+def test_warning_block_only_when_something_did_not_pass():
+    good = [depth_gate({"d1_all": 0.08, "frames": 5}, SGBM), label_noise_gate(0.75), budget_gate(None)]
+    assert warning_block(good) == []
+    bad = warning_block([depth_gate({"d1_all": 0.9, "frames": 5}, SGBM), label_noise_gate(0.75)])
+    assert bad[0].startswith("> **WARNING: the depth reference looks broken")
+    assert sum(line.startswith("> - FAILED") for line in bad) == 1
+    note = warning_block([budget_gate({"stopped_early": True, "steps": 9, "steps_done": 2})])
+    assert "NOTE" in note[2] and "broken" not in note[0]
+
+
+def _demo_dir(tmp_path, d1: float, miou: float, stopped_early: bool | None):
+    (tmp_path / "stereonet-eval.json").write_text(json.dumps({"summary": {"d1_all": d1, "frames": 4}}))
+    (tmp_path / "sgbm-eval.json").write_text(json.dumps({"summary": {"d1_all": 0.14, "frames": 4}}))
+    (tmp_path / "label-noise.json").write_text(json.dumps({"miou": miou}))
+    extra = {} if stopped_early is None else {"budget": {"steps": 50, "steps_done": 7, "minutes_cap": 1.0,
+                                                         "stopped_early": stopped_early, "reason": "minutes"}}
+    save_checkpoint(tmp_path / "stereonet" / "stereonet.pt", build_model(small_config()), step=7, **extra)
+    return tmp_path
+
+
+def test_demo_gate_step_fails_a_broken_run_and_accepts_it_with_warn(tmp_path, capsys):
+    out = _demo_dir(tmp_path, d1=0.9, miou=0.1, stopped_early=True)
+    results = demo_gate_results(out)
+    assert [r.status for r in results] == ["fail", "fail", "fail"]
+    assert gates_main([str(out)]) == 1 and not (out / GATES_FILE).exists()
+    err = capsys.readouterr().err
+    assert "2 quality gate(s) failed" in err and "NOTE quality gate stereonet training budget" in err
+    assert gates_main([str(out), "--on-failure", "warn"]) == 0
+    record = json.loads((out / GATES_FILE).read_text())
+    assert record["passed"] is False and len(record["gates"]) == 3
+
+
+def test_demo_gate_step_is_quiet_on_a_good_run_and_an_old_checkpoint(tmp_path, capsys):
+    out = _demo_dir(tmp_path, d1=0.08, miou=0.75, stopped_early=None)
+    assert [r.status for r in demo_gate_results(out)] == ["pass", "pass", "skipped"]
+    assert gates_main([str(out)]) == 0 and json.loads((out / GATES_FILE).read_text())["passed"] is True
+    assert capsys.readouterr().err == ""
+
+
+@pytest.fixture(scope="module")
+def gt_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gates") / "kitti"
+    write_synth(root, SynthConfig(frames=2, layout="stereo2015", width=256, height=96, seed=4), progress=False)
+    return root
+
+
+def test_labels_with_a_random_weights_network_warns_loudly(gt_root, tmp_path):
+    torch.manual_seed(0)
+    ckpt = tmp_path / "random.pt"
+    save_checkpoint(ckpt, build_model(small_config()), step=0)
+    res = CliRunner().invoke(main, ["labels", str(gt_root), "--out", str(tmp_path / "s"), "--depth", "stereonet",
+                                    "--checkpoint", str(ckpt), "--no-progress", "--num-levels", "4"])
+    assert res.exit_code == 0, res.output  # the shards are intact; the warning is about their quality
+    assert "WARNING: the depth reference looks broken" in res.stderr
+    assert "FAILED depth: D1-all against SGBM" in res.stderr
+    index = read_index(tmp_path / "s")
+    scores = index["depth_scores"]
+    assert scores["frames"] == 2 and scores["backend_name"] == "stereonet"
+    assert scores["backend"]["d1_all"] > scores["sgbm"]["d1_all"] + 0.05
+    assert [g["status"] for g in index["quality_gates"]] == ["fail"]
+
+
+def test_labels_with_sgbm_records_its_scores_and_no_gate(gt_root, tmp_path):
+    res = CliRunner().invoke(main, ["labels", str(gt_root), "--out", str(tmp_path / "s"), "--depth", "sgbm",
+                                    "--no-progress", "--num-levels", "4", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert data["depth_scores"]["frames"] == 2 and "sgbm" not in data["depth_scores"]
+    assert 0 <= data["depth_scores"]["backend"]["d1_all"] < 1 and data["quality_gates"] == []
+    assert res.stderr == ""
