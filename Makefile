@@ -24,14 +24,15 @@ TRAIN_ARGS ?=
 NEED_ROOT = @test -d $(KITTI_ROOT) || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) --no-print-directory synth) \
 	|| (echo "KITTI_ROOT $(KITTI_ROOT) does not exist" >&2; exit 2)
 
-.PHONY: help install test test-fast synth stereonet labels train demo bench clean-demo
+.PHONY: help install test test-fast synth stereonet stereonet-real labels train demo bench clean-demo
 
 help:
 	@echo "make install                 install torch (CPU wheel if none yet) and qseg in editable mode"
 	@echo "make test                    run the test suite (the README's test command)"
 	@echo "make synth                   render synthetic KITTI-format scenes into SYNTH_ROOT"
 	@echo "make stereonet               train the self-supervised stereo network -> STEREONET_CKPT"
-	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=stereonet|sgbm|gt   write per-level HDF5 shards"
+	@echo "make stereonet-real          adapt the stereo network to REAL_ROOT's own pairs (no labels), score it"
+	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=stereonet|fused|sgbm|gt   write per-level HDF5 shards"
 	@echo "make train SHARDS=.. ARCH=sparse|dense ENCODER=resnet18|resnet50   train the quadtree network"
 	@echo "make demo                    the whole method end to end on synthetic scenes -> demo_out/REPORT.md"
 	@echo "make bench                   run every benchmark in benchmarks/"
@@ -58,6 +59,23 @@ $(STEREONET_CKPT):
 		$(if $(wildcard $(STEREONET_DIR)/last.pt),--resume)
 
 stereonet: $(STEREONET_CKPT)
+
+# make stereonet-real: the stereo network learns a real domain from its own unlabelled pairs
+# (SGBM's left-right consistent matches as proxy targets + photometric terms), then is scored
+# against SGBM on the real GT frames in ../shared/realdata, which it never trains on.
+REAL_ROOT ?= ../shared/realdata/kitti-odometry00-ChenJiahao-SLAM-Demo
+REAL_DIR ?= runs/stereonet-real
+REAL_STEREONET_ARGS ?= --supervision sgbm --steps 300 --crop 512x160 --batch-size 2 --lr 2e-3 --threads 1
+REAL_BENCH_ARGS ?= --reps 0 --threads 1
+
+$(REAL_DIR)/stereonet.pt:
+	@test -d $(REAL_ROOT) || (echo "REAL_ROOT $(REAL_ROOT) does not exist" >&2; exit 2)
+	qseg-pipeline manifest $(REAL_ROOT) -o $(REAL_DIR)/manifest.csv
+	qseg-pipeline stereonet train $(REAL_DIR)/manifest.csv --out $(REAL_DIR) --split all $(REAL_STEREONET_ARGS) \
+		$(if $(wildcard $(REAL_DIR)/last.pt),--resume)
+
+stereonet-real: $(REAL_DIR)/stereonet.pt
+	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(REAL_DIR)/stereonet.pt --out $(REAL_DIR)/bench.json $(REAL_BENCH_ARGS)
 
 labels:
 	$(NEED_ROOT)

@@ -1,11 +1,13 @@
-"""StereoNet vs. SGBM: accuracy on held-out synthetic frames and on real frames, and speed, in one run.
+"""StereoNet, the fused backend and SGBM: accuracy on real (and held-out synthetic) frames, and speed, in one run.
 
-Prints a table and writes benchmarks/out/stereonet.json.  Needs the checkpoint of `make stereonet`.
-    python benchmarks/bench_stereonet.py [--checkpoint runs/stereonet/stereonet.pt] [--frames 20]
+Prints a table and writes benchmarks/out/stereonet.json.  Needs the checkpoint of `make stereonet-real`
+(or any stereonet checkpoint).
+    python benchmarks/bench_stereonet.py [--checkpoint runs/stereonet-real/stereonet.pt] [--synthetic]
 
-- synthetic: frames rendered with a seed the training set never used (`--heldout`, made if missing);
-- real: KITTI 2015 000005_10 and Middlebury 2003 Cones/Teddy from ../shared/realdata (disparity only
-  for Middlebury: it has no metric calibration);
+- real: KITTI 2015 000005_10, KITTI 2012 000070_10 and Middlebury 2003 Cones/Teddy from
+  ../shared/realdata (disparity only for Middlebury: it has no metric calibration).  These frames'
+  GT only scores: no recipe of this repository trains on them;
+- synthetic (`--synthetic`): frames rendered with a seed the training set never used (`--heldout`, made if missing);
 - speed: seconds per 1242x375 pair for each backend, the same frame, the same thread count.
 Invalid pixels are filled KITTI-style before scoring; `density` says how much each backend returned.
 """
@@ -34,6 +36,7 @@ from stereonet.evaluate import evaluate_frames, summarize
 REPO = Path(__file__).resolve().parents[1]
 REAL = REPO.parent / "shared" / "realdata"
 KITTI = REAL / "kitti2015-huyaoyu-Tutorial2020_Stereo"
+KITTI2012 = REAL / "kitti2012-000070-rob501"
 MIDDLEBURY = REAL / "middlebury2003-beaupreda-semi-global-matching"
 
 
@@ -96,11 +99,12 @@ def print_table(report: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", default=str(REPO / "runs/stereonet/stereonet.pt"))
+    parser.add_argument("--checkpoint", default=str(REPO / "runs/stereonet-real/stereonet.pt"))
+    parser.add_argument("--synthetic", action="store_true", help="also score held-out synthetic frames")
     parser.add_argument("--heldout", default=str(REPO / "runs/stereonet/heldout"))
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="synth seed of the held-out frames")
-    parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--reps", type=int, default=5, help="timed repetitions per backend (0: no speed part)")
     parser.add_argument("--threads", type=int, default=1, help="threads for the accuracy part")
     parser.add_argument("--speed-threads", default="1,2", help="thread counts to time, comma-separated")
     parser.add_argument("--out", default=str(REPO / "benchmarks/out/stereonet.json"))
@@ -108,23 +112,29 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     if not Path(args.checkpoint).is_file():
-        raise SystemExit(f"{args.checkpoint}: no checkpoint; run `make stereonet` first")
-    backends = {"stereonet": make_backend("stereonet", args.checkpoint, "cpu"), "sgbm": make_backend("sgbm")}
+        raise SystemExit(f"{args.checkpoint}: no checkpoint; run `make stereonet-real` first")
+    backends = {"sgbm": make_backend("sgbm"), "stereonet": make_backend("stereonet", args.checkpoint, "cpu"),
+                "fused": make_backend("fused", args.checkpoint, "cpu")}
     kitti = manifest_or_root(KITTI).load_frame(0)
     load_average = os.getloadavg()[0]
+    accuracy_sets = {
+        "KITTI 2015 000005_10": accuracy(backends, [kitti]),
+        "KITTI 2012 000070_10": accuracy(backends, [manifest_or_root(KITTI2012).load_frame(0)]),
+        "Middlebury Cones": accuracy(backends, [middlebury_frame("cones")], metric_depth=False),
+        "Middlebury Teddy": accuracy(backends, [middlebury_frame("teddy")], metric_depth=False),
+    }
+    if args.synthetic:
+        accuracy_sets["synthetic held-out"] = accuracy(
+            backends, heldout_frames(Path(args.heldout), args.frames, args.seed))
     report = {
         "qseg_version": __version__, "threads": args.threads, "load_average": load_average,
         "cpus": os.cpu_count(),
         "backends": {n: b.config() for n, b in backends.items()},
-        "heldout": {"root": args.heldout, "seed": args.seed, "frames": args.frames},
-        "accuracy": {
-            "synthetic held-out": accuracy(backends, heldout_frames(Path(args.heldout), args.frames, args.seed)),
-            "KITTI 2015 000005_10": accuracy(backends, [kitti]),
-            "Middlebury Cones": accuracy(backends, [middlebury_frame("cones")], metric_depth=False),
-            "Middlebury Teddy": accuracy(backends, [middlebury_frame("teddy")], metric_depth=False),
-        },
+        "heldout": {"root": args.heldout, "seed": args.seed, "frames": args.frames} if args.synthetic else None,
+        "accuracy": accuracy_sets,
     }
-    report["speed"] = {int(t): speed(backends, kitti, args.reps, int(t)) for t in args.speed_threads.split(",")}
+    report["speed"] = ({int(t): speed(backends, kitti, args.reps, int(t)) for t in args.speed_threads.split(",")}
+                       if args.reps > 0 else {})
     print_table(report)
     clean = json.loads(json.dumps(report, default=float).replace("NaN", "null"))
     atomic_write_text(args.out, json.dumps(clean, indent=1))

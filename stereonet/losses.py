@@ -13,7 +13,7 @@ from stereonet.warp import sample_horizontal, warp_right_to_left
 
 __all__ = [
     "ssim", "photometric_error", "photometric_loss", "smoothness_loss", "lr_consistency_loss",
-    "candidate_errors", "cost_volume_loss", "masked_mean",
+    "candidate_errors", "cost_volume_loss", "masked_mean", "coarse_target", "candidate_cross_entropy",
 ]
 
 _C1, _C2 = 0.01**2, 0.03**2  # SSIM's stabilisers for a dynamic range of 1
@@ -121,3 +121,36 @@ def cost_volume_loss(probabilities: torch.Tensor, errors: torch.Tensor) -> torch
     """
     assert probabilities.shape == errors.shape, f"{tuple(probabilities.shape)} != {tuple(errors.shape)}"
     return (probabilities * errors).sum(1).mean()
+
+
+def coarse_target(target: torch.Tensor, factor: int, min_coverage: float = 0.25) -> tuple[torch.Tensor, torch.Tensor]:
+    """A sparse full-resolution target `(B, 1, H, W)` px (0 = none) on the cost volume's grid.
+
+    Returns (mean target of each factor x factor cell in candidate units (px / factor) `(B, 1, H/f, W/f)`,
+    mask of the cells whose target covers at least `min_coverage` of their pixels).
+    """
+    known = (target > 0).to(target.dtype)
+    cover = F.avg_pool2d(known, factor)
+    mean = F.avg_pool2d(target * known, factor) / cover.clamp(min=1e-6)
+    return mean / factor, cover >= min_coverage
+
+
+def candidate_cross_entropy(probabilities: torch.Tensor, target: torch.Tensor, factor: int) -> torch.Tensor:
+    """Cross-entropy of the soft-argmin weights `(B, D, h, w)` against a target disparity.
+
+    target: `(B, 1, H, W)` px at full resolution, 0 = none.  Each cell's target is split between
+    its two neighbouring candidates (two-hot, linear), so its expectation is the target itself.
+    Why: the regression losses reach the matcher only through the soft-argmin's mean, whose
+    gradient for candidate i is p_i (i - mean); while p is still flat every candidate gets almost
+    the same push and the matcher crawls.  This term pulls the right candidate up directly.
+    """
+    cell, mask = coarse_target(target, factor)
+    d = probabilities.shape[1]
+    lo = cell.floor().clamp(0, d - 1)
+    hi = (lo + 1).clamp(max=d - 1)
+    w_hi = (cell - lo).clamp(0, 1)
+    two_hot = torch.zeros_like(probabilities)
+    two_hot.scatter_add_(1, lo.long(), 1 - w_hi)
+    two_hot.scatter_add_(1, hi.long(), w_hi)
+    ce = -(two_hot * probabilities.clamp(min=1e-8).log()).sum(1, keepdim=True)
+    return masked_mean(ce, mask)

@@ -10,8 +10,8 @@ import torch.nn.functional as F
 from stereonet.config import ConfigError
 from stereonet.data import mirror_swap
 from stereonet.losses import (
-    candidate_errors, cost_volume_loss, lr_consistency_loss, masked_mean, photometric_loss,
-    smoothness_loss,
+    candidate_cross_entropy, candidate_errors, cost_volume_loss, lr_consistency_loss, masked_mean,
+    photometric_loss, smoothness_loss,
 )
 from stereonet.model import StereoNet
 
@@ -32,6 +32,8 @@ class LossConfig:
     proxy: L1 (px) to the trusted SGBM disparities of the batch's `proxy` (`--supervision sgbm`; the
         confidence-weighted L1 of Tonioni et al. with SGBM's binary left-right confidence), every
         scale, mirrored samples included.
+    candidate_ce: cross-entropy of the coarse candidate weights against the same targets (GT where
+        `supervised` is on, the proxy where `proxy` is on), see losses.candidate_cross_entropy.
     """
 
     photometric: float = 1.0
@@ -42,6 +44,7 @@ class LossConfig:
     cost_volume_until: float = 0.5
     supervised: float = 0.0
     proxy: float = 0.0
+    candidate_ce: float = 0.0
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
@@ -104,5 +107,10 @@ def compute_loss(model: StereoNet, batch: dict[str, torch.Tensor], cfg: LossConf
         target = batch["proxy"]
         term = sum(masked_mean((_full(d[:b], size) - target).abs(), target > 0) for d in out.disparities)
         parts["proxy"] = cfg.proxy * term / n
+    targets = [batch[k] for k, on in (("gt", cfg.supervised), ("proxy", cfg.proxy)) if on]
+    if cfg.candidate_ce and targets:
+        prob = out.probabilities[:b].float()
+        parts["candidate_ce"] = cfg.candidate_ce * sum(
+            candidate_cross_entropy(prob, t, model.cfg.factor) for t in targets)
     total = sum(parts.values())
     return total, {k: float(v.detach()) for k, v in parts.items()}

@@ -33,7 +33,7 @@ __all__ = ["TrainConfig", "TrainingDiverged", "train", "budget_record", "LAST", 
 
 LAST, FINAL, LOG = "last.pt", "stereonet.pt", "loss.csv"
 _LOG_FIELDS = ["step", "elapsed_s", "lr", "total", "photometric", "smoothness", "lr_consistency",
-               "cost_volume", "supervised", "proxy"]
+               "cost_volume", "supervised", "proxy", "candidate_ce"]
 
 
 class TrainingDiverged(RuntimeError):

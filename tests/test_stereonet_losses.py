@@ -101,3 +101,20 @@ def test_cost_volume_loss_one_hot_equals_chosen_error():
     one_hot = torch.zeros_like(err).scatter_(1, best, 1.0)
     assert float(cost_volume_loss(one_hot, err)) == pytest.approx(float(err.min(1).values.mean()), rel=1e-6)
     assert float(cost_volume_loss(torch.full_like(err, 0.2), err)) >= float(cost_volume_loss(one_hot, err))
+
+
+def test_candidate_cross_entropy_is_lowest_at_the_two_hot_target():
+    from stereonet.losses import candidate_cross_entropy, coarse_target
+
+    target = torch.zeros(1, 1, 16, 16)
+    target[..., :8, :] = 20.0  # top half: 20 px = candidate 2.5 at factor 8; bottom: no target
+    cell, mask = coarse_target(target, 8)
+    assert torch.allclose(cell[mask], torch.tensor(2.5)) and mask.tolist() == [[[[True, True], [False, False]]]]
+    two_hot = torch.zeros(1, 6, 2, 2)
+    two_hot[:, 2], two_hot[:, 3] = 0.5, 0.5
+    flat = torch.full((1, 6, 2, 2), 1 / 6)
+    peaked = torch.zeros(1, 6, 2, 2)
+    peaked[:, 4] = 1.0
+    ce = lambda p: float(candidate_cross_entropy(p, target, 8))  # noqa: E731
+    assert ce(two_hot) < ce(flat) < ce(peaked.clamp(min=1e-8))
+    assert ce(two_hot) == pytest.approx(float(torch.log(torch.tensor(2.0))), rel=1e-4)

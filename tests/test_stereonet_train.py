@@ -237,3 +237,42 @@ def test_cli_init_errors_are_one_line(tmp_path):
         res = runner.invoke(main, base + ["--init", str(path)])
         assert res.exit_code == 1 and message in res.output, res.output
         assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_candidate_cross_entropy_alone_teaches_the_matcher():
+    """The fix for the slow supervised path: the coarse candidates learn the right disparity from the
+    cross-entropy term alone (with a bug in its units or sign the coarse estimate would not move to 8 px)."""
+    torch.manual_seed(0)
+    frame = make_frame(32, 96, seed=5, d_far=8, d_near=8, boxes=0)  # constant 8 px = candidate 1 at factor 8
+    batch = PairBank.from_frames([frame]).sample(1, (32, 96), 0.0, torch.Generator().manual_seed(0))
+    model = build_model(small_config())
+    cfg = LossConfig(photometric=0, smoothness=0, lr_consistency=0, cost_volume=0, supervised=1e-9, candidate_ce=1.0)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    def coarse() -> float:  # the coarse estimate away from the left border (no match there)
+        with torch.no_grad():
+            return float(model(batch["left"], batch["right"]).disparities[0][..., :, 2:].mean())
+
+    before = coarse()
+    for _ in range(40):
+        loss, parts = compute_loss(model, batch, cfg, 0.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert abs(before - 8) > 2 and abs(coarse() - 8) < 1.0
+
+
+def test_cli_supervision_modes_pick_their_objective(tmp_path):
+    from pipeline.commands.stereonet import loss_config
+
+    assert loss_config("none") == LossConfig()
+    gt, sgbm = loss_config("gt"), loss_config("sgbm")
+    assert gt.supervised > 0 and gt.candidate_ce > 0 and gt.cost_volume == 0 and gt.proxy == 0
+    assert sgbm.proxy > 0 and sgbm.candidate_ce > 0 and sgbm.supervised == 0 and sgbm.lr_consistency == 0
+    root = tmp_path / "synth"
+    assert CliRunner().invoke(main, ["synth", str(root), "--frames", "2", "--size", "160x64"]).exit_code == 0
+    res = CliRunner().invoke(main, ["stereonet", "train", str(root), "--out", str(tmp_path / "run"), "--steps", "2",
+                                    "--split", "all", "--crop", "64x32", "--batch-size", "1", "--supervision", "sgbm",
+                                    "--no-progress"])
+    assert res.exit_code == 0, res.output
+    payload = read_checkpoint(tmp_path / "run" / "stereonet.pt")
+    assert payload["loss_config"]["proxy"] == 1.0 and "proxy_sgbm_config" in payload["provenance"]

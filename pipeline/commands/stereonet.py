@@ -106,8 +106,7 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
         cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
                           supervision=supervision, seed=seed)
         model_cfg = StereoNetConfig(max_disparity=max_disparity)
-        loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0,
-                              proxy=1.0 if supervision == "sgbm" else 0.0)
+        loss_cfg = loss_config(supervision)
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
@@ -123,6 +122,20 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None
     click.echo(f"checkpoint: {final}")
+
+
+def loss_config(supervision: str) -> LossConfig:
+    """The objective of each --supervision mode.
+
+    With targets (gt, sgbm) the candidate cross-entropy trains the matcher directly and replaces the
+    photometric cost-volume bootstrap; sgbm also drops the mirrored left-right pass (it doubles the
+    cost of a step, and mirrored samples still come from flip_prob with their own proxies).
+    """
+    if supervision == "gt":
+        return LossConfig(supervised=1.0, candidate_ce=1.0, cost_volume=0.0)
+    if supervision == "sgbm":
+        return LossConfig(proxy=1.0, candidate_ce=1.0, cost_volume=0.0, lr_consistency=0.0)
+    return LossConfig()
 
 
 def _table(summary: dict) -> str:
