@@ -240,8 +240,8 @@ def test_cli_init_errors_are_one_line(tmp_path):
 
 
 def test_candidate_cross_entropy_alone_teaches_the_matcher():
-    """The fix for the slow supervised path: the coarse candidates learn the right disparity from the
-    cross-entropy term alone (with a bug in its units or sign the coarse estimate would not move to 8 px)."""
+    """The coarse candidates learn the right disparity from the cross-entropy term alone (with a bug in
+    its units or sign the coarse estimate would not move to 8 px)."""
     torch.manual_seed(0)
     frame = make_frame(32, 96, seed=5, d_far=8, d_near=8, boxes=0)  # constant 8 px = candidate 1 at factor 8
     batch = PairBank.from_frames([frame]).sample(1, (32, 96), 0.0, torch.Generator().manual_seed(0))
