@@ -51,8 +51,10 @@ class RunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
     this machine's share (shard_index of num_shards), depth stored, overwrite, progress bar, and
     whether the depth backend runs in the main process while workers read and label (automatic for
-    a CUDA backend, which forked workers cannot use), and whether SGBM is also scored on the frames
-    with GT beside a backend that is not SGBM (pipeline.depth_scores; one SGBM pass per GT frame)."""
+    a CUDA backend, which forked workers cannot use); and the depth scoring (pipeline.depth_scores):
+    the first `score_per_shard` frames with GT of each shard are scored (0: none), with SGBM beside a
+    backend that is not SGBM when `score_sgbm`.  A sample, because scoring is not free: KITTI-style
+    hole filling plus one SGBM pass cost about half a second per 1242x375 frame on one core."""
 
     frames_per_shard: int = 256
     workers: int = 1
@@ -62,9 +64,12 @@ class RunConfig:
     overwrite: bool = False
     progress: bool = True
     depth_in_main: bool = False  # also chosen automatically for a CUDA backend
+    score_per_shard: int = 8
     score_sgbm: bool = True
 
     def __post_init__(self) -> None:
+        if self.score_per_shard < 0:
+            raise LabellingError(f"score_per_shard must be >= 0, got {self.score_per_shard}")
         if self.frames_per_shard < 1 or self.workers < 1:
             raise LabellingError(f"frames_per_shard and workers must be >= 1, got "
                                  f"{self.frames_per_shard}, {self.workers}")
@@ -218,6 +223,8 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     todo = [g for g in groups if g not in summary.kept]
     records = [{"frame_id": str(r.frame_id), "drive": str(r.drive), "split": str(r.split)}
                for r in rows[["frame_id", "drive", "split"]].itertuples()]
+    for i in _scored_rows(rows, k, run.score_per_shard):
+        records[i]["score"] = True
     work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors,
                      scorer=DepthScorer(backend.name, run.score_sgbm))
     attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
@@ -232,6 +239,18 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     summary.failures = [*map(tuple, skipped), *_failures_of(out, groups)]
     summary.wall_seconds = time.perf_counter() - start
     return summary
+
+
+def _scored_rows(rows: Any, k: int, per_shard: int) -> list[int]:
+    """Manifest positions of the first `per_shard` frames with GT (column has_gt; every frame when
+    the rows have no such column) of each shard group of k frames."""
+    has_gt = rows["has_gt"].tolist() if "has_gt" in rows else [True] * len(rows)
+    picked, per_group = [], collections.Counter()
+    for i, gt in enumerate(has_gt):
+        if gt and per_group[i // k] < per_shard:
+            per_group[i // k] += 1
+            picked.append(i)
+    return picked
 
 
 def _is_done(path: Path, chash: str, mhash: str) -> bool:

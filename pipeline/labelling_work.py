@@ -72,7 +72,7 @@ class FrameWork:
     load: row index -> StereoFrame; backend: StereoFrame -> DepthResult; rows: per row the
     frame_id, drive and split the shards record; errors: the exception types that mark one frame
     as failed (anything else is a bug and stops the run); scorer: (frame, depth result) -> score
-    row or None, for frames with GT (pipeline.depth_scores.DepthScorer), or None for no scoring.
+    row or None (pipeline.depth_scores.DepthScorer), called for the rows marked `"score": True`.
     """
 
     def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
@@ -150,6 +150,8 @@ class FrameWork:
             ground_plane=fit.plane, ground_source=fit.source,
             depth=np.where(valid, depth, 0) if self.store_depth else None,
         )
-        scores = self._timed(seconds, "score", self.scorer, frame, result) if self.scorer else None
+        scores = None
+        if self.scorer is not None and row.get("score"):  # run_labelling picks a sample of the GT frames
+            scores = self._timed(seconds, "score", self.scorer, frame, result)
         # Compressing the chunks here keeps the one writing process light (see shard_codec).
         return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth), scores

@@ -2,7 +2,8 @@
 
 Checks every artifact the demo promises: the scenes, the stereo checkpoint, both shard sets (and
 that they verify), the statistics, the label-noise comparison, both trained models, the four
-evaluation tables, the figures and REPORT.md; then that a second `make demo` has nothing to do.
+evaluation tables, the figures and REPORT.md; then that a second `make demo` has nothing to do, and
+that the quality gates flag the tiny run's 2-step stereo network (a broken reference).
 """
 
 from __future__ import annotations
@@ -30,9 +31,10 @@ TINY = [
 ]
 
 
-def _make(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["make", "--no-print-directory", *extra, "demo", f"DEMO_OUT={out}", *TINY],
-                          cwd=REPO, capture_output=True, text=True, timeout=1500)
+def _make(out: Path, *extra: str, gates: str = "warn") -> subprocess.CompletedProcess:
+    # gates=warn: a 2-step stereo network is a broken reference by design, which the gates report
+    return subprocess.run(["make", "--no-print-directory", *extra, "demo", f"DEMO_OUT={out}", *TINY,
+                           f"DEMO_GATES={gates}"], cwd=REPO, capture_output=True, text=True, timeout=1500)
 
 
 @pytest.mark.slow
@@ -81,6 +83,17 @@ def test_make_demo_tiny(tmp_path):
     for png in pngs:
         assert f"figures/{png.name}" in report
 
+    # The broken reference is loud: the report opens with the warning, the gate record says so ...
+    assert report.splitlines()[2].startswith("> **WARNING: the depth reference looks broken"), report[:500]
+    gates = json.loads((out / "quality-gates.json").read_text())
+    assert gates["passed"] is False and gates["on_failure"] == "warn"
+
     # Every step is a file target: a second run finds nothing to do.
     again = _make(out, "--question")
     assert again.returncode == 0, again.stdout[-2000:]
+
+    # ... and without DEMO_GATES=warn `make demo` fails (only the gate step runs again).
+    (out / "quality-gates.json").unlink()
+    strict = _make(out, gates="fail")
+    assert strict.returncode != 0 and "quality gate(s) failed" in strict.stderr, strict.stderr[-2000:]
+    assert not (out / "quality-gates.json").exists()

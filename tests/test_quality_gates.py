@@ -119,9 +119,9 @@ def test_labels_with_a_random_weights_network_warns_loudly(gt_root, tmp_path):
 
 def test_labels_with_sgbm_records_its_scores_and_no_gate(gt_root, tmp_path):
     res = CliRunner().invoke(main, ["labels", str(gt_root), "--out", str(tmp_path / "s"), "--depth", "sgbm",
-                                    "--no-progress", "--num-levels", "4", "--json"])
+                                    "--no-progress", "--num-levels", "4", "--json", "--score-frames", "1"])
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
-    assert data["depth_scores"]["frames"] == 2 and "sgbm" not in data["depth_scores"]
+    assert data["depth_scores"]["frames"] == 1 and "sgbm" not in data["depth_scores"]  # a sample: 1 per shard
     assert 0 <= data["depth_scores"]["backend"]["d1_all"] < 1 and data["quality_gates"] == []
     assert res.stderr == ""

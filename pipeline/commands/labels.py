@@ -24,10 +24,10 @@ def _report_depth(index: dict, as_json: bool) -> None:
 
     scores = index.get("depth_scores")
     if scores and not as_json:
-        parts = [f"{who} D1-all {100 * scores[who]['d1_all']:.1f} %, EPE {scores[who]['epe']:.2f} px"
+        names = {"backend": scores["backend_name"], "sgbm": "sgbm"}
+        parts = [f"{names[who]} D1-all {100 * scores[who]['d1_all']:.1f} %, EPE {scores[who]['epe']:.2f} px"
                  for who in ("backend", "sgbm") if who in scores]
-        click.echo(f"depth on the {scores['frames']} frames with GT: " + "; ".join(parts).replace(
-            "backend", scores["backend_name"], 1))
+        click.echo(f"depth on {scores['frames']} scored frames with GT: " + "; ".join(parts))
     block = warning_block([GateResult(**g) for g in index.get("quality_gates", [])])
     if block:
         text = "\n".join(line.removeprefix("> ").removeprefix(">") for line in block)
@@ -67,21 +67,23 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--disparity-tolerance", type=float, default=None,
               help="Disparity error (px) tolerated on the road [default: 0.1 for gt, 1.0 otherwise].")
 @click.option("--camera-height", default=1.65, show_default=True, help="Rig prior: camera height above the road (m).")
+@click.option("--score-frames", default=RunConfig.score_per_shard, show_default=True,
+              help="Score the depth on the first N frames with GT of each shard (0: none).")
 @click.option("--no-sgbm-score", is_flag=True,
               help="On frames with GT, score only the backend (not SGBM beside it; no depth gate).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, num_shards, shard_index, store_depth,
            overwrite, allow_failures, resize, num_levels, close_max, middle_max, distance, ground_tolerance,
-           disparity_tolerance, camera_height, no_sgbm_score, as_json, no_progress) -> None:
+           disparity_tolerance, camera_height, score_frames, no_sgbm_score, as_json, no_progress) -> None:
     """Label SOURCE (a manifest CSV or a KITTI root) into per-level HDF5 shards in --out.
 
     Every frame gets depth from the backend, a crop to multiples of 2^(L-1) (1242x375 -> 1216x352),
     a road-plane fit, a 0 ground / 1 close / 2 middle / 3 far / 255 ignore map and its quadtree.
     Rerunning resumes; frames that fail are listed in failures.csv (exit status 1 unless
-    --allow-failures).  Layout: docs/SHARDS.md.  Frames with GT disparity are scored (the backend's
-    D1-all and EPE, and SGBM's beside it) into index.json; a backend clearly worse than SGBM there
-    prints a warning block (thresholds: pipeline/quality_gates.py).
+    --allow-failures).  Layout: docs/SHARDS.md.  Up to --score-frames frames with GT disparity per
+    shard are scored (the backend's D1-all and EPE, and SGBM's beside it) into index.json; a backend
+    clearly worse than SGBM there prints a warning block (thresholds: pipeline/quality_gates.py).
 
     \b
     Example:
@@ -101,7 +103,7 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
         )
         run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
                         shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
-                        progress=not no_progress, score_sgbm=not no_sgbm_score)
+                        progress=not no_progress, score_per_shard=score_frames, score_sgbm=not no_sgbm_score)
         check_writable(Path(out))  # before scanning a large root, not after
         manifest = manifest_or_root(source)
         backend = make_backend(depth, checkpoint=checkpoint, device=device)

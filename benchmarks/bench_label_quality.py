@@ -1,0 +1,98 @@
+"""Label quality on real frames: labels from a depth backend against labels from GT disparity.
+
+For each real KITTI frame with GT in ../shared/realdata (KITTI 2015 000005, KITTI 2012 000070) it
+labels the frame with `--depth gt` and with each backend asked for (through the `qseg-pipeline`
+CLI, so another checkout's executable can label with its own code: `--qseg PATH`), then scores the
+backend's labels against the GT labels with `pipeline.compare` (this checkout): IoU per class on
+the /label pixels and on the painted quadtree leaves, and coverage, per GT class, of the GT-labelled
+pixels the backend gives any class.  The GT labels only exist where the GT disparity does (LiDAR:
+about a fifth of the pixels), so all of this is measured on GT-valid pixels.
+Prints markdown tables and writes benchmarks/out/label_quality.json.  Usage:
+
+    python benchmarks/bench_label_quality.py                     # sgbm
+    python benchmarks/bench_label_quality.py --backend stereonet=CKPT --backend sgbm
+    python benchmarks/bench_label_quality.py --qseg /other/.venv/bin/qseg-pipeline --backend fused=CKPT
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from pipeline.compare import compare_label_dirs
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+FRAMES = {"KITTI 2015 000005": REALDATA / "kitti2015-huyaoyu-Tutorial2020_Stereo",
+          "KITTI 2012 000070": REALDATA / "kitti2012-000070-rob501"}
+OUT = Path(__file__).resolve().parent / "out" / "label_quality.json"
+CLASSES = ("ground", "close", "middle", "far")
+
+
+def label(qseg: str, root: Path, out: Path, depth: str, checkpoint: str | None) -> None:
+    """One `qseg-pipeline labels` run (raises CalledProcessError with its output on failure)."""
+    cmd = [qseg, "labels", str(root), "--out", str(out), "--depth", depth, "--no-progress", "--overwrite"]
+    if checkpoint:
+        cmd += ["--checkpoint", checkpoint]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+
+
+def pct(value: float) -> str:
+    return "-" if value != value else f"{100 * value:.1f}"
+
+
+def table(results: list[dict]) -> str:
+    """Markdown: per frame and backend, three rows (IoU on pixels, IoU on leaves, coverage) by class."""
+    lines = ["| frame | backend | measure (%) | " + " | ".join(CLASSES) + " | all |", "|---|---|---|" + "---|" * 5]
+    for r in results:
+        px, lv = r["agreement"], r["agreement"]["leaves"]
+        rows = [("IoU, /label pixels", px["iou"], f"mIoU {pct(px['miou'])}"),
+                ("IoU, painted leaves", lv["iou"], f"mIoU {pct(lv['miou'])}"),
+                ("coverage of GT-labelled pixels", px["coverage_per_class"], pct(px["coverage"]))]
+        for i, (measure, per_class, overall) in enumerate(rows):
+            who = f"| {r['frame']} | {r['backend']} |" if i == 0 else "| | |"
+            lines.append(f"{who} {measure} | " + " | ".join(pct(per_class[c]) for c in CLASSES) + f" | {overall} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backend", action="append", default=None,
+                        help="NAME or NAME=CHECKPOINT (repeatable; default: sgbm)")
+    parser.add_argument("--qseg", default=shutil.which("qseg-pipeline") or "qseg-pipeline",
+                        help="the qseg-pipeline executable that labels (default: this environment's)")
+    parser.add_argument("--work", default=None, help="keep the shard folders here (default: a temp dir)")
+    args = parser.parse_args()
+    backends = [(b.split("=", 1) + [None])[:2] for b in (args.backend or ["sgbm"])]
+    work = Path(args.work or tempfile.mkdtemp(prefix="qseg-label-quality-"))
+    results = []
+    for name, root in FRAMES.items():
+        if not root.is_dir():
+            print(f"skipped {name}: {root} not found")
+            continue
+        tag = root.name.split("-")[0]
+        gt_dir = work / f"{tag}-gt"
+        label(args.qseg, root, gt_dir, "gt", None)
+        for backend, ckpt in backends:
+            out = work / f"{tag}-{backend}"
+            label(args.qseg, root, out, backend, ckpt)
+            agreement = compare_label_dirs(out, gt_dir).to_dict()
+            depth = json.loads((out / "index.json").read_text()).get("depth_scores")
+            results.append({"frame": name, "backend": backend, "checkpoint": ckpt, "qseg": args.qseg,
+                            "agreement": agreement, "depth_scores": depth})
+    print("IoU (%) against the labels from GT disparity, on /label pixels and on painted quadtree leaves;")
+    print("cov px: share of the GT-labelled pixels of that class the backend gives any class.\n")
+    print(table(results))
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    tmp = OUT.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"work": str(work), "results": results}, indent=1))
+    os.replace(tmp, OUT)
+    print(f"\nwrote {OUT} (shards in {work})")
+
+
+if __name__ == "__main__":
+    main()
