@@ -6,7 +6,8 @@ worker), write (the writing process: append the encoded chunks, quadtree and met
 The 30 ms target covers segment + quadtree + encode + write.
 End to end: frames/s of a whole `run_labelling` with --workers 1 and 2.  Sizes: bytes per frame of
 the label map and the quadtree in the shard against the dense map as PNG (cv2, level 9), the
-baseline.  Prints a table and writes benchmarks/out/labels.json.  Usage (a heavy job: ~1-2 min):
+baseline.  Quality: IoU per class of the `--depth gt` labels against the renderer's truth (target:
+every class >= 0.98).  Prints a table and writes benchmarks/out/labels.json.  Usage (a heavy job: ~1-2 min):
     flock /tmp/qseg-heavy.lock python benchmarks/bench_labels.py [--frames 8]
 """
 
@@ -24,18 +25,20 @@ import numpy as np
 
 from labels.config import LabelConfig
 from labels.ground import frame_seed
-from labels.quadtree import compile_quadtree
+from labels.quadtree import IGNORE, CLASS_NAMES, compile_quadtree
 from labels.segment import segment_depth
 from pipeline import __version__
+from pipeline.commands.labels import DISPARITY_TOLERANCE
 from pipeline.labelling import RunConfig, run_labelling
 from pipeline.labelling_work import frame_geometry, target_size
 from pipeline.manifest import manifest_or_root
-from pipeline.shards import LabelledFrame, ShardWriter, encode_frame
-from pipeline.synth import SynthConfig, write_synth
+from pipeline.shards import LabelledFrame, ShardReader, ShardWriter, encode_frame, read_index
+from pipeline.synth import SynthConfig, load_truth, write_synth
 from stereonet.backends import make_backend
 
 OUT = Path(__file__).resolve().parent / "out" / "labels.json"
 TARGET_MS = 30.0  # segment + quadtree + write, per frame, one core
+GT_MIN_IOU = 0.98  # --depth gt labels against the renderer's truth, every class (issue 14)
 
 
 def ms(seconds: list[float]) -> float:
@@ -92,9 +95,34 @@ def sizes(shard: Path, frames: list[LabelledFrame]) -> dict[str, float]:
 
 def end_to_end(root: Path, tmp: Path, workers: int) -> float:
     out = tmp / f"run-w{workers}"
+    # Depth scoring off: a run scores the first 8 GT frames of each shard, which in this 8-frame
+    # benchmark would be every frame (a real run: 8 of 256).
     summary = run_labelling(manifest_or_root(root), out, make_backend("sgbm"), LabelConfig(),
-                            RunConfig(frames_per_shard=64, workers=workers, progress=False))
+                            RunConfig(frames_per_shard=64, workers=workers, progress=False, score_per_shard=0))
     return summary.frames / summary.wall_seconds
+
+
+def gt_truth_iou(root: Path, tmp: Path) -> dict[str, float]:
+    """IoU per class of `--depth gt` labels against the renderer's truth (road mask; exact depth Z
+    binned at the close/middle limits elsewhere), over the labelled pixels of every frame.  The
+    config is the one `labels --depth gt` uses (its disparity tolerance on the road)."""
+    config = LabelConfig(disparity_tolerance=DISPARITY_TOLERANCE["gt"])
+    out = tmp / "run-gt"
+    run_labelling(manifest_or_root(root), out, make_backend("gt"), config, RunConfig(progress=False))
+    inter, union = np.zeros(4), np.zeros(4)
+    for entry in read_index(out)["shards"]:
+        with ShardReader(out / entry["file"]) as reader:
+            for i in range(len(reader)):
+                meta = reader.read_meta(i)
+                x0, y0, w, h = meta["crop"]
+                depth, semantic = (a[y0:y0 + h, x0:x0 + w] for a in load_truth(root, meta["frame_id"]))
+                truth = np.where(semantic == 0, 0, np.digitize(depth, [config.close_max, config.middle_max], right=True) + 1)
+                label = reader.read_label(i)
+                ok = label != IGNORE
+                for c in range(4):
+                    inter[c] += ((label == c) & (truth == c) & ok).sum()
+                    union[c] += (((label == c) | (truth == c)) & ok).sum()
+    return dict(zip(CLASS_NAMES, (inter / union).tolist()))
 
 
 def main() -> None:
@@ -113,11 +141,14 @@ def main() -> None:
         steps, frames = per_step(root, tmp)
         size = sizes(tmp / "bench.h5", frames)
         fps = {f"workers_{w}": end_to_end(root, tmp, w) for w in (1, 2)}
+        gt_iou = gt_truth_iou(root, tmp)
     ours = steps["segment"] + steps["quadtree"] + steps["encode"] + steps["write"]
     result = {"qseg_version": __version__, "frames": args.frames, "size": "1216x352 (crop of 1242x375)",
               "reference_numpy_op_ms": numpy_op_ms,
               "ms_per_frame": steps, "segment_quadtree_encode_write_ms": ours, "target_ms": TARGET_MS,
-              "meets_target": ours < TARGET_MS, "frames_per_second": fps, "bytes_per_frame": size}
+              "meets_target": ours < TARGET_MS, "frames_per_second": fps, "bytes_per_frame": size,
+              "gt_labels_iou_vs_renderer": gt_iou, "gt_labels_min_iou": GT_MIN_IOU,
+              "gt_labels_meet_min": min(gt_iou.values()) >= GT_MIN_IOU}
     print(f"reference: one float32 multiply on 1216x352 = {numpy_op_ms:.3f} ms on this machine now")
     print(f"{'step':<28}{'ms/frame':>10}")
     for k, v in steps.items():
@@ -128,6 +159,9 @@ def main() -> None:
     for k, v in size.items():
         print(f"{k:<28}{v:>10.0f}")
     print(f"label+quadtree vs PNG: {(size['label_bytes'] + size['quadtree_bytes']) / size['png_label_bytes']:.2f}x")
+    print("--depth gt labels against the renderer's truth, IoU: "
+          + ", ".join(f"{k} {v:.3f}" for k, v in gt_iou.items())
+          + f" (all >= {GT_MIN_IOU}: {'met' if result['gt_labels_meet_min'] else 'NOT met'})")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {OUT}")
