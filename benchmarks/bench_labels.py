@@ -116,7 +116,8 @@ def gt_truth_iou(root: Path, tmp: Path) -> dict[str, float]:
                 meta = reader.read_meta(i)
                 x0, y0, w, h = meta["crop"]
                 depth, semantic = (a[y0:y0 + h, x0:x0 + w] for a in load_truth(root, meta["frame_id"]))
-                truth = np.where(semantic == 0, 0, np.digitize(depth, [config.close_max, config.middle_max], right=True) + 1)
+                bins = np.digitize(depth, [config.close_max, config.middle_max], right=True) + 1
+                truth = np.where(semantic == 0, 0, bins)
                 label = reader.read_label(i)
                 ok = label != IGNORE
                 for c in range(4):

@@ -15,7 +15,8 @@ Layouts (paths relative to the root; `<sub>` is `training` or `testing`):
                 (P2, P3), no GT; the root may be the folder holding dataset/, dataset/ or sequences/
                 (details in pipeline.kitti_odometry)
 
-Only this module (with pipeline.kitti_odometry) knows these paths; everything else receives `FrameRecord`s and `StereoFrame`s.
+Only this module (with pipeline.kitti_odometry) knows these paths; everything else receives
+`FrameRecord`s and `StereoFrame`s.
 """
 
 from __future__ import annotations
@@ -77,8 +78,8 @@ class FrameRecord:
     """One stereo frame found in a root: ids, paths relative to the root ('' = none), size, intrinsics.
 
     `subset` is training/testing for the benchmark layouts ('' for raw and odometry); `drive` is the
-    raw drive folder, the odometry sequence folder (`00`) or, for benchmark frames, the frame id; `side` 'l' or 'r' picks the
-    reference camera (`r`: load_frame mirrors the pair so the right camera becomes the left one).
+    raw drive folder, the odometry sequence folder (`00`) or, for benchmark frames, the frame id;
+    `side` 'l' or 'r' picks the reference camera (`r`: load_frame mirrors the pair so the right camera becomes the left one).
     """
 
     frame_id: str

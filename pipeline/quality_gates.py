@@ -90,7 +90,8 @@ def depth_gate(backend: Mapping[str, Any] | None, sgbm: Mapping[str, Any] | None
         return GateResult(gate, "fail", "skipped", "no D1-all of both the backend and SGBM on frames with GT")
     frames = int(backend.get("frames", 0))
     if frames < th.min_depth_frames:
-        return GateResult(gate, "fail", "skipped", f"{frames} frames with GT scored, the gate needs {th.min_depth_frames}")
+        return GateResult(gate, "fail", "skipped",
+                          f"{frames} frames with GT scored, the gate needs {th.min_depth_frames}")
     d1, ref = float(backend["d1_all"]), float(sgbm["d1_all"])
     text = (f"{name} D1-all {100 * d1:.1f} % vs SGBM {100 * ref:.1f} % on {frames} frames with GT "
             f"(limit: SGBM + {100 * th.d1_margin:.0f} points)")

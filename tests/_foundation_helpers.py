@@ -60,7 +60,8 @@ def to_object(src2015: Path, dst: Path) -> Path:
     return dst
 
 
-def to_odometry(src2015: Path, dst: Path, sequences: tuple[str, ...] = ("00",), prefix: str = "dataset/sequences") -> Path:
+def to_odometry(src2015: Path, dst: Path, sequences: tuple[str, ...] = ("00",),
+                prefix: str = "dataset/sequences") -> Path:
     """Re-file a synthetic stereo-2015 root in the odometry layout: every sequence gets all its frames
     as <prefix>/NN/image_2|image_3/<6 digits>.png, with a calib.txt (P0..P3) and no GT."""
     lefts = sorted((src2015 / "training" / "image_2").glob("*_10.png"))
