@@ -9,7 +9,8 @@ SYNTH_SIZE ?= 640x192
 KITTI_ROOT ?= $(SYNTH_ROOT)
 STEREONET_DIR ?= runs/stereonet
 STEREONET_CKPT ?= $(STEREONET_DIR)/stereonet.pt
-STEREONET_ARGS ?=
+# A step budget (the same checkpoint on any machine); --minutes N adds an optional wall-clock cap.
+STEREONET_ARGS ?= --steps 300
 DEPTH ?= stereonet
 OUT ?= data/shards
 LABELS_ARGS ?=
@@ -23,14 +24,15 @@ TRAIN_ARGS ?=
 NEED_ROOT = @test -d $(KITTI_ROOT) || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) --no-print-directory synth) \
 	|| (echo "KITTI_ROOT $(KITTI_ROOT) does not exist" >&2; exit 2)
 
-.PHONY: help install test test-fast synth stereonet labels train demo bench clean-demo
+.PHONY: help install test test-fast synth stereonet stereonet-real labels train demo bench clean-demo
 
 help:
 	@echo "make install                 install torch (CPU wheel if none yet) and qseg in editable mode"
 	@echo "make test                    run the test suite (the README's test command)"
 	@echo "make synth                   render synthetic KITTI-format scenes into SYNTH_ROOT"
 	@echo "make stereonet               train the self-supervised stereo network -> STEREONET_CKPT"
-	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=stereonet|sgbm|gt   write per-level HDF5 shards"
+	@echo "make stereonet-real          adapt the stereo network to REAL_ROOT's own pairs (no labels), score it"
+	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=stereonet|fused|sgbm|gt   write per-level HDF5 shards"
 	@echo "make train SHARDS=.. ARCH=sparse|dense ENCODER=resnet18|resnet50   train the quadtree network"
 	@echo "make demo                    the whole method end to end on synthetic scenes -> demo_out/REPORT.md"
 	@echo "make bench                   run every benchmark in benchmarks/"
@@ -58,6 +60,23 @@ $(STEREONET_CKPT):
 
 stereonet: $(STEREONET_CKPT)
 
+# make stereonet-real: the stereo network learns a real domain from its own unlabelled pairs
+# (SGBM's left-right consistent matches as proxy targets + photometric terms), then is scored
+# against SGBM on the real GT frames in ../shared/realdata, which it never trains on.
+REAL_ROOT ?= ../shared/realdata/kitti-odometry00-ChenJiahao-SLAM-Demo
+REAL_DIR ?= runs/stereonet-real
+REAL_STEREONET_ARGS ?= --supervision sgbm --steps 300 --crop 512x160 --batch-size 2 --lr 2e-3 --threads 1
+REAL_BENCH_ARGS ?= --reps 0 --threads 1
+
+$(REAL_DIR)/stereonet.pt:
+	@test -d $(REAL_ROOT) || (echo "REAL_ROOT $(REAL_ROOT) does not exist" >&2; exit 2)
+	qseg-pipeline manifest $(REAL_ROOT) -o $(REAL_DIR)/manifest.csv
+	qseg-pipeline stereonet train $(REAL_DIR)/manifest.csv --out $(REAL_DIR) --split all $(REAL_STEREONET_ARGS) \
+		$(if $(wildcard $(REAL_DIR)/last.pt),--resume)
+
+stereonet-real: $(REAL_DIR)/stereonet.pt
+	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(REAL_DIR)/stereonet.pt --out $(REAL_DIR)/bench.json $(REAL_BENCH_ARGS)
+
 labels:
 	$(NEED_ROOT)
 	@if [ "$(DEPTH)" = "stereonet" ]; then $(MAKE) --no-print-directory $(STEREONET_CKPT); fi
@@ -79,17 +98,21 @@ DEMO_OUT ?= demo_out
 DEMO_FRAMES ?= 240
 DEMO_DRIVES ?= 12
 DEMO_SIZE ?= 640x192
-DEMO_STEREONET_ARGS ?= --minutes 8 --threads 2
+# 300 steps: the previous 8-minute budget made ~310 steps on an idle 2-core CPU (~1.55 s/step).
+DEMO_STEREONET_ARGS ?= --steps 300 --threads 2
 DEMO_TRAIN_STEPS ?= 120
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=
+# fail: `make demo` exits 1 when a quality gate fails (REPORT.md is still written, with a warning
+# block on top); warn: only the warning block (pipeline/quality_gates.py holds the thresholds).
+DEMO_GATES ?= fail
 D := $(DEMO_OUT)
 DEMO_TRAIN = $(MAKE) --no-print-directory train SHARDS=$(D)/shards-stereonet ENCODER=resnet18 \
 	TRAIN_ARGS="--set run.max_steps=$(DEMO_TRAIN_STEPS) --no-progress $(DEMO_TRAIN_ARGS) $(if $(wildcard $(D)/train-$(1)/last.pt),--resume)" \
 	ARCH=$(1) TRAIN_OUT=$(D)/train-$(1)
 
 .PHONY: demo
-demo: $(D)/REPORT.md
+demo: $(D)/REPORT.md $(D)/quality-gates.json
 
 $(D)/scenes/.complete:
 	qseg-pipeline synth $(D)/scenes --frames $(DEMO_FRAMES) --drives $(DEMO_DRIVES) --size $(DEMO_SIZE) --seed 0 --overwrite
@@ -143,6 +166,10 @@ $(D)/figures/.complete: $(D)/eval-sparse.json $(D)/eval-dense.json
 $(D)/REPORT.md: $(D)/stereonet-eval.json $(D)/stats.json $(D)/label-noise.json \
 		$(D)/eval-sparse.json $(D)/eval-dense.json $(D)/figures/.complete
 	$(PYTHON) -m pipeline.demo_report report $(D)
+
+# Written only when the gates pass (or DEMO_GATES=warn), so a failed check runs again next time.
+$(D)/quality-gates.json: $(D)/REPORT.md
+	$(PYTHON) -m pipeline.demo_gates $(D) --on-failure $(DEMO_GATES)
 
 clean-demo:
 	rm -rf $(D)

@@ -17,6 +17,7 @@ which no frame could be labelled leaves only failures.csv (`labelling_output`).
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import math
@@ -29,6 +30,7 @@ from tqdm import tqdm
 
 from labels.config import LabelConfig
 from pipeline import __version__
+from pipeline.depth_scores import DepthScorer, labels_gates, summarize_scores
 from pipeline.frames import FrameError
 from pipeline.io_utils import atomic_path, config_hash
 from pipeline.labelling_output import (
@@ -53,7 +55,10 @@ class RunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
     this machine's share (shard_index of num_shards), depth stored, overwrite, progress bar, and
     whether the depth backend runs in the main process while workers read and label (automatic for
-    a CUDA backend, which forked workers cannot use)."""
+    a CUDA backend, which forked workers cannot use); and the depth scoring (pipeline.depth_scores):
+    the first `score_per_shard` frames with GT of each shard are scored (0: none), with SGBM beside a
+    backend that is not SGBM when `score_sgbm`.  A sample, because scoring is not free: KITTI-style
+    hole filling plus one SGBM pass cost about half a second per 1242x375 frame on one core."""
 
     frames_per_shard: int = 256
     workers: int = 1
@@ -63,8 +68,12 @@ class RunConfig:
     overwrite: bool = False
     progress: bool = True
     depth_in_main: bool = False  # also chosen automatically for a CUDA backend
+    score_per_shard: int = 8
+    score_sgbm: bool = True
 
     def __post_init__(self) -> None:
+        if self.score_per_shard < 0:
+            raise LabellingError(f"score_per_shard must be >= 0, got {self.score_per_shard}")
         if self.frames_per_shard < 1 or self.workers < 1:
             raise LabellingError(f"frames_per_shard and workers must be >= 1, got "
                                  f"{self.frames_per_shard}, {self.workers}")
@@ -148,7 +157,10 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     todo = [g for g in groups if g not in summary.kept]
     columns = [c for c in ("frame_id", "drive", "split", "left") if c in rows.columns]
     records = [{c: str(v) for c, v in zip(columns, r)} for r in rows[columns].itertuples(index=False)]
-    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors)
+    for i in _scored_rows(rows, k, run.score_per_shard):
+        records[i]["score"] = True
+    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors,
+                     scorer=DepthScorer(backend.name, run.score_sgbm))
     attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
     indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
     with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
@@ -182,6 +194,19 @@ def _refuse_empty_run(out: Path, groups: list[int], failures: list[tuple[str, st
                          f"every reason is in {out / 'failures.csv'}")
 
 
+def _scored_rows(rows: Any, k: int, per_shard: int) -> list[int]:
+    """Manifest positions of the first `per_shard` frames with GT (column has_gt; every frame when
+    the rows have no such column) of each shard group of k frames."""
+    has_gt = rows["has_gt"].tolist() if "has_gt" in rows else [True] * len(rows)
+    picked, per_group = [], collections.Counter()
+    for i, gt in enumerate(has_gt):
+        if gt and per_group[i // k] < per_shard:
+            per_group[i // k] += 1
+            picked.append(i)
+    return picked
+
+
+
 def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcome], attrs: dict,
                  target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
                  bar: tqdm) -> None:
@@ -204,6 +229,7 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
                 target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
                 bar: tqdm) -> None:
     failures: list[list[str]] = []
+    scores: list[list] = []  # [frame_id, score row] of the group's frames with GT
     width, height = target
     writer = ShardWriter(path, height=height, width=width, num_levels=config.num_levels,
                          attrs=attrs, store_depth=run.store_depth)
@@ -218,9 +244,12 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
             else:
                 writer.add(outcome.frame)
                 summary.frames += 1
+                if outcome.scores:
+                    scores.append([outcome.frame_id, outcome.scores])
             summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
             bar.update(1)
         writer.attrs["failures"] = failures
+        writer.attrs["depth_scores"] = scores
         tick = time.perf_counter()
     summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
 
@@ -289,6 +318,10 @@ def merge_index(directory: str | Path) -> Path:
         tmp.write_text(_failures_csv(failures))
     keep = ("schema_version", "qseg_version", "config_hash", "manifest_hash", "config", "image_width",
             "image_height", "num_levels", "frames_per_shard")
+    # Scores come from the shards themselves, so kept shards of a resumed run count too.
+    scores = [row for s in shards for row in (shard_status(out / s["file"]) or {}).get("depth_scores", [])]
+    depth_scores = summarize_scores(scores, first["config"]["depth"]["backend"])
     index = {**{k: first[k] for k in keep}, "num_frames": sum(s["frames"] for s in shards),
-             "num_failures": len(failures), "shards": shards}
+             "num_failures": len(failures), "shards": shards, "depth_scores": depth_scores,
+             "quality_gates": [g.to_dict() for g in labels_gates(depth_scores)]}
     return write_index(out, index)  # last: the commit of the whole run

@@ -10,8 +10,8 @@ import torch.nn.functional as F
 from stereonet.config import ConfigError
 from stereonet.data import mirror_swap
 from stereonet.losses import (
-    candidate_errors, cost_volume_loss, lr_consistency_loss, masked_mean, photometric_loss,
-    smoothness_loss,
+    candidate_cross_entropy, candidate_errors, cost_volume_loss, lr_consistency_loss, masked_mean,
+    photometric_loss, smoothness_loss,
 )
 from stereonet.model import StereoNet
 
@@ -29,6 +29,11 @@ class LossConfig:
     cost_volume: expected candidate photometric error under the soft-argmin weights; it decays
         linearly to 0 at `cost_volume_until` of the training budget (it only bootstraps the matcher).
     supervised: smooth-L1 to GT disparity (px) where GT exists (`--supervision gt`).
+    proxy: L1 (px) to the trusted SGBM disparities of the batch's `proxy` (`--supervision sgbm`; the
+        confidence-weighted L1 of Tonioni et al. with SGBM's binary left-right confidence), every
+        scale, mirrored samples included.
+    candidate_ce: cross-entropy of the coarse candidate weights against the same targets (GT where
+        `supervised` is on, the proxy where `proxy` is on), see losses.candidate_cross_entropy.
     """
 
     photometric: float = 1.0
@@ -38,6 +43,8 @@ class LossConfig:
     cost_volume: float = 0.5
     cost_volume_until: float = 0.5
     supervised: float = 0.0
+    proxy: float = 0.0
+    candidate_ce: float = 0.0
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
@@ -96,5 +103,14 @@ def compute_loss(model: StereoNet, batch: dict[str, torch.Tensor], cfg: LossConf
         sup = sum(masked_mean(F.smooth_l1_loss(_full(d[:b], size), gt, reduction="none"), gt > 0)
                   for d in out.disparities)
         parts["supervised"] = cfg.supervised * sup / n
+    if cfg.proxy:
+        target = batch["proxy"]
+        term = sum(masked_mean((_full(d[:b], size) - target).abs(), target > 0) for d in out.disparities)
+        parts["proxy"] = cfg.proxy * term / n
+    targets = [batch[k] for k, on in (("gt", cfg.supervised), ("proxy", cfg.proxy)) if on]
+    if cfg.candidate_ce and targets:
+        prob = out.probabilities[:b].float()
+        parts["candidate_ce"] = cfg.candidate_ce * sum(
+            candidate_cross_entropy(prob, t, model.cfg.factor) for t in targets)
     total = sum(parts.values())
     return total, {k: float(v.detach()) for k, v in parts.items()}

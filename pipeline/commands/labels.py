@@ -17,7 +17,24 @@ from pipeline.shards import ShardError
 
 # A disparity error of this many pixels is tolerated on the road when --disparity-tolerance is not
 # given: exact (ground-truth) depth needs almost none, stereo matchers are good to about a pixel.
-DISPARITY_TOLERANCE = {"gt": 0.1, "sgbm": 1.0, "stereonet": 1.0}
+DISPARITY_TOLERANCE = {"gt": 0.1, "sgbm": 1.0, "stereonet": 1.0, "fused": 1.0}
+
+
+def _report_depth(index: dict, as_json: bool) -> None:
+    """The run's depth scores (frames with GT) as one line (not with --json: they are in the JSON),
+    and a loud block on stderr for a failed quality gate (always)."""
+    from pipeline.quality_gates import GateResult, warning_block
+
+    scores = index.get("depth_scores")
+    if scores and not as_json:
+        names = {"backend": scores["backend_name"], "sgbm": "sgbm"}
+        parts = [f"{names[who]} D1-all {100 * scores[who]['d1_all']:.1f} %, EPE {scores[who]['epe']:.2f} px"
+                 for who in ("backend", "sgbm") if who in scores]
+        click.echo(f"depth on {scores['frames']} scored frames with GT: " + "; ".join(parts))
+    block = warning_block([GateResult(**g) for g in index.get("quality_gates", [])])
+    if block:
+        text = "\n".join(line.removeprefix("> ").removeprefix(">") for line in block)
+        click.echo(text.replace("**", "").rstrip(), err=True)
 
 
 def _size(text: str | None) -> tuple[int, int] | None:
@@ -34,7 +51,7 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output directory of the shards.")
 @click.option("--depth", "depth", type=click.Choice(sorted(DISPARITY_TOLERANCE)), default="stereonet", show_default=True,
               help="Depth backend.")
-@click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False), help="stereonet checkpoint (--depth stereonet).")
+@click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False), help="stereonet checkpoint (--depth stereonet or fused).")
 @click.option("--device", default=None, help="torch device of the stereonet backend (default: cuda if available).")
 @click.option("--frames-per-shard", default=256, show_default=True, help="Frames per shard file (K).")
 @click.option("--workers", default=1, show_default=True, help="Parallel worker processes.")
@@ -53,18 +70,24 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--disparity-tolerance", type=float, default=None,
               help="Disparity error (px) tolerated on the road [default: 0.1 for gt, 1.0 otherwise].")
 @click.option("--camera-height", default=1.65, show_default=True, help="Rig prior: camera height above the road (m).")
+@click.option("--score-frames", default=RunConfig.score_per_shard, show_default=True,
+              help="Score the depth on the first N frames with GT of each shard (0: none).")
+@click.option("--no-sgbm-score", is_flag=True,
+              help="On frames with GT, score only the backend (not SGBM beside it; no depth gate).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, num_shards, shard_index, store_depth,
            overwrite, allow_failures, resize, num_levels, close_max, middle_max, distance, ground_tolerance,
-           disparity_tolerance, camera_height, as_json, no_progress) -> None:
+           disparity_tolerance, camera_height, score_frames, no_sgbm_score, as_json, no_progress) -> None:
     """Label SOURCE (a manifest CSV or a KITTI root) into per-level HDF5 shards in --out.
 
     Every frame gets depth from the backend, a crop to multiples of 2^(L-1) (1242x375 -> 1216x352;
     the run's crop is the size most frames give, a frame too small for it fails),
     a road-plane fit, a 0 ground / 1 close / 2 middle / 3 far / 255 ignore map and its quadtree.
     Rerunning resumes; frames that fail are listed in failures.csv (exit status 1 unless
-    --allow-failures).  Layout: docs/SHARDS.md.
+    --allow-failures).  Layout: docs/SHARDS.md.  Up to --score-frames frames with GT disparity per
+    shard are scored (the backend's D1-all and EPE, and SGBM's beside it) into index.json; a backend
+    clearly worse than SGBM there prints a warning block (thresholds: pipeline/quality_gates.py).
 
     \b
     Example:
@@ -86,7 +109,8 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
             )
             run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
                             shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
-                            progress=not no_progress)
+                            progress=not no_progress, score_per_shard=score_frames,
+                            score_sgbm=not no_sgbm_score)
         except (ConfigError, LabellingError) as err:  # an option's own value: say it as the flag
             raise click.ClickException(with_flag_names(str(err))) from None
         check_writable(Path(out))  # before scanning a large root, not after
@@ -103,7 +127,11 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
         raise SystemExit(130) from None
     for note in summary.notes:
         click.echo(f"labels: {note}", err=True)
+    from pipeline.shards import INDEX_NAME, read_index
+
     result = summary.as_dict()
+    index = read_index(out) if summary.index_path is not None and summary.index_path.name == INDEX_NAME else {}
+    result.update(depth_scores=index.get("depth_scores"), quality_gates=index.get("quality_gates", []))
     if as_json:
         click.echo(json.dumps(result, indent=1))
     else:
@@ -112,6 +140,8 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
                    f"({len(summary.kept)} kept) in {summary.wall_seconds:.1f} s "
                    f"({result['frames_per_second'] or 0:.2f} frames/s); ms/frame: {steps}")
         click.echo(f"index: {summary.index_path}")
+    if index:
+        _report_depth(index, as_json)
     if summary.failures:
         click.echo(f"{len(summary.failures)} frames failed (see {out}/failures.csv or the index parts); "
                    f"first: {summary.failures[0][0]}: {summary.failures[0][1]}", err=True)
@@ -144,3 +174,4 @@ def index(directory, as_json) -> None:
     else:
         click.echo(f"{path}: {merged['num_frames']} frames in {len(merged['shards'])} shards, "
                    f"{merged['num_failures']} failures")
+    _report_depth(merged, as_json)

@@ -24,6 +24,7 @@ from stereonet.data import PairBank, load_frames, select_rows
 from stereonet.errors import BackendError
 from stereonet.evaluate import METRICS, evaluate_frames, summarize
 from stereonet.objective import LossConfig
+from stereonet.sgbm import SgbmConfig
 from stereonet.train import TrainConfig, TrainingDiverged, train
 
 _USER_ERRORS = (ManifestError, FrameError, BackendError, ConfigError, TrainingDiverged, ValueError, OSError)
@@ -63,7 +64,7 @@ def stereonet() -> None:
 
     \b
     Example:
-      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --minutes 5
+      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
       qseg-pipeline stereonet eval data/heldout --backend sgbm --json
     """
 
@@ -71,14 +72,18 @@ def stereonet() -> None:
 @stereonet.command("train")
 @click.argument("manifest", type=click.Path(exists=True))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory (checkpoints, loss.csv).")
-@click.option("--steps", default=TrainConfig.steps, show_default=True, help="Step budget.")
-@click.option("--minutes", default=TrainConfig.minutes, show_default=True, type=FiniteFloat(),
-              help="Wall-clock budget; training stops at whichever budget ends first (0 = steps only).")
+@click.option("--steps", default=TrainConfig.steps, show_default=True,
+              help="Step budget: every schedule follows the step, so a run is reproducible on any machine.")
+@click.option("--minutes", default=None, type=FiniteFloat(),
+              help="Optional wall-clock cap (0: none); a run it stops early warns and is marked stopped_early in the checkpoint.")
+@click.option("--init", "init", type=click.Path(dir_okay=False),
+              help="Start from this stereonet checkpoint's weights (same max-disparity and downsample).")
 @click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
 @click.option("--crop", "crop", default="320x160", show_default=True, help="Random crop WIDTHxHEIGHT.")
 @click.option("--lr", default=TrainConfig.lr, show_default=True, type=POSITIVE_FLOAT, help="Adam learning rate.")
-@click.option("--supervision", type=click.Choice(["none", "gt"]), default="none", show_default=True,
-              help="gt: add a supervised term on frames with GT disparity (off: self-supervised only).")
+@click.option("--supervision", type=click.Choice(["none", "gt", "sgbm"]), default="none", show_default=True,
+              help="gt: add a supervised term on frames with GT disparity; sgbm: add SGBM's left-right "
+                   "consistent disparities as proxy targets (no labels needed); none: self-supervised only.")
 @click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
 @click.option("--max-disparity", default=StereoNetConfig.max_disparity, show_default=True,
               help="Disparity range of the network, px at full resolution (multiple of 8).")
@@ -87,7 +92,7 @@ def stereonet() -> None:
 @click.option("--device", default=None, help="torch device (default: cuda if available, else cpu).")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 @_THREADS
-def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, split, max_disparity, seed,
+def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervision, split, max_disparity, seed,
               resume, device, no_progress, threads) -> None:
     """Train the stereo network on MANIFEST (a manifest CSV or a KITTI root) without labels.
 
@@ -96,7 +101,7 @@ def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, 
 
     \b
     Example:
-      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --minutes 3
+      qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
     """
     _threads(threads)
     try:
@@ -105,18 +110,38 @@ def train_cmd(manifest, out, steps, minutes, batch_size, crop, lr, supervision, 
             cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
                               supervision=supervision, seed=seed)
             model_cfg = StereoNetConfig(max_disparity=max_disparity)
-            loss_cfg = LossConfig(supervised=1.0 if supervision == "gt" else 0.0)
+            loss_cfg = loss_config(supervision)
         except (ConfigError, ValueError) as exc:  # an option's own value: say it as the flag
             raise click.ClickException(with_flag_names(str(exc))) from None
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
                       "frames": len(frames), "qseg_version": __version__}
-        final = train(PairBank.from_frames(frames), Path(out), cfg, model_cfg, loss_cfg, provenance,
-                      resume=resume, device=device, show_progress=not no_progress, log=click.echo)
+        bank = PairBank.from_frames(frames)
+        if supervision == "sgbm":
+            proxy_cfg = SgbmConfig()
+            bank = bank.with_proxies(proxy_cfg, not no_progress)
+            provenance["proxy_sgbm_config"] = proxy_cfg.to_dict()
+        final = train(bank, Path(out), cfg, model_cfg, loss_cfg, provenance,
+                      resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
+                      warn=lambda m: click.echo(f"warning: {m}", err=True))
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None
     click.echo(f"checkpoint: {final}")
+
+
+def loss_config(supervision: str) -> LossConfig:
+    """The objective of each --supervision mode.
+
+    With targets (gt, sgbm) the candidate cross-entropy trains the matcher directly and replaces the
+    photometric cost-volume bootstrap; sgbm also drops the mirrored left-right pass (it doubles the
+    cost of a step, and mirrored samples still come from flip_prob with their own proxies).
+    """
+    if supervision == "gt":
+        return LossConfig(supervised=1.0, candidate_ce=1.0, cost_volume=0.0)
+    if supervision == "sgbm":
+        return LossConfig(proxy=1.0, candidate_ce=1.0, cost_volume=0.0, lr_consistency=0.0)
+    return LossConfig()
 
 
 def _table(summary: dict) -> str:
