@@ -20,6 +20,7 @@ from pathlib import Path
 
 from pipeline.calib import read_calib_file, stereo_calibration
 from pipeline.frames import FrameError
+from pipeline.pngio import png_size
 
 __all__ = ["ODOMETRY_KEYS", "SEQUENCE", "sequences_prefix", "is_sequence_folder", "odometry_candidates"]
 
@@ -54,6 +55,16 @@ def is_sequence_folder(path: Path) -> bool:
     return _is_sequence(path) and (path / "calib.txt").is_file()
 
 
+def _first_size(image_dir: Path, names: list[str]) -> tuple[int, int]:
+    """(width, height) of the first frame in `names` whose PNG header reads; FrameError when none does."""
+    for name in names:
+        try:
+            return png_size(image_dir / name)
+        except FrameError:
+            continue  # this frame is reported on its own when it is scanned
+    raise FrameError(f"{image_dir}: no readable frame to check the calibration against")
+
+
 def odometry_candidates(root: Path) -> tuple[list[dict[str, str]], list[tuple[str, str]]]:
     """Candidate frames of every sequence under `root`, and (path, reason) for each sequence skipped.
 
@@ -73,8 +84,10 @@ def odometry_candidates(root: Path) -> tuple[list[dict[str, str]], list[tuple[st
             continue
         calib_rel = f"{rel}/calib.txt"
         try:
-            # width/height do not matter here: only the keys and the baseline are being checked
-            stereo_calibration(root / calib_rel, *ODOMETRY_KEYS, 1, 1, entries=read_calib_file(root / calib_rel))
+            # the whole sequence's calibration, checked with its first frame's size (each frame's own
+            # size is checked again when it is scanned)
+            width, height = _first_size(seq_dir / "image_2", names)
+            stereo_calibration(root / calib_rel, *ODOMETRY_KEYS, width, height, entries=read_calib_file(root / calib_rel))
         except FrameError as exc:
             skipped.append((calib_rel, f"sequence {seq} ({len(names)} frames) skipped: {exc}"))
             continue
