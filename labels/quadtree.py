@@ -146,8 +146,9 @@ def decode_quadtree(levels: list[QuadtreeLevel], height: int, width: int) -> np.
 
 def class_counts(label: np.ndarray) -> np.ndarray:
     """(5,) int64: pixels of class 0, 1, 2, 3 and of ignore (the shards' `class_count` row)."""
-    counts = np.bincount(label.ravel(), minlength=256)
-    return np.array([*counts[:NUM_CLASSES], counts[IGNORE]], dtype=np.int64)
+    # Five comparisons on the uint8 map: ~10x faster than np.bincount, which first widens every
+    # pixel to int64 (3 ms for a 1216x352 map, paid by the one process writing the shards).
+    return np.array([np.count_nonzero(label == c) for c in (*range(NUM_CLASSES), IGNORE)], dtype=np.int64)
 
 
 def level_counts(levels: list[QuadtreeLevel]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -33,8 +33,8 @@ from pipeline.frames import FrameError
 from pipeline.io_utils import TMP_SUFFIX, atomic_path, config_hash
 from pipeline.labelling_work import STEPS, FrameOutcome, FrameWork, target_size
 from pipeline.shards import (
-    INDEX_NAME, SCHEMA_VERSION, ShardWriter, index_entry, read_index, shard_name, shard_status,
-    write_index,
+    IMAGE_GZIP_LEVEL, INDEX_NAME, SCHEMA_VERSION, ShardError, ShardWriter, check_image_gzip, index_entry,
+    read_index, shard_name, shard_status, write_index,
 )
 
 __all__ = ["LabellingError", "RunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
@@ -48,15 +48,17 @@ class LabellingError(RuntimeError):
 @dataclass(frozen=True)
 class RunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
-    this machine's share (shard_index of num_shards), depth stored, overwrite, progress bar, and
-    whether the depth backend runs in the main process while workers read and label (automatic for
-    a CUDA backend, which forked workers cannot use)."""
+    this machine's share (shard_index of num_shards), depth stored, the image's gzip level (None:
+    stored without deflate, the fast default; 1..9 smaller files, ~35 ms per real frame more),
+    overwrite, progress bar, and whether the depth backend runs in the main process while workers
+    read and label (automatic for a CUDA backend, which forked workers cannot use)."""
 
     frames_per_shard: int = 256
     workers: int = 1
     num_shards: int = 1
     shard_index: int = 0
     store_depth: bool = False
+    image_gzip: int | None = IMAGE_GZIP_LEVEL
     overwrite: bool = False
     progress: bool = True
     depth_in_main: bool = False  # also chosen automatically for a CUDA backend
@@ -67,6 +69,10 @@ class RunConfig:
                                  f"{self.frames_per_shard}, {self.workers}")
         if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
             raise LabellingError(f"need 0 <= shard_index < num_shards, got {self.shard_index} of {self.num_shards}")
+        try:
+            check_image_gzip(self.image_gzip)
+        except ShardError as err:
+            raise LabellingError(str(err)) from None
 
 
 @dataclass
@@ -204,7 +210,8 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
         raise LabellingError("the manifest has no frames")
     k = run.frames_per_shard
     stage_config = {"labels": config.to_dict(), "depth": {"backend": backend.name, **backend.config()},
-                    "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "schema_version": SCHEMA_VERSION}}
+                    "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "image_gzip": run.image_gzip,
+                               "schema_version": SCHEMA_VERSION}}
     chash, mhash = config_hash(stage_config), manifest.content_hash
     num_groups = math.ceil(len(rows) / k)
     groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
@@ -215,7 +222,8 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     todo = [g for g in groups if g not in summary.kept]
     records = [{"frame_id": str(r.frame_id), "drive": str(r.drive), "split": str(r.split)}
                for r in rows[["frame_id", "drive", "split"]].itertuples()]
-    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors)
+    work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors,
+                     image_gzip=run.image_gzip)
     attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
     indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
     with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
@@ -243,7 +251,7 @@ def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
     failures: list[list[str]] = []
     width, height = target
     writer = ShardWriter(out / shard_name(g), height=height, width=width, num_levels=config.num_levels,
-                         attrs=attrs, store_depth=run.store_depth)
+                         attrs=attrs, store_depth=run.store_depth, image_gzip=run.image_gzip)
     with writer:
         for _ in range(g * k, min((g + 1) * k, n)):
             outcome = next(stream)

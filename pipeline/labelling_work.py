@@ -18,7 +18,7 @@ from labels.ground import frame_seed
 from labels.quadtree import compile_quadtree
 from labels.segment import segment_depth
 from pipeline.frames import FrameError, StereoFrame
-from pipeline.shards import LabelledFrame, encode_frame
+from pipeline.shards import IMAGE_GZIP_LEVEL, LabelledFrame, encode_frame
 
 __all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry"]
 
@@ -69,14 +69,16 @@ class FrameWork:
 
     load: row index -> StereoFrame; backend: StereoFrame -> DepthResult; rows: per row the
     frame_id, drive and split the shards record; errors: the exception types that mark one frame
-    as failed (anything else is a bug and stops the run).
+    as failed (anything else is a bug and stops the run); image_gzip: the image chunk's gzip level
+    (None: no deflate), as the shard writer's.
     """
 
     def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
                  config: LabelConfig, target: tuple[int, int], store_depth: bool,
-                 errors: tuple[type[BaseException], ...]) -> None:
+                 errors: tuple[type[BaseException], ...], image_gzip: int | None = IMAGE_GZIP_LEVEL) -> None:
         self.load, self.backend, self.rows = load, backend, rows
         self.config, self.target, self.store_depth, self.errors = config, target, store_depth, errors
+        self.image_gzip = image_gzip
 
     def __call__(self, index: int) -> FrameOutcome:
         """All three steps in this process (CPU backends: each worker runs its own depth)."""
@@ -141,4 +143,4 @@ class FrameWork:
             depth=np.where(valid, depth, 0) if self.store_depth else None,
         )
         # Compressing the chunks here keeps the one writing process light (see shard_codec).
-        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth)
+        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth, self.image_gzip)

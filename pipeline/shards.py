@@ -28,17 +28,20 @@ from pipeline.io_utils import atomic_path, canonical_json, sha256_file
 from pipeline.shard_codec import encode_chunk
 
 __all__ = [
-    "SCHEMA_VERSION", "INDEX_NAME", "ShardError", "LabelledFrame", "ShardWriter", "ShardReader", "encode_frame",
+    "SCHEMA_VERSION", "INDEX_NAME", "IMAGE_GZIP_LEVEL", "ShardError", "LabelledFrame", "ShardWriter", "ShardReader",
+    "encode_frame", "check_image_gzip",
     "shard_name", "shard_status", "index_entry", "read_index", "write_index",
 ]
 
 SCHEMA_VERSION = 1
 INDEX_NAME = "index.json"
 STRING_DTYPE = "S64"
-# Fixed gzip levels (fixed for determinism).  The image is the one big, noisy array: level 1 costs
-# a third of level 6 for ~15% more bytes.  Maps, depth and the small datasets compress well at 6
-# for ~2 ms per frame (level 9 would halve the map again but cost ~30 ms).
-IMAGE_GZIP_LEVEL = 1
+# Fixed gzip levels (fixed for determinism).  The image is the one big, noisy array and is stored
+# without deflate by default: on real KITTI frames deflate (even level 1) costs ~35 ms per frame,
+# more than the rest of the label stage, and saves only ~25% of 1.28 MB (benchmarks/bench_labels.py;
+# `--image-gzip N` trades that time for the bytes).  Maps, depth and the small datasets compress
+# well at 6 for ~2 ms per frame (level 9 would halve the map again but cost ~30 ms).
+IMAGE_GZIP_LEVEL: int | None = None  # None: the image has the fletcher32 filter only
 GZIP_LEVEL = 6
 SMALL_CHUNK = 4096     # frames per chunk of the small per-frame datasets
 NODE_CHUNK = 1 << 16   # nodes per chunk of the quadtree datasets
@@ -77,19 +80,29 @@ class LabelledFrame:
     ground_source: int
     depth: np.ndarray | None = None
     chunks: dict[str, bytes] | None = None  # encode_frame: the big arrays' stored chunk bytes
+    image_gzip: int | None = None  # encode_frame: the gzip level the image chunk was encoded with
 
 
-def encode_frame(frame: LabelledFrame, store_depth: bool) -> LabelledFrame:
+def check_image_gzip(level: int | None) -> int | None:
+    """The image's gzip level: None (no deflate) or 1..9; ShardError names a bad value."""
+    if level is not None and (isinstance(level, bool) or level not in range(1, 10)):
+        raise ShardError(f"image gzip level {level!r}: must be 1..9, or None for no deflate")
+    return level
+
+
+def encode_frame(frame: LabelledFrame, store_depth: bool, image_gzip: int | None = IMAGE_GZIP_LEVEL) -> LabelledFrame:
     """The frame with its image, label (and depth) chunks encoded for the shard (see shard_codec).
 
+    image_gzip: the image's gzip level, None for no deflate (must match the ShardWriter's).
     Workers call this so that the writing process only copies bytes; the arrays stay in the frame.
     """
-    chunks = {"image": encode_chunk(frame.image, IMAGE_GZIP_LEVEL), "label": encode_chunk(frame.label, GZIP_LEVEL)}
+    chunks = {"image": encode_chunk(frame.image, check_image_gzip(image_gzip)),
+              "label": encode_chunk(frame.label, GZIP_LEVEL)}
     if store_depth:
         if frame.depth is None:
             raise ShardError(f"{frame.frame_id}: --store-depth is on but the frame has no depth")
         chunks["depth"] = encode_chunk(frame.depth.astype(np.float16), GZIP_LEVEL)
-    return dataclasses.replace(frame, chunks=chunks)
+    return dataclasses.replace(frame, chunks=chunks, image_gzip=image_gzip)
 
 
 def _ascii(value: str, what: str) -> bytes:
@@ -102,7 +115,10 @@ def _ascii(value: str, what: str) -> bytes:
     return raw
 
 
-def _filters(chunks: tuple[int, ...], level: int = GZIP_LEVEL) -> dict[str, Any]:
+def _filters(chunks: tuple[int, ...], level: int | None = GZIP_LEVEL) -> dict[str, Any]:
+    """h5py dataset options: gzip(level) + shuffle + fletcher32, or fletcher32 alone (level None)."""
+    if level is None:
+        return dict(chunks=chunks, fletcher32=True)
     return dict(chunks=chunks, compression="gzip", compression_opts=level, shuffle=True, fletcher32=True)
 
 
@@ -121,15 +137,18 @@ class ShardWriter:
     """Write one shard: `with ShardWriter(path, ...) as w: w.add(frame)`; renamed into place on success.
 
     height, width: the cropped image size; num_levels: L; attrs: root attributes of the run
-    (config, config_hash, manifest_hash, depth_backend); store_depth adds /depth (float16 metres).
+    (config, config_hash, manifest_hash, depth_backend); store_depth adds /depth (float16 metres);
+    image_gzip: /image's gzip level, None for no deflate (fletcher32 only).
     """
 
     def __init__(self, path: str | os.PathLike, *, height: int, width: int, num_levels: int,
-                 attrs: dict[str, Any], store_depth: bool = False) -> None:
+                 attrs: dict[str, Any], store_depth: bool = False,
+                 image_gzip: int | None = IMAGE_GZIP_LEVEL) -> None:
         self.path = Path(path)
         self.height, self.width, self.num_levels = height, width, num_levels
         self.attrs = dict(attrs)
         self.store_depth = store_depth
+        self.image_gzip = check_image_gzip(image_gzip)
         self._columns = _Columns()
         self._count = 0
         self._atomic = None
@@ -145,7 +164,7 @@ class ShardWriter:
             self._big["depth"] = (h, w)
         for name, shape in self._big.items():
             dtype = np.float16 if name == "depth" else np.uint8
-            level = IMAGE_GZIP_LEVEL if name == "image" else GZIP_LEVEL
+            level = self.image_gzip if name == "image" else GZIP_LEVEL
             self._file.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
                                       **_filters((1, *shape), level))
         return self
@@ -160,7 +179,12 @@ class ShardWriter:
             raise ShardError(f"{frame.frame_id}: {len(frame.levels)} quadtree levels, shard has {self.num_levels}")
         # Always through encode_chunk (here or in a worker): one codec, so the bytes never depend on
         # which process labelled the frame.
-        chunks = frame.chunks if frame.chunks is not None else encode_frame(frame, self.store_depth).chunks
+        if frame.chunks is not None and frame.image_gzip != self.image_gzip:
+            raise ShardError(f"{frame.frame_id}: image encoded with gzip {frame.image_gzip}, "
+                             f"the shard's /image has gzip {self.image_gzip}")
+        if frame.chunks is None:
+            frame = encode_frame(frame, self.store_depth, self.image_gzip)
+        chunks = frame.chunks
         missing = set(self._big) - set(chunks)
         if missing:
             raise ShardError(f"{frame.frame_id}: encoded without {sorted(missing)} (store_depth mismatch)")

@@ -7,6 +7,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -66,6 +67,26 @@ def test_h5ls_lists_a_run_shard(gt_shards):
     assert done.returncode == 0 and not done.stderr
     for name in ("/image", "/label", "/level_nodes", "/quadtree/q5/offsets", "/quadtree/q0/value"):
         assert name in done.stdout
+
+
+def test_image_gzip_deflates_the_image_only(synth_root, gt_shards, tmp_path):
+    out = tmp_path / "gz"
+    result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(out), "--depth", "gt",
+                                       "--frames-per-shard", "4", "--image-gzip", "3", "--workers", "2",
+                                       "--no-progress"])
+    assert result.exit_code == 0, result.output
+    index, plain = read_index(out), read_index(gt_shards)
+    assert index["config"]["shards"]["image_gzip"] == 3 and plain["config"]["shards"]["image_gzip"] is None
+    assert index["config_hash"] != plain["config_hash"]  # resume never mixes the two encodings
+    with h5py.File(out / "shard-00000.h5", "r") as f, h5py.File(gt_shards / "shard-00000.h5", "r") as g:
+        assert (f["image"].compression, f["image"].compression_opts) == ("gzip", 3)
+        assert g["image"].compression is None and g["image"].fletcher32
+        assert f["image"].id.get_storage_size() < g["image"].id.get_storage_size()
+        np.testing.assert_array_equal(f["image"][()], g["image"][()])
+        np.testing.assert_array_equal(f["label"][()], g["label"][()])
+    result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(tmp_path / "x"), "--depth", "gt",
+                                       "--image-gzip", "0"])
+    assert result.exit_code == 2 and "--image-gzip" in result.output
 
 
 def test_split_run_and_index_merge(synth_root, gt_shards, tmp_path):

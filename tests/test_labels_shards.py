@@ -13,24 +13,26 @@ import pytest
 from labels.quadtree import decode_quadtree
 from pipeline.io_utils import sha256_file
 from pipeline.shards import (
-    ShardError, ShardReader, ShardWriter, index_entry, read_index, shard_status, write_index,
+    ShardError, ShardReader, ShardWriter, encode_frame, index_entry, read_index, shard_status, write_index,
 )
 from tests._labels_helpers import make_labelled_frame
 
 ATTRS = {"config": {"a": 1}, "config_hash": "abc", "manifest_hash": "def", "depth_backend": "gt"}
 
 
-def write_shard(path, seeds, store_depth=False):
+def write_shard(path, seeds, store_depth=False, image_gzip=None):
     frames = [make_labelled_frame(s, depth=store_depth) for s in seeds]
-    with ShardWriter(path, height=64, width=96, num_levels=6, attrs=ATTRS, store_depth=store_depth) as w:
+    with ShardWriter(path, height=64, width=96, num_levels=6, attrs=ATTRS, store_depth=store_depth,
+                     image_gzip=image_gzip) as w:
         for frame in frames:
             w.add(frame)
     return frames
 
 
-def test_round_trip(tmp_path):
+@pytest.mark.parametrize("image_gzip", [None, 1])
+def test_round_trip(tmp_path, image_gzip):
     path = tmp_path / "shard-00000.h5"
-    frames = write_shard(path, range(5), store_depth=True)
+    frames = write_shard(path, range(5), store_depth=True, image_gzip=image_gzip)
     reader = ShardReader(path)
     assert len(reader) == 5
     assert reader.frame_ids == [f.frame_id for f in frames]
@@ -61,30 +63,63 @@ def test_round_trip(tmp_path):
         reader.read_label(5)
 
 
-def test_every_dataset_uses_only_stock_filters(tmp_path):
-    path = tmp_path / "s.h5"
-    write_shard(path, range(2), store_depth=True)
+def _datasets(path):
     with h5py.File(path, "r") as f:
         names = []
         f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
-        assert "quadtree/q0/offsets" in names and "level_leaf_area" in names
+    return names
+
+
+@pytest.mark.parametrize("image_gzip", [None, 1])
+def test_every_dataset_uses_only_stock_filters(tmp_path, image_gzip):
+    path = tmp_path / "s.h5"
+    write_shard(path, range(2), store_depth=True, image_gzip=image_gzip)
+    names = _datasets(path)
+    assert "quadtree/q0/offsets" in names and "level_leaf_area" in names and "image" in names
+    with h5py.File(path, "r") as f:
         for name in names:
             ds = f[name]
-            assert ds.compression == "gzip" and ds.shuffle and ds.fletcher32, name
-            assert ds.chunks is not None, name
+            assert ds.fletcher32 and ds.chunks is not None, name
+            if name == "image" and image_gzip is None:  # stored: the checksum filter alone
+                assert ds.compression is None and not ds.shuffle, name
+            else:
+                assert ds.compression == "gzip" and ds.shuffle, name
+        assert f["image"].compression_opts == image_gzip
 
 
-@pytest.mark.skipif(shutil.which("h5ls") is None, reason="h5ls (hdf5-tools) is not installed")
-def test_h5ls_lists_the_shard(tmp_path):
+def test_image_encoded_for_another_level_is_refused(tmp_path):
+    frame = encode_frame(make_labelled_frame(0), store_depth=False, image_gzip=1)
+    with pytest.raises(ShardError, match="image encoded with gzip 1, the shard's /image has gzip None"):
+        with ShardWriter(tmp_path / "s.h5", height=64, width=96, num_levels=6, attrs=ATTRS) as w:
+            w.add(frame)
+    with pytest.raises(ShardError, match="image gzip level 0: must be 1..9"):
+        ShardWriter(tmp_path / "s.h5", height=64, width=96, num_levels=6, attrs=ATTRS, image_gzip=0)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(shutil.which("h5ls") is None or shutil.which("h5dump") is None,
+                    reason="h5ls / h5dump (hdf5-tools) are not installed")
+@pytest.mark.parametrize("image_gzip", [None, 1])
+def test_stock_tools_read_every_dataset(tmp_path, image_gzip):
     path = tmp_path / "s.h5"
-    write_shard(path, range(3))
+    write_shard(path, range(3), store_depth=True, image_gzip=image_gzip)
     done = subprocess.run(["h5ls", "-r", str(path)], capture_output=True, text=True)
     assert done.returncode == 0 and not done.stderr, done.stderr
-    assert "/quadtree/q3/yx" in done.stdout and "/label" in done.stdout
-    if shutil.which("h5dump"):  # h5dump decodes the data: deflate and the fletcher32 checksums
-        done = subprocess.run(["h5dump", "-d", "/image", "-d", "/label", "-d", "/quadtree/q0/yx", str(path)],
-                              capture_output=True, text=True)
-        assert done.returncode == 0 and not done.stderr, done.stderr
+    names = _datasets(path)
+    for name in names:
+        assert f"/{name} " in done.stdout, name
+    # h5dump decodes every dataset (deflate and the fletcher32 checksums we computed) and gives
+    # the same bytes as h5py.
+    with h5py.File(path, "r") as f:
+        for name in names:
+            out = tmp_path / "dump.bin"
+            done = subprocess.run(["h5dump", "-d", f"/{name}", "-b", "NATIVE", "-o", str(out), str(path)],
+                                  capture_output=True, text=True)
+            assert done.returncode == 0 and not done.stderr, (name, done.stderr)
+            data = f[name][()]
+            if data.dtype == np.float16:  # h5dump writes half floats as native floats
+                data = data.astype(np.float32)
+            assert out.read_bytes() == data.tobytes(), name
 
 
 def test_same_frames_give_identical_files(tmp_path):
@@ -146,7 +181,8 @@ def test_index_round_trip(tmp_path):
         read_index(tmp_path / "nowhere")
 
 
-@pytest.mark.parametrize("shape", [(1, 3, 5), (1, 7), (1, 64, 96)])
+# Odd byte counts, one block of the blocked sum, block boundaries and a many-block image chunk.
+@pytest.mark.parametrize("shape", [(1, 3, 5), (1, 7), (1, 64, 96), (1, 8192), (1, 8195), (1, 176, 608, 3)])
 @pytest.mark.parametrize("fill", ["random", "zeros", "ones"])
 def test_fletcher32_matches_hdf5(tmp_path, shape, fill):
     from pipeline.shard_codec import fletcher32
@@ -172,6 +208,22 @@ def test_encoded_chunks_decode_through_hdf5(tmp_path):
         corrupt[-1] ^= 0xFF
         ds.id.write_direct_chunk((0, 0, 0), bytes(corrupt))
         with pytest.raises(OSError):  # HDF5 checks the checksum we wrote
+            ds[()]
+
+
+def test_stored_chunks_decode_through_hdf5(tmp_path):
+    """The image's encoding without deflate: raw bytes + our checksum, under fletcher32 alone."""
+    from pipeline.shard_codec import encode_chunk
+
+    image = np.random.default_rng(3).integers(0, 256, (1, 40, 56, 3), dtype=np.uint8)
+    with h5py.File(tmp_path / "i.h5", "w") as f:
+        ds = f.create_dataset("image", shape=image.shape, dtype=np.uint8, chunks=image.shape, fletcher32=True)
+        ds.id.write_direct_chunk((0, 0, 0, 0), encode_chunk(image[0], None))
+        np.testing.assert_array_equal(ds[()], image)
+        corrupt = bytearray(encode_chunk(image[0], None))
+        corrupt[100] ^= 0x01
+        ds.id.write_direct_chunk((0, 0, 0, 0), bytes(corrupt))
+        with pytest.raises(OSError):
             ds[()]
 
 

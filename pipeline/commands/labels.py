@@ -38,6 +38,9 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--num-shards", default=1, show_default=True, help="Split the run over this many machines.")
 @click.option("--shard-index", default=0, show_default=True, help="This machine's share, 0..num-shards-1.")
 @click.option("--store-depth", is_flag=True, help="Also store depth (float16 m) per frame.")
+@click.option("--image-gzip", type=click.IntRange(1, 9), default=None,
+              help="Deflate /image at this gzip level (smaller files, ~35 ms more per real frame) "
+                   "[default: stored without deflate].")
 @click.option("--overwrite", is_flag=True, help="Replace output written with a different config.")
 @click.option("--allow-failures", default=0, show_default=True, help="Exit 0 despite up to N failed frames.")
 @click.option("--resize", default=None, help="Resize frames to WxH instead of cropping.")
@@ -53,7 +56,7 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, num_shards, shard_index, store_depth,
-           overwrite, allow_failures, resize, num_levels, close_max, middle_max, distance, ground_tolerance,
+           image_gzip, overwrite, allow_failures, resize, num_levels, close_max, middle_max, distance, ground_tolerance,
            disparity_tolerance, camera_height, as_json, no_progress) -> None:
     """Label SOURCE (a manifest CSV or a KITTI root) into per-level HDF5 shards in --out.
 
@@ -79,7 +82,7 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
             disparity_tolerance=DISPARITY_TOLERANCE[depth] if disparity_tolerance is None else disparity_tolerance,
         )
         run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
-                        shard_index=shard_index, store_depth=store_depth, overwrite=overwrite,
+                        shard_index=shard_index, store_depth=store_depth, image_gzip=image_gzip, overwrite=overwrite,
                         progress=not no_progress)
         check_writable(Path(out))  # before scanning a large root, not after
         manifest = manifest_or_root(source)
