@@ -1,19 +1,30 @@
-"""Labelling speed per step at 1216x352 (KITTI's crop) and on-disk size, measured in one run.
+"""Labelling speed per step at 1216x352 (KITTI's crop) on real and synthetic frames, two image
+encodings side by side, measured in one run.
 
-Steps per frame: read (decode the PNGs), depth (sgbm backend), segment (crop, road-plane fit,
-class map), quadtree (compile), encode (deflate + checksum of the image and map chunks, done in the
-worker), write (the writing process: append the encoded chunks, quadtree and metadata to a shard).
-The 30 ms target covers segment + quadtree + encode + write.
-End to end: frames/s of a whole `run_labelling` with --workers 1 and 2.  Sizes: bytes per frame of
-the label map and the quadtree in the shard against the dense map as PNG (cv2, level 9), the
-baseline.  Prints a table and writes benchmarks/out/labels.json.  Usage (a heavy job: ~1-2 min):
-    flock /tmp/qseg-heavy.lock python benchmarks/bench_labels.py [--frames 8]
+Sources: `real`, the 20 KITTI odometry frames of sequence 00 in ../shared/realdata (1241x376,
+cropped to 1216x352), and `synthetic`, rendered KITTI-format scenes (1242x375).
+Encodings: `before`, the baseline (the image deflated at gzip level 1, the map at 6: the encoding
+before the image was stored), `gzip1` (`--image-gzip 1`: the image at 1, the map at 3) and
+`stored`, the default (the image without deflate, fletcher32 only; the map at 3).
+
+Steps per frame (median): read (decode the PNGs), depth (sgbm backend), segment (crop, road-plane
+fit, class map), quadtree (compile), encode (the image, map and checksum chunks, done in the
+worker), write (the writing process: append the encoded chunks, quadtree and metadata to a shard,
+whole shard per frame).  The 30 ms target covers segment + quadtree + encode + write.
+Timings are wall clock and, for the stage's steps, also this thread's CPU time, which a shared
+machine inflates less.  Per source and encoding also: bytes per frame on disk and frames/s of the
+training samples (ShardDataset, augmentation on); for the default also a whole `run_labelling`
+with --workers 1 and 2 (frames/s, and the stage's ms/frame as the run reports them).  Prints a table and writes
+benchmarks/out/labels.json.  Usage (a heavy job: ~2-4 min):
+    flock /tmp/qseg-heavy.lock python benchmarks/bench_labels.py [--frames 8] [--real-frames 20]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -27,79 +38,199 @@ from labels.ground import frame_seed
 from labels.quadtree import compile_quadtree
 from labels.segment import segment_depth
 from pipeline import __version__
+from pipeline.kitti import LAYOUTS, LayoutError, detect_layout
 from pipeline.labelling import RunConfig, run_labelling
 from pipeline.labelling_work import frame_geometry, target_size
-from pipeline.manifest import manifest_or_root
-from pipeline.shards import LabelledFrame, ShardWriter, encode_frame
+from pipeline.manifest import Manifest, manifest_or_root
+from pipeline.shard_codec import encode_chunk
+from pipeline.shards import LabelledFrame, ShardWriter, encode_frame, index_entry, write_index
 from pipeline.synth import SynthConfig, write_synth
 from stereonet.backends import make_backend
+from train.data import Augment, ShardDataset
 
 OUT = Path(__file__).resolve().parent / "out" / "labels.json"
-TARGET_MS = 30.0  # segment + quadtree + write, per frame, one core
+ODOMETRY = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
+TARGET_MS = 30.0  # segment + quadtree + encode + write, per frame, one core
+ENCODINGS = {"before": 1, "gzip1": 1, "stored": None}  # name: the image's gzip level (baseline first)
+STAGE = ("segment", "quadtree", "encode", "write")
 
 
 def ms(seconds: list[float]) -> float:
     return float(np.median(seconds) * 1000)
 
 
-def per_step(root: Path, tmp: Path) -> tuple[dict[str, float], list[LabelledFrame]]:
-    """Median ms per step over the frames of `root`, one process, sgbm depth."""
+def real_root(tmp: Path, frames: int) -> Path:
+    """The odometry frames as a KITTI root the scanner reads: the odometry layout itself once
+    pipeline.kitti knows it, until then links in the `object` layout (image_2/3, calib/P2 P3,
+    which the odometry calib.txt holds)."""
+    sequence = ODOMETRY / "dataset" / "sequences" / "00"
+    if not sequence.is_dir():
+        raise SystemExit(f"{sequence}: the real KITTI odometry frames are not beside the repo")
+    if "odometry" in LAYOUTS:
+        for candidate in (ODOMETRY / "dataset", ODOMETRY):
+            try:
+                if detect_layout(candidate) == "odometry":
+                    return candidate
+            except LayoutError:
+                pass
+    root = tmp / "odometry-as-object"
+    for sub in ("image_2", "image_3", "calib"):
+        (root / "training" / sub).mkdir(parents=True)
+    for left in sorted((sequence / "image_2").glob("*.png"))[:frames]:
+        os.symlink(left, root / "training" / "image_2" / left.name)
+        os.symlink(sequence / "image_3" / left.name, root / "training" / "image_3" / left.name)
+        os.symlink(sequence / "calib.txt", root / "training" / "calib" / f"{left.stem}.txt")
+    return root
+
+
+def label_frames(root: Path, frames: int) -> tuple[dict[str, float], list[LabelledFrame]]:
+    """Median ms of read, depth, segment and quadtree (wall; segment and quadtree also thread CPU)
+    over the first `frames` frames of `root`, and the labelled frames."""
     manifest, backend, config = manifest_or_root(root), make_backend("sgbm"), LabelConfig()
     target = target_size(list(zip(manifest.rows["width"], manifest.rows["height"])), config)
-    steps: dict[str, list[float]] = {k: [] for k in ("read", "depth", "segment", "quadtree", "encode", "write")}
-    frames = []
-    for i in range(len(manifest.rows)):
+    steps: dict[str, list[float]] = {k: [] for k in ("read", "depth", "segment", "quadtree", "segment_cpu",
+                                                     "quadtree_cpu")}
+    out = []
+    for i in range(min(frames, len(manifest.rows))):
         t0 = time.perf_counter()
         frame = manifest.load_frame(i)
         t1 = time.perf_counter()
         result = backend(frame)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.thread_time()
         geom = frame_geometry(frame.left.shape[1], frame.left.shape[0], target, config)
         depth, valid = geom.per_pixel(result.depth), geom.per_pixel(result.valid)
         label, fit = segment_depth(depth, valid, geom.calib(frame.calib), config, frame_seed(frame.frame_id))
-        t3 = time.perf_counter()
+        t3, c3 = time.perf_counter(), time.thread_time()
         levels = compile_quadtree(label, config.num_levels)
-        t4 = time.perf_counter()
-        labelled = LabelledFrame(frame.frame_id, frame.drive, "train", geom.image(frame.left), label, levels,
+        t4, c4 = time.perf_counter(), time.thread_time()
+        out.append(LabelledFrame(frame.frame_id, frame.drive, "train", geom.image(frame.left), label, levels,
                                  geom.calib(frame.calib).as_array(), np.array(geom.crop, np.int32),
-                                 np.array([frame.left.shape[1], frame.left.shape[0]], np.int32), fit.plane, fit.source)
-        frames.append(encode_frame(labelled, store_depth=False))  # the chunks' deflate, done in the worker
-        t5 = time.perf_counter()
-        for k, dt in zip(("read", "depth", "segment", "quadtree", "encode"), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
+                                 np.array([frame.left.shape[1], frame.left.shape[0]], np.int32), fit.plane,
+                                 fit.source))
+        for k, dt in zip(steps, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, c3 - c2, c4 - c3)):
             steps[k].append(dt)
-    # The write step (the one writing process): the whole shard (open, appends of the encoded
-    # chunks, small datasets and quadtree, close), per frame.
+    return {k: ms(v) for k, v in steps.items()}, out
+
+
+def encode(frame: LabelledFrame, name: str) -> LabelledFrame:
+    """One frame's chunks under encoding `name` (see ENCODINGS)."""
+    if name == "before":  # the encoding this benchmark's baseline measures: image gzip 1, map gzip 6
+        chunks = {"image": encode_chunk(frame.image, 1), "label": encode_chunk(frame.label, 6)}
+        return dataclasses.replace(frame, chunks=chunks, image_gzip=1)
+    return encode_frame(frame, store_depth=False, image_gzip=ENCODINGS[name])
+
+
+def encode_and_write(frames: list[LabelledFrame], name: str, shard_dir: Path) -> dict[str, float]:
+    """Median ms (wall and thread CPU) of encode per frame and of write (whole shard per frame, 3
+    repetitions); leaves the shard and an index in shard_dir."""
+    times: dict[str, list[float]] = {k: [] for k in ("encode", "encode_cpu", "write", "write_cpu")}
+    encoded = []
+    for frame in frames:
+        start, cpu = time.perf_counter(), time.thread_time()
+        encoded.append(encode(frame, name))
+        times["encode"].append(time.perf_counter() - start)
+        times["encode_cpu"].append(time.thread_time() - cpu)
     h, w = frames[0].label.shape
     for _ in range(3):
-        start = time.perf_counter()
-        with ShardWriter(tmp / "bench.h5", height=h, width=w, num_levels=6, attrs={}) as writer:
-            for f in frames:
+        start, cpu = time.perf_counter(), time.thread_time()
+        with ShardWriter(shard_dir / "shard-00000.h5", height=h, width=w, num_levels=6, attrs={},
+                         image_gzip=ENCODINGS[name]) as writer:
+            for f in encoded:
                 writer.add(f)
-        steps["write"].append((time.perf_counter() - start) / len(frames))
-    return {k: ms(v) for k, v in steps.items()}, frames
+        times["write"].append((time.perf_counter() - start) / len(frames))
+        times["write_cpu"].append((time.thread_time() - cpu) / len(frames))
+    write_index(shard_dir, {"schema_version": 1, "image_height": h, "image_width": w, "num_levels": 6,
+                            "shards": [index_entry(shard_dir / "shard-00000.h5")]})
+    return {k: ms(v) for k, v in times.items()}
 
 
 def sizes(shard: Path, frames: list[LabelledFrame]) -> dict[str, float]:
-    """Bytes per frame on disk of the label map, the quadtree and the image; PNG of the dense map."""
+    """Bytes per frame on disk of the image, label map and quadtree; the dense map as PNG (level 9)."""
     with h5py.File(shard, "r") as f:
         n = f["label"].shape[0]
         tree = sum(f[f"quadtree/q{l}/{k}"].id.get_storage_size() for l in range(6) for k in ("yx", "value", "offsets"))
         label, image = f["label"].id.get_storage_size(), f["image"].id.get_storage_size()
     png = [len(cv2.imencode(".png", fr.label, [cv2.IMWRITE_PNG_COMPRESSION, 9])[1]) for fr in frames]
-    return {"label_bytes": label / n, "quadtree_bytes": tree / n, "image_bytes": image / n,
-            "png_label_bytes": float(np.mean(png)), "raw_label_bytes": float(frames[0].label.size)}
+    return {"image_bytes": image / n, "raw_image_bytes": float(frames[0].image.size), "label_bytes": label / n,
+            "quadtree_bytes": tree / n, "png_label_bytes": float(np.mean(png))}
 
 
-def end_to_end(root: Path, tmp: Path, workers: int) -> float:
-    out = tmp / f"run-w{workers}"
-    summary = run_labelling(manifest_or_root(root), out, make_backend("sgbm"), LabelConfig(),
-                            RunConfig(frames_per_shard=64, workers=workers, progress=False))
-    return summary.frames / summary.wall_seconds
+def end_to_end(root: Path, out: Path, frames: int, workers: int, image_gzip: int | None) -> dict[str, float]:
+    """A whole run_labelling: frames/s, and the stage's ms/frame as the run itself reports them."""
+    full = manifest_or_root(root)
+    manifest = Manifest(full.root, full.rows.iloc[:frames].reset_index(drop=True), full.content_hash, full.meta)
+    summary = run_labelling(manifest, out, make_backend("sgbm"), LabelConfig(),
+                            RunConfig(frames_per_shard=64, workers=workers, image_gzip=image_gzip, progress=False))
+    steps = {k: summary.seconds[k] / summary.frames * 1000 for k in STAGE}
+    return {"frames_per_s": summary.frames / summary.wall_seconds, "stage_ms": sum(steps.values()),
+            **{f"{k}_ms": v for k, v in steps.items()}}
+
+
+def loader_rate(shard_dir: Path, frames: int) -> float:
+    """Frames/s of training samples (decode, augmentation, tensors) in this process: the loader's
+    work per frame, which DataLoader workers then run in parallel."""
+    dataset = ShardDataset([shard_dir], "train", Augment(), seed=0)
+    start = time.perf_counter()
+    for i in range(frames):
+        dataset[(i % len(dataset), 0)]
+    return frames / (time.perf_counter() - start)
+
+
+def measure(name: str, root: Path, frames: int, tmp: Path) -> dict:
+    """Every number of one source, every encoding (the shared steps are measured once)."""
+    shared, labelled = label_frames(root, frames)
+    result = {"frames": len(labelled), "ms_per_frame": shared, "encodings": {}}
+    for enc in ENCODINGS:
+        shard_dir = tmp / f"{name}-{enc}"
+        shard_dir.mkdir()
+        steps = {**shared, **encode_and_write(labelled, enc, shard_dir)}
+        stage = sum(steps[k] for k in STAGE)
+        result["encodings"][enc] = {
+            "image_gzip": ENCODINGS[enc],
+            **{f"{k}_ms": steps[k] for k in ("encode", "encode_cpu", "write", "write_cpu")},
+            "stage_ms": stage, "stage_cpu_ms": sum(steps[f"{k}_cpu"] for k in STAGE),
+            "meets_target": stage < TARGET_MS,
+            "bytes_per_frame": sizes(shard_dir / "shard-00000.h5", labelled),
+            "loader_frames_per_s": loader_rate(shard_dir, 2 * len(labelled)),
+        }
+    default = ENCODINGS["stored"]
+    result["runs"] = {f"workers_{w}": end_to_end(root, tmp / f"{name}-run-w{w}", frames, w, default) for w in (1, 2)}
+    return result
+
+
+def print_table(result: dict) -> None:
+    cols = [(src, enc) for src in result["sources"] for enc in ENCODINGS]
+    print(f"{'ms/frame':<34}" + "".join(f"{f'{s} {e}':>18}" for s, e in cols))
+
+    def row(label: str, get) -> None:
+        print(f"{label:<34}" + "".join(f"{get(result['sources'][s], result['sources'][s]['encodings'][e]):>18}"
+                                       for s, e in cols))
+
+    for step in ("read", "depth", "segment", "quadtree"):
+        row(step, lambda s, e, step=step: f"{s['ms_per_frame'][step]:.1f}")
+    for step in ("segment", "quadtree"):
+        row(f"{step}, thread CPU", lambda s, e, step=step: f"{s['ms_per_frame'][step + '_cpu']:.1f}")
+    for step in ("encode", "write"):
+        row(step, lambda s, e, step=step: f"{e[step + '_ms']:.1f}")
+        row(f"{step}, thread CPU", lambda s, e, step=step: f"{e[step + '_cpu_ms']:.1f}")
+    row("segment+quadtree+encode+write", lambda s, e: f"{e['stage_ms']:.1f} {'met' if e['meets_target'] else 'NOT'}")
+    row("  the same, thread CPU", lambda s, e: f"{e['stage_cpu_ms']:.1f}")
+    def default_only(fmt):  # the whole runs use the default encoding
+        return lambda s, e: fmt(s["runs"]) if e is s["encodings"]["stored"] else "-"
+
+    row("run_labelling --workers 1: stage", default_only(lambda r: f"{r['workers_1']['stage_ms']:.1f}"))
+    row("frames/s run, --workers 1 / 2", default_only(lambda r: f"{r['workers_1']['frames_per_s']:.2f} / "
+                                                               f"{r['workers_2']['frames_per_s']:.2f}"))
+    row("training samples/s (1 process)", lambda s, e: f"{e['loader_frames_per_s']:.1f}")
+    for key in ("image_bytes", "label_bytes", "quadtree_bytes", "png_label_bytes"):
+        row(f"KB/frame {key[:-6]}", lambda s, e, key=key: f"{e['bytes_per_frame'][key] / 1e3:.1f}")
+    print(f"target < {TARGET_MS:.0f} ms; baseline = before (image gzip 1, map gzip 6), measured in this run")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--frames", type=int, default=8)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=8, help="synthetic frames")
+    parser.add_argument("--real-frames", type=int, default=20, help="real odometry frames (at most 20)")
     args = parser.parse_args()
     a = np.random.default_rng(0).random(352 * 1216, dtype=np.float32)
     start = time.perf_counter()
@@ -108,26 +239,15 @@ def main() -> None:
     numpy_op_ms = (time.perf_counter() - start) / 50 * 1e3  # how loaded this machine is right now
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
-        root = tmp / "kitti"
-        write_synth(root, SynthConfig(frames=args.frames, layout="raw", width=1242, height=375, seed=0), progress=False)
-        steps, frames = per_step(root, tmp)
-        size = sizes(tmp / "bench.h5", frames)
-        fps = {f"workers_{w}": end_to_end(root, tmp, w) for w in (1, 2)}
-    ours = steps["segment"] + steps["quadtree"] + steps["encode"] + steps["write"]
-    result = {"qseg_version": __version__, "frames": args.frames, "size": "1216x352 (crop of 1242x375)",
-              "reference_numpy_op_ms": numpy_op_ms,
-              "ms_per_frame": steps, "segment_quadtree_encode_write_ms": ours, "target_ms": TARGET_MS,
-              "meets_target": ours < TARGET_MS, "frames_per_second": fps, "bytes_per_frame": size}
+        synth = tmp / "kitti"
+        write_synth(synth, SynthConfig(frames=args.frames, layout="raw", width=1242, height=375, seed=0),
+                    progress=False)
+        sources = {"real": measure("real", real_root(tmp, args.real_frames), args.real_frames, tmp),
+                   "synthetic": measure("synthetic", synth, args.frames, tmp)}
+    result = {"qseg_version": __version__, "size": "1216x352 (crop)", "reference_numpy_op_ms": numpy_op_ms,
+              "target_ms": TARGET_MS, "baseline": "before", "sources": sources}
     print(f"reference: one float32 multiply on 1216x352 = {numpy_op_ms:.3f} ms on this machine now")
-    print(f"{'step':<28}{'ms/frame':>10}")
-    for k, v in steps.items():
-        print(f"{k:<28}{v:>10.1f}")
-    print(f"{'segment+quadtree+enc+write':<28}{ours:>10.1f}   target < {TARGET_MS:.0f}: {'met' if ours < TARGET_MS else 'NOT met'}")
-    for k, v in fps.items():
-        print(f"{'frames/s ' + k:<28}{v:>10.2f}")
-    for k, v in size.items():
-        print(f"{k:<28}{v:>10.0f}")
-    print(f"label+quadtree vs PNG: {(size['label_bytes'] + size['quadtree_bytes']) / size['png_label_bytes']:.2f}x")
+    print_table(result)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {OUT}")

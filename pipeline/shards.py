@@ -39,9 +39,11 @@ STRING_DTYPE = "S64"
 # Fixed gzip levels (fixed for determinism).  The image is the one big, noisy array and is stored
 # without deflate by default: on real KITTI frames deflate (even level 1) costs ~35 ms per frame,
 # more than the rest of the label stage, and saves only ~25% of 1.28 MB (benchmarks/bench_labels.py;
-# `--image-gzip N` trades that time for the bytes).  Maps, depth and the small datasets compress
-# well at 6 for ~2 ms per frame (level 9 would halve the map again but cost ~30 ms).
+# `--image-gzip N` trades that time for the bytes).  The per-frame maps (label, depth) use level 3:
+# on real frames level 6 costs ~7 ms per map for ~5 KB less (level 9: ~75 ms).  The quadtree and
+# the small datasets, written once per shard, use 6.
 IMAGE_GZIP_LEVEL: int | None = None  # None: the image has the fletcher32 filter only
+MAP_GZIP_LEVEL = 3
 GZIP_LEVEL = 6
 SMALL_CHUNK = 4096     # frames per chunk of the small per-frame datasets
 NODE_CHUNK = 1 << 16   # nodes per chunk of the quadtree datasets
@@ -97,11 +99,11 @@ def encode_frame(frame: LabelledFrame, store_depth: bool, image_gzip: int | None
     Workers call this so that the writing process only copies bytes; the arrays stay in the frame.
     """
     chunks = {"image": encode_chunk(frame.image, check_image_gzip(image_gzip)),
-              "label": encode_chunk(frame.label, GZIP_LEVEL)}
+              "label": encode_chunk(frame.label, MAP_GZIP_LEVEL)}
     if store_depth:
         if frame.depth is None:
             raise ShardError(f"{frame.frame_id}: --store-depth is on but the frame has no depth")
-        chunks["depth"] = encode_chunk(frame.depth.astype(np.float16), GZIP_LEVEL)
+        chunks["depth"] = encode_chunk(frame.depth.astype(np.float16), MAP_GZIP_LEVEL)
     return dataclasses.replace(frame, chunks=chunks, image_gzip=image_gzip)
 
 
@@ -164,7 +166,7 @@ class ShardWriter:
             self._big["depth"] = (h, w)
         for name, shape in self._big.items():
             dtype = np.float16 if name == "depth" else np.uint8
-            level = self.image_gzip if name == "image" else GZIP_LEVEL
+            level = self.image_gzip if name == "image" else MAP_GZIP_LEVEL
             self._file.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
                                       **_filters((1, *shape), level))
         return self

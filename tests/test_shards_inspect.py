@@ -32,7 +32,7 @@ def test_structure_print(shard):
     out = result.stdout
     assert "schema_version: 1" in out and '"close_m": 10.0' in out  # the config, decoded
     assert "groups: /, quadtree, quadtree/q0" in out
-    assert "label" in out and f"(3, {HEIGHT}, {WIDTH})" in out and "gzip(6)+shuffle+fletcher32" in out
+    assert "label" in out and f"(3, {HEIGHT}, {WIDTH})" in out and "gzip(3)+shuffle+fletcher32" in out
     assert "frame_0002  drive=d2  split=train" in out
     doc = json.loads(_run(path, "--json").stdout)
     assert [f["frame_id"] for f in doc["frames"]] == ["frame_0000", "frame_0001", "frame_0002"]
