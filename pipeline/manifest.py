@@ -1,13 +1,17 @@
 """Data manifests: one CSV row per stereo frame of a KITTI root, with a deterministic split by drive.
 
-File format (documented for users in data_manifests/README.md):
+File format, version 2 (documented for users in data_manifests/README.md): a plain CSV that any
+CSV reader takes as it is (`pd.read_csv(path)`), and beside it a JSON sidecar `<name>.json`:
 
-    # qseg-manifest 1 {"root": "/abs/kitti", "content_hash": "<sha256 of the CSV below>", ...}
-    frame_id,layout,split,date,drive,frame,left,right,calib,gt,width,height,fx,baseline,has_gt,subset,side
-    2011_09_26_drive_0001_sync_0000000000,raw,train,2011_09_26,...
+    raw.csv   frame_id,layout,split,date,drive,frame,left,right,calib,gt,width,height,fx,baseline,has_gt,...
+              2011_09_26_drive_0001_sync_0000000000,raw,train,2011_09_26,...
+    raw.json  {"format": "qseg-manifest", "version": 2, "root": "/abs/kitti", "content_hash": "...", ...}
 
-Paths are relative to the root; a path that escapes it is refused.  The hash covers the CSV body
-byte for byte, so a later stage can record exactly which frames it consumed.
+The content hash covers both files: the sidecar's canonical JSON without the hash, a newline, then
+the CSV byte for byte, so editing either is detected and a later stage can record exactly which
+frames (and which root and build options) it consumed.  Version 1 files (one `# qseg-manifest 1
+{json}` line above the CSV, the hash over the CSV alone) are still read, with their old hash.
+Paths are relative to the root; a path that escapes it is refused.
 """
 
 from __future__ import annotations
@@ -31,12 +35,13 @@ from pipeline.splits import SPLITS, SplitFileError, assign_splits, parse_split_f
 
 __all__ = [
     "Manifest", "ManifestConfig", "ManifestError", "COLUMNS", "SPLITS", "build_manifest", "write_manifest",
-    "read_manifest", "manifest_or_root",
+    "read_manifest", "manifest_or_root", "sidecar_path",
     "split_name_for", "LayoutError",  # re-exported: one import point for the manifest CLI
 ]
 
 log = logging.getLogger(__name__)
-MAGIC = "# qseg-manifest 1 "
+MAGIC = "# qseg-manifest 1 "  # the first line of a version 1 manifest (read, never written)
+FORMAT, VERSION = "qseg-manifest", 2  # the sidecar's "format" and "version"
 COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
            "width", "height", "fx", "baseline", "has_gt", "subset", "side"]
 _STR_COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
@@ -129,45 +134,40 @@ def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestCon
         raise ManifestError(f"{root}: no usable stereo frames ({len(skipped)} skipped{first})")
     rows = pd.DataFrame([{**rec.as_row(), "split": split_of[rec.frame_id]} for rec in records])[COLUMNS]
     body = _csv_body(rows)
-    meta = dict(
+    meta = _seal(dict(
         root=str(root.resolve()), layout=layout or "", num_frames=len(rows),
         split_counts={s: int((rows["split"] == s).sum()) for s in SPLITS},
         config=_config_dict(config), skipped=[list(s) for s in skipped], qseg_version=__version__,
-        content_hash=_hash(body),
-    )
+    ), body)
     return Manifest(root.resolve(), _parse_body(body, "<memory>"), meta["content_hash"], meta, skipped)
 
 
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """The JSON sidecar of manifest CSV `path`: `raw.csv` -> `raw.json`."""
+    return Path(path).with_suffix(".json")
+
+
 def write_manifest(manifest: Manifest, path: str | os.PathLike) -> None:
-    """Write atomically: the metadata line, then the CSV body the content hash covers."""
+    """Write the CSV and then its sidecar (the commit), each atomically (temporary name, rename)."""
+    path, side = Path(path), sidecar_path(path)
+    if side == path:
+        raise ManifestError(f"{path}: a manifest CSV must not end in .json (its sidecar is <name>.json)")
     body = _csv_body(manifest.rows[COLUMNS])
-    meta = {**manifest.meta, "content_hash": _hash(body)}
-    atomic_write_text(path, MAGIC + canonical_json(meta) + "\n" + body)
+    meta = _seal(manifest.meta, body)
+    atomic_write_text(path, body)
+    atomic_write_text(side, json.dumps(meta, indent=1, sort_keys=True) + "\n")
 
 
 def read_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None) -> Manifest:
-    """Read a manifest file; `root` overrides the recorded root (a KITTI copy moved elsewhere).
+    """Read a manifest CSV and its sidecar (or a version 1 file); `root` overrides the recorded root
+    (a KITTI copy moved elsewhere).
 
-    Raises ManifestError naming the file: missing, no metadata line, content edited after writing
+    Raises ManifestError naming the file: missing CSV or sidecar, content edited after writing
     (hash mismatch), missing columns, bad values, or a path that escapes the root."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ManifestError(f"{path}: manifest not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ManifestError(f"{path}: cannot read manifest ({exc})") from None
-    first, _, body = text.partition("\n")
-    if not first.startswith(MAGIC):
-        raise ManifestError(f"{path}: not a qseg manifest (first line must start with {MAGIC.strip()!r})")
-    try:
-        meta = json.loads(first[len(MAGIC):])
-    except json.JSONDecodeError as exc:
-        raise ManifestError(f"{path}: malformed metadata line ({exc.msg})") from None
-    content_hash = _hash(body)
-    if meta.get("content_hash") != content_hash:
-        raise ManifestError(f"{path}: content hash mismatch: rows were edited after writing "
-                            "(rebuild it with `qseg-pipeline manifest`)")
+    text = _read_text(path, "manifest")
+    meta, body = _split_v1(path, text) if text.startswith(MAGIC) else (_read_sidecar(path, text), text)
+    content_hash = meta["content_hash"]
     rows = _parse_body(body, str(path))
     base = Path(root) if root is not None else Path(meta.get("root", ""))
     _validate_rows(rows, base, path)
@@ -195,6 +195,56 @@ def _config_dict(config: ManifestConfig) -> dict[str, Any]:
 
 def _hash(body: str) -> str:
     return hashlib.sha256(body.encode()).hexdigest()
+
+
+def _seal(meta: dict[str, Any], body: str) -> dict[str, Any]:
+    """The sidecar for CSV text `body`: meta as plain JSON values (so that it hashes the same after
+    a round trip through the file), format and version set, and the content hash over both."""
+    meta = json.loads(canonical_json({k: v for k, v in meta.items() if k != "content_hash"}))
+    meta.update(format=FORMAT, version=VERSION)
+    return {**meta, "content_hash": _hash(canonical_json(meta) + "\n" + body)}
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise ManifestError(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ManifestError(f"{path}: cannot read {what} ({exc})") from None
+
+
+def _read_sidecar(path: Path, body: str) -> dict[str, Any]:
+    """The checked sidecar of CSV `path` whose text is `body` (version 2)."""
+    side = sidecar_path(path)
+    if side == path:
+        raise ManifestError(f"{path}: this is a manifest sidecar; give its CSV ({path.with_suffix('.csv')})")
+    if not side.exists():
+        raise ManifestError(f"{side}: manifest sidecar not found (it holds the root and content hash of "
+                            f"{path.name}; write manifests with `qseg-pipeline manifest`)")
+    try:
+        meta = json.loads(_read_text(side, "manifest sidecar"))
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{side}: manifest sidecar is not valid JSON ({exc.msg})") from None
+    if not isinstance(meta, dict) or (meta.get("format"), meta.get("version")) != (FORMAT, VERSION):
+        raise ManifestError(f"{side}: not a qseg manifest sidecar (needs format {FORMAT!r}, version {VERSION})")
+    if meta.get("content_hash") != _seal(meta, body)["content_hash"]:
+        raise ManifestError(f"{path}: content hash mismatch: {path.name} or {side.name} was edited after "
+                            "writing (rebuild it with `qseg-pipeline manifest`)")
+    return meta
+
+
+def _split_v1(path: Path, text: str) -> tuple[dict[str, Any], str]:
+    """A version 1 file: the metadata line (its hash covers the CSV below alone) and the CSV."""
+    first, _, body = text.partition("\n")
+    try:
+        meta = json.loads(first[len(MAGIC):])
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{path}: malformed metadata line ({exc.msg})") from None
+    if meta.get("content_hash") != _hash(body):
+        raise ManifestError(f"{path}: content hash mismatch: rows were edited after writing "
+                            "(rebuild it with `qseg-pipeline manifest`)")
+    return meta, body
 
 
 def _csv_body(rows: pd.DataFrame) -> str:

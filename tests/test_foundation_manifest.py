@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
+import pandas as pd
 import pytest
 
-from pipeline.manifest import (Manifest, ManifestConfig, ManifestError, build_manifest, manifest_or_root,
-                               read_manifest, write_manifest)
+from pipeline.io_utils import canonical_json
+from pipeline.manifest import (COLUMNS, MAGIC, Manifest, ManifestConfig, ManifestError, build_manifest,
+                               manifest_or_root, read_manifest, sidecar_path, write_manifest)
 from pipeline.splits import assign_splits
 
 from _foundation_helpers import make_root, run_cli
@@ -23,6 +26,7 @@ def test_manifest_is_deterministic(raw_root, tmp_path):
     for name in ("a.csv", "b.csv"):
         assert run_cli("manifest", raw_root, "-o", tmp_path / name).exit_code == 0
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
     other = run_cli("manifest", raw_root, "-o", tmp_path / "c.csv", "--seed", 1, "--json")
     assert json.loads(other.output)["content_hash"] != read_manifest(tmp_path / "a.csv").content_hash
 
@@ -63,15 +67,64 @@ def test_manifest_columns_and_roundtrip(raw_root, tmp_path):
     assert manifest_or_root(tmp_path / "m.csv").content_hash == manifest.content_hash
 
 
+def test_stock_csv_readers_read_the_manifest(raw_root, tmp_path):
+    result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv")
+    assert result.exit_code == 0 and "m.json" in result.output, result.output
+    table = pd.read_csv(tmp_path / "m.csv")  # default options: the header is the first line
+    assert list(table.columns) == COLUMNS and len(table) == 12
+    assert table["width"].dtype.kind == "i" and table["fx"].dtype.kind == "f"
+    assert table["frame_id"].tolist() == read_manifest(tmp_path / "m.csv").rows["frame_id"].tolist()
+    meta = json.loads(sidecar_path(tmp_path / "m.csv").read_text())
+    assert (meta["format"], meta["version"], meta["num_frames"]) == ("qseg-manifest", 2, 12)
+    assert meta["root"] == str(raw_root.resolve())
+
+
 def test_edited_manifest_is_refused(raw_root, tmp_path):
     assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
-    text = (tmp_path / "m.csv").read_text().replace(",train,", ",val,", 1)
-    (tmp_path / "m.csv").write_text(text)
+    csv, side = (tmp_path / "m.csv").read_text(), (tmp_path / "m.json").read_text()
+    (tmp_path / "m.csv").write_text(csv.replace(",train,", ",val,", 1))
+    with pytest.raises(ManifestError, match="content hash mismatch: m.csv or m.json was edited"):
+        read_manifest(tmp_path / "m.csv")
+    (tmp_path / "m.csv").write_text(csv)
+    read_manifest(tmp_path / "m.csv")
+    (tmp_path / "m.json").write_text(side.replace('"seed": 0', '"seed": 5'))  # the sidecar alone
     with pytest.raises(ManifestError, match="content hash mismatch"):
         read_manifest(tmp_path / "m.csv")
+    (tmp_path / "m.json").write_text(side.replace(str(raw_root.resolve()), "/elsewhere"))
+    with pytest.raises(ManifestError, match="content hash mismatch"):
+        read_manifest(tmp_path / "m.csv")
+    (tmp_path / "m.json").unlink()
+    with pytest.raises(ManifestError, match=r"m\.json: manifest sidecar not found .*m\.csv") as err:
+        read_manifest(tmp_path / "m.csv")
+    assert "\n" not in str(err.value)
+    result = run_cli("labels", tmp_path / "m.csv", "--out", tmp_path / "out", "--depth", "gt")
+    assert result.exit_code == 1 and "m.json: manifest sidecar not found" in result.output
+    assert "Traceback" not in result.output
     (tmp_path / "plain.csv").write_text("frame_id,layout\nx,raw\n")
-    with pytest.raises(ManifestError, match="not a qseg manifest"):
+    (tmp_path / "plain.json").write_text('{"other": "tool"}')
+    with pytest.raises(ManifestError, match="plain.json: not a qseg manifest sidecar"):
         read_manifest(tmp_path / "plain.csv")
+    with pytest.raises(ManifestError, match="must not end in .json"):
+        write_manifest(build_manifest(raw_root), tmp_path / "m.json")
+
+
+def test_version_1_manifests_are_read_as_before(raw_root, tmp_path):
+    """A file in the old layout: a `# qseg-manifest 1 {json}` line, the hash over the CSV alone."""
+    new = build_manifest(raw_root)
+    write_manifest(new, tmp_path / "new.csv")
+    body = (tmp_path / "new.csv").read_text()
+    old_hash = hashlib.sha256(body.encode()).hexdigest()
+    meta = {k: v for k, v in new.meta.items() if k not in ("format", "version")}
+    (tmp_path / "old.csv").write_text(MAGIC + canonical_json({**meta, "content_hash": old_hash}) + "\n" + body)
+    old = read_manifest(tmp_path / "old.csv")
+    assert old.content_hash == old_hash != new.content_hash  # shards labelled from it still match
+    assert old.rows.equals(read_manifest(tmp_path / "new.csv").rows) and old.root == new.root
+    assert manifest_or_root(tmp_path / "old.csv").content_hash == old_hash
+    (tmp_path / "old.csv").write_text((tmp_path / "old.csv").read_text().replace(",train,", ",val,", 1))
+    with pytest.raises(ManifestError, match="content hash mismatch"):
+        read_manifest(tmp_path / "old.csv")
+    write_manifest(old, tmp_path / "upgraded.csv")  # rewriting gives the new layout
+    assert read_manifest(tmp_path / "upgraded.csv").content_hash == new.content_hash
 
 
 @pytest.mark.parametrize("bad", ["../../etc/passwd", "/etc/passwd", "2011_09_26/../../outside.png"])

@@ -10,7 +10,8 @@ import click
 from pipeline.frames import FrameError
 from pipeline.io_utils import write_error
 from pipeline.kitti import LayoutError
-from pipeline.manifest import ManifestConfig, ManifestError, build_manifest, split_name_for, write_manifest
+from pipeline.manifest import (ManifestConfig, ManifestError, build_manifest, sidecar_path, split_name_for,
+                               write_manifest)
 from pipeline.splits import SplitFileError
 from pipeline.synth import SYNTH_LAYOUTS, SynthConfig, SynthError, parse_size, write_synth
 
@@ -21,7 +22,8 @@ _USER_ERRORS = (FrameError, LayoutError, ManifestError, SplitFileError, SynthErr
 
 @click.command("manifest")
 @click.argument("kitti_root", type=click.Path(file_okay=False, path_type=str))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Manifest CSV to write.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Manifest CSV to write (and its <name>.json sidecar).")
 @click.option("--val-ratio", default=0.1, show_default=True, help="Fraction of frames (whole drives) for val.")
 @click.option("--test-ratio", default=0.1, show_default=True, help="Fraction of frames (whole drives) for test.")
 @click.option("--seed", default=0, show_default=True, help="Seed of the drive shuffle.")
@@ -54,15 +56,15 @@ def manifest(kitti_root, output, val_ratio, test_ratio, seed, split_files, stric
         raise click.ClickException(write_error(exc, output)) from None
     meta = result.meta
     if as_json:
-        click.echo(json.dumps(dict(output=output, root=meta["root"], layout=meta["layout"],
-                                   frames=meta["num_frames"], splits=meta["split_counts"],
+        click.echo(json.dumps(dict(output=output, sidecar=str(sidecar_path(output)), root=meta["root"],
+                                   layout=meta["layout"], frames=meta["num_frames"], splits=meta["split_counts"],
                                    content_hash=result.content_hash, skipped=meta["skipped"]), indent=1))
         return
     for path, reason in result.skipped:
         click.echo(f"skipped {path}: {reason}", err=True)
     counts = ", ".join(f"{s} {n}" for s, n in meta["split_counts"].items())
-    click.echo(f"wrote {output}: {meta['num_frames']} frames ({counts}), layout {meta['layout']}, "
-               f"{len(result.skipped)} skipped, content hash {result.content_hash[:12]}")
+    click.echo(f"wrote {output} (+ {sidecar_path(output).name}): {meta['num_frames']} frames ({counts}), "
+               f"layout {meta['layout']}, {len(result.skipped)} skipped, content hash {result.content_hash[:12]}")
 
 
 @click.command("synth")
