@@ -3,9 +3,10 @@ encodings side by side, measured in one run.
 
 Sources: `real`, the 20 KITTI odometry frames of sequence 00 in ../shared/realdata (1241x376,
 cropped to 1216x352), and `synthetic`, rendered KITTI-format scenes (1242x375).
-Encodings: `before`, the baseline (the image deflated at gzip level 1, the map at 6: the encoding
-before the image was stored), `gzip1` (`--image-gzip 1`: the image at 1, the map at 3) and
-`stored`, the default (the image without deflate, fletcher32 only; the map at 3).
+Encodings: `before`, the baseline, the code as it was before this benchmark looked at real frames
+(the image deflated at gzip level 1, the map at 6, the int64 Fletcher-32 and np.bincount class
+counts, all copied below), `gzip1` (`--image-gzip 1`: the image at 1, the map at 3) and `stored`,
+the default (the image without deflate, fletcher32 only; the map at 3).
 
 Steps per frame (median): read (decode the PNGs), depth (sgbm backend), segment (crop, road-plane
 fit, class map), quadtree (compile), encode (the image, map and checksum chunks, done in the
@@ -22,8 +23,10 @@ benchmarks/out/labels.json.  Usage (a heavy job: ~2-4 min):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import zlib
 import os
 import tempfile
 import time
@@ -42,7 +45,7 @@ from pipeline.kitti import LAYOUTS, LayoutError, detect_layout
 from pipeline.labelling import RunConfig, run_labelling
 from pipeline.labelling_work import frame_geometry, target_size
 from pipeline.manifest import Manifest, manifest_or_root
-from pipeline.shard_codec import encode_chunk
+import pipeline.shards
 from pipeline.shards import LabelledFrame, ShardWriter, encode_frame, index_entry, write_index
 from pipeline.synth import SynthConfig, write_synth
 from stereonet.backends import make_backend
@@ -112,10 +115,49 @@ def label_frames(root: Path, frames: int) -> tuple[dict[str, float], list[Labell
     return {k: ms(v) for k, v in steps.items()}, out
 
 
+# --- the baseline: the encoding and counts as the code had them (only here, to be measured) -------
+
+def fletcher32_before(data: bytes) -> int:
+    """HDF5's Fletcher-32 as pipeline.shard_codec computed it before: one int64 pass over weights."""
+    b = np.frombuffer(data, dtype=np.uint8)
+    if len(b) % 2:
+        b = np.concatenate([b, np.zeros(1, np.uint8)])
+    words = (b[0::2].astype(np.int64) << 8) | b[1::2]
+    weights = np.arange(len(words), 0, -1, dtype=np.int64)
+
+    def fold(total: int) -> int:
+        return 0 if total == 0 else 1 + (total - 1) % 65535
+
+    return (fold(int((words * weights).sum())) << 16) | fold(int(words.sum()))
+
+
+def chunk_before(array: np.ndarray, level: int) -> bytes:
+    """A uint8 chunk under gzip(level) + fletcher32 (shuffle is a no-op on single bytes)."""
+    packed = zlib.compress(np.ascontiguousarray(array).tobytes(), level)
+    return packed + fletcher32_before(packed).to_bytes(4, "little")
+
+
+def class_counts_before(label: np.ndarray) -> np.ndarray:
+    counts = np.bincount(label.ravel(), minlength=256)
+    return np.array([*counts[:4], counts[255]], dtype=np.int64)
+
+
+@contextlib.contextmanager
+def writer_as(name: str):
+    """The shard writer's class counts as encoding `name` had them."""
+    current = pipeline.shards.class_counts
+    if name == "before":
+        pipeline.shards.class_counts = class_counts_before
+    try:
+        yield
+    finally:
+        pipeline.shards.class_counts = current
+
+
 def encode(frame: LabelledFrame, name: str) -> LabelledFrame:
     """One frame's chunks under encoding `name` (see ENCODINGS)."""
-    if name == "before":  # the encoding this benchmark's baseline measures: image gzip 1, map gzip 6
-        chunks = {"image": encode_chunk(frame.image, 1), "label": encode_chunk(frame.label, 6)}
+    if name == "before":
+        chunks = {"image": chunk_before(frame.image, 1), "label": chunk_before(frame.label, 6)}
         return dataclasses.replace(frame, chunks=chunks, image_gzip=1)
     return encode_frame(frame, store_depth=False, image_gzip=ENCODINGS[name])
 
@@ -133,7 +175,7 @@ def encode_and_write(frames: list[LabelledFrame], name: str, shard_dir: Path) ->
     h, w = frames[0].label.shape
     for _ in range(3):
         start, cpu = time.perf_counter(), time.thread_time()
-        with ShardWriter(shard_dir / "shard-00000.h5", height=h, width=w, num_levels=6, attrs={},
+        with writer_as(name), ShardWriter(shard_dir / "shard-00000.h5", height=h, width=w, num_levels=6, attrs={},
                          image_gzip=ENCODINGS[name]) as writer:
             for f in encoded:
                 writer.add(f)
