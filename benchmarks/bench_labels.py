@@ -62,13 +62,14 @@ def ms(seconds: list[float]) -> float:
     return float(np.median(seconds) * 1000)
 
 
-def real_root(tmp: Path, frames: int) -> Path:
-    """The odometry frames as a KITTI root the scanner reads: the odometry layout itself once
-    pipeline.kitti knows it, until then links in the `object` layout (image_2/3, calib/P2 P3,
-    which the odometry calib.txt holds)."""
+def real_root(tmp: Path, frames: int) -> Path | None:
+    """The odometry frames as a KITTI root the scanner reads (None when they are not beside the
+    repo): the odometry layout itself once pipeline.kitti knows it, until then links in the
+    `object` layout (image_2/3, calib/P2 P3, which the odometry calib.txt holds)."""
     sequence = ODOMETRY / "dataset" / "sequences" / "00"
     if not sequence.is_dir():
-        raise SystemExit(f"{sequence}: the real KITTI odometry frames are not beside the repo")
+        print(f"{sequence}: the real KITTI odometry frames are not beside the repo; synthetic frames only")
+        return None
     if "odometry" in LAYOUTS:
         for candidate in (ODOMETRY / "dataset", ODOMETRY):
             try:
@@ -284,8 +285,9 @@ def main() -> None:
         synth = tmp / "kitti"
         write_synth(synth, SynthConfig(frames=args.frames, layout="raw", width=1242, height=375, seed=0),
                     progress=False)
-        sources = {"real": measure("real", real_root(tmp, args.real_frames), args.real_frames, tmp),
-                   "synthetic": measure("synthetic", synth, args.frames, tmp)}
+        real = real_root(tmp, args.real_frames)
+        sources = {"real": measure("real", real, args.real_frames, tmp)} if real is not None else {}
+        sources["synthetic"] = measure("synthetic", synth, args.frames, tmp)
     result = {"qseg_version": __version__, "size": "1216x352 (crop)", "reference_numpy_op_ms": numpy_op_ms,
               "target_ms": TARGET_MS, "baseline": "before", "sources": sources}
     print(f"reference: one float32 multiply on 1216x352 = {numpy_op_ms:.3f} ms on this machine now")
