@@ -8,6 +8,8 @@ from pathlib import Path
 import click
 
 from labels.config import ConfigError, LabelConfig
+from pipeline.commands.params import with_flag_names
+from pipeline.devices import DeviceError, resolve_device
 from pipeline.frames import FrameError
 from pipeline.labelling import LabellingError, RunConfig, check_writable, merge_index, run_labelling
 from pipeline.run_interrupt import interrupt_guard
@@ -78,20 +80,25 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
     from stereonet.backends import BackendError, make_backend
 
     try:
-        config = LabelConfig(
-            num_levels=num_levels, close_max=close_max, middle_max=middle_max, distance=distance,
-            ground_tolerance=ground_tolerance, camera_height=camera_height, resize=_size(resize),
-            disparity_tolerance=DISPARITY_TOLERANCE[depth] if disparity_tolerance is None else disparity_tolerance,
-        )
-        run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
-                        shard_index=shard_index, store_depth=store_depth, image_gzip=image_gzip, overwrite=overwrite,
-                        progress=not no_progress)
+        resolve_device(device)  # a bad --device fails now, also with a backend that does not use it
+        try:
+            config = LabelConfig(
+                num_levels=num_levels, close_max=close_max, middle_max=middle_max, distance=distance,
+                ground_tolerance=ground_tolerance, camera_height=camera_height, resize=_size(resize),
+                disparity_tolerance=DISPARITY_TOLERANCE[depth] if disparity_tolerance is None else disparity_tolerance,
+            )
+            run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
+                            shard_index=shard_index, store_depth=store_depth, image_gzip=image_gzip,
+                            overwrite=overwrite, progress=not no_progress)
+        except (ConfigError, LabellingError) as err:  # an option's own value: say it as the flag
+            raise click.ClickException(with_flag_names(str(err))) from None
         check_writable(Path(out))  # before scanning a large root, not after
         with interrupt_guard():  # from here on a SIGINT always ends the command (exit 130)
             manifest = manifest_or_root(source)
             backend = make_backend(depth, checkpoint=checkpoint, device=device)
             summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
-    except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError) as err:
+    except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError,
+            DeviceError) as err:
         raise click.ClickException(str(err)) from None
     except KeyboardInterrupt:
         # Never exit 0 after Ctrl-C; 130 is the shell's code for a SIGINT ending.
