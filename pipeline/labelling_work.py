@@ -19,7 +19,7 @@ from labels.ground import frame_seed
 from labels.quadtree import compile_quadtree
 from labels.segment import segment_depth
 from pipeline.frames import FrameError, StereoFrame
-from pipeline.shards import LabelledFrame, encode_frame
+from pipeline.shards import IMAGE_GZIP_LEVEL, LabelledFrame, encode_frame
 
 __all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry"]
 
@@ -86,15 +86,17 @@ class FrameWork:
     load: row index -> StereoFrame; backend: StereoFrame -> DepthResult; rows: per row the
     frame_id, drive and split the shards record; errors: the exception types that mark one frame
     as failed (anything else is a bug and stops the run); scorer: (frame, depth result) -> score
-    row or None (pipeline.depth_scores.DepthScorer), called for the rows marked `"score": True`.
+    row or None (pipeline.depth_scores.DepthScorer), called for the rows marked `"score": True`;
+    image_gzip: the image chunk's gzip level (None: no deflate), as the shard writer's.
     """
 
     def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
                  config: LabelConfig, target: tuple[int, int], store_depth: bool,
-                 errors: tuple[type[BaseException], ...], scorer: Callable | None = None) -> None:
+                 errors: tuple[type[BaseException], ...], scorer: Callable | None = None,
+                 image_gzip: int | None = IMAGE_GZIP_LEVEL) -> None:
         self.load, self.backend, self.rows = load, backend, rows
         self.config, self.target, self.store_depth, self.errors = config, target, store_depth, errors
-        self.scorer = scorer
+        self.scorer, self.image_gzip = scorer, image_gzip
 
     def __call__(self, index: int) -> FrameOutcome:
         """All three steps in this process (CPU backends: each worker runs its own depth)."""
@@ -175,4 +177,4 @@ class FrameWork:
         if self.scorer is not None and row.get("score"):  # run_labelling picks a sample of the GT frames
             scores = self._timed(seconds, "score", self.scorer, frame, result)
         # Compressing the chunks here keeps the one writing process light (see shard_codec).
-        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth), scores
+        return self._timed(seconds, "encode", encode_frame, labelled, self.store_depth, self.image_gzip), scores
