@@ -1,16 +1,21 @@
-"""Acceptance benchmark of the trainer: sparse vs dense ResNet-18 on synthetic `--depth gt` shards.
+"""Acceptance benchmark of the trainer: sparse vs dense twin vs dense-lite ResNet-18, `--depth gt` shards.
 
-    flock /tmp/qseg-heavy.lock python benchmarks/bench_train.py            # ~20 min on a 2-core CPU
+    flock /tmp/qseg-heavy.lock python benchmarks/bench_train.py            # ~30 min on a 2-core CPU
     python benchmarks/bench_train.py --frames 40 --steps 10                 # a quick smoke run
 
 1. Data: `qseg-pipeline synth` (FRAMES frames at SIZE) and `qseg-pipeline labels --depth gt`, reused
    when DATA already holds them.
 2. Loader alone: frames/s of the training DataLoader (augmentation on) with 0 and N workers.
-3. Training: `train.trainer.fit` for sparse and dense ResNet-18, the same STEPS and batch size; the
-   pure step rate comes from the per-step times in train.csv (validation excluded).
-4. Evaluation: Table I (IoU, mIoU) and Table III (level distribution) of both final checkpoints,
-   predicted structure, on the test split; Table IV cost.
-Targets (issue 7): sparse mIoU >= 95 % of dense mIoU; loader frames/s >= 5x the training frames/s.
+3. Training: `train.trainer.fit` for the sparse quadtree network, its dense twin (every level on
+   the full grid) and the conventional dense-lite baseline (train.dense_lite: FPN head to stride 4,
+   bilinear logits, pixel cross-entropy), all with the ResNet-18 encoder, the same STEPS, batch
+   size, data and seed; the pure step rate comes from the per-step times in train.csv.
+4. Evaluation on the test split, predicted structure: Table I (IoU, mIoU), the boundary IoU
+   (train.boundary, 3 px), Table III (level distribution; not for dense-lite) and Table IV cost
+   (GFLOPs = FlopCounterMode, 2 per multiply-add; ms/frame median over COST_FRAMES frames, batch 1).
+Targets: issue 7: sparse mIoU >= 95 % of the dense twin's; loader frames/s >= 5x training frames/s.
+Issue 13, sparse against dense-lite: mIoU within 1 point or better, boundary IoU better, CPU
+ms/frame no worse than 1.5x.
 Writes benchmarks/out/train.json and prints markdown tables.
 """
 
@@ -85,20 +90,46 @@ def train_one(arch: str, shards: Path, out: Path, args) -> dict:
             "first_loss": float(log["loss"].iloc[:5].mean()), "last_loss": float(log["loss"].iloc[-5:].mean())}
 
 
+ARCHS = ("sparse", "dense", "dense-lite")
+
+
 def markdown(result: dict) -> str:
-    lines = ["| model | steps | s/step | " + " | ".join(CLASS_NAMES) + " | mIoU | "
-             + " | ".join(f"Q{lv}" for lv in range(5, -1, -1)) + " | GFLOPs | params (M) |",
-             "|---" * 16 + "|"]
-    for arch in ("sparse", "dense"):
+    """The one table (accuracy, boundaries, cost) and the sparse model's level distribution."""
+    lines = ["| model | steps | train s/step | mIoU | boundary mIoU | " + " | ".join(f"IoU {c}" for c in CLASS_NAMES)
+             + " | GFLOPs/frame | ms/frame | peak MiB | params (M) |", "|---" * 14 + "|"]
+    for arch in ARCHS:
         r, e = result["train"][arch], result["eval"][arch]
-        t1, t3, t4 = e["table1"], e["table3"], e["table4"]
-        lines.append(f"| {arch} | {r['steps']} | {r['median_step_s']:.2f} | "
-                     + " | ".join(f"{100 * t1['iou'][c]:.1f}" for c in CLASS_NAMES) + f" | {100 * t1['miou']:.1f} | "
-                     + " | ".join(f"{v:.1f}" for v in t3["predicted_percent"])
-                     + f" | {t4['gflops_per_frame']:.2f} | {t4['params_m']:.2f} |")
+        t1, t4, b = e["table1"], e["table4"], e["boundary"]
+        lines.append(f"| {arch} | {r['steps']} | {r['median_step_s']:.2f} | {100 * t1['miou']:.1f} | "
+                     f"{100 * b['miou']:.1f} | " + " | ".join(f"{100 * t1['iou'][c]:.1f}" for c in CLASS_NAMES)
+                     + f" | {t4['gflops_per_frame']:.2f} | {t4['ms_per_frame']:.0f} | {t4['peak_memory_mb']:.0f} | "
+                     f"{t4['params_m']:.2f} |")
+    lines += ["", "| level share (%) | " + " | ".join(f"Q{lv}" for lv in range(5, -1, -1)) + " |", "|---" * 7 + "|"]
+    for arch in ("sparse", "dense"):
+        t3 = result["eval"][arch]["table3"]
+        lines.append(f"| {arch} predicted | " + " | ".join(f"{v:.1f}" for v in t3["predicted_percent"]) + " |")
     ref = result["eval"]["sparse"]["table3"]["reference_percent"]
-    lines.append("| reference | | | | | | | | " + " | ".join(f"{v:.1f}" for v in ref) + " | | |")
+    lines.append("| reference | " + " | ".join(f"{v:.1f}" for v in ref) + " |")
     return "\n".join(lines)
+
+
+def checks(result: dict, workers: int) -> dict:
+    """Ratios behind the targets (issue 7 and issue 13), from one run's measurements."""
+    ev, tr = result["eval"], result["train"]
+    fastest = max(tr[a]["train_frames_per_s"] for a in ARCHS)
+    sparse, lite = ev["sparse"], ev["dense-lite"]
+    out = {"sparse_over_dense_miou": sparse["table1"]["miou"] / ev["dense"]["table1"]["miou"],
+           "loader_over_train_frames": result["loader_frames_per_s"][f"workers_{workers}"] / fastest,
+           "sparse_speedup_per_step": tr["dense"]["median_step_s"] / tr["sparse"]["median_step_s"],
+           "sparse_minus_lite_miou_points": 100 * (sparse["table1"]["miou"] - lite["table1"]["miou"]),
+           "sparse_minus_lite_boundary_points": 100 * (sparse["boundary"]["miou"] - lite["boundary"]["miou"]),
+           "sparse_over_lite_ms_per_frame": sparse["table4"]["ms_per_frame"] / lite["table4"]["ms_per_frame"],
+           "sparse_over_lite_gflops": sparse["table4"]["gflops_per_frame"] / lite["table4"]["gflops_per_frame"],
+           "sparse_over_lite_train_s_per_step": tr["sparse"]["median_step_s"] / tr["dense-lite"]["median_step_s"]}
+    out["targets_vs_lite"] = {"miou_within_1_point": out["sparse_minus_lite_miou_points"] >= -1.0,
+                              "boundary_better": out["sparse_minus_lite_boundary_points"] > 0.0,
+                              "ms_per_frame_at_most_1.5x": out["sparse_over_lite_ms_per_frame"] <= 1.5}
+    return out
 
 
 def main() -> None:
@@ -112,6 +143,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared CPU)")
     p.add_argument("--val-batches", type=int, default=4)
+    p.add_argument("--cost-frames", type=int, default=8, help="frames timed (batch 1) for ms/frame")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "bench-train")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "train.json")
     args = p.parse_args()
@@ -122,22 +154,18 @@ def main() -> None:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     result = {"qseg_version": __version__, "args": {k: str(v) for k, v in vars(args).items()},
               "loader_frames_per_s": loader, "train": {}, "eval": {}}
-    for arch in ("sparse", "dense"):
+    for arch in ARCHS:
         run = args.runs / f"{stamp}-{arch}"
         result["train"][arch] = train_one(arch, shards, run, args)
-        result["eval"][arch] = evaluate(run / "last.pt", EvalConfig((str(shards),), split="test", cost_frames=2,
+        result["eval"][arch] = evaluate(run / "last.pt", EvalConfig((str(shards),), split="test",
+                                                                  cost_frames=args.cost_frames,
                                                                   batch_size=args.batch_size))
-    sparse, dense = (result["eval"][a]["table1"]["miou"] for a in ("sparse", "dense"))
-    fastest = max(result["train"][a]["train_frames_per_s"] for a in ("sparse", "dense"))
-    result["checks"] = {"sparse_over_dense_miou": sparse / dense,
-                        "loader_over_train_frames": loader[f"workers_{args.workers}"] / fastest,
-                        "sparse_speedup_per_step": result["train"]["dense"]["median_step_s"]
-                        / result["train"]["sparse"]["median_step_s"]}
+    result["checks"] = checks(result, args.workers)
     result["total_seconds"] = time.perf_counter() - t0
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(result, indent=1, sort_keys=True) + "\n")
     print(markdown(result))
-    rates = {a: round(result["train"][a]["train_frames_per_s"], 2) for a in ("sparse", "dense")}
+    rates = {a: round(result["train"][a]["train_frames_per_s"], 2) for a in ARCHS}
     print(f"\nloader frames/s: {loader}; training frames/s: {rates}")
     print(json.dumps(result["checks"], indent=1), f"\ntotal {result['total_seconds']:.0f} s -> {args.out}")
 

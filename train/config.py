@@ -7,7 +7,7 @@ from typing import Any
 
 __all__ = ["ModelConfig", "ARCHS", "ENCODERS", "ConfigError"]
 
-ARCHS = ("sparse", "dense")
+ARCHS = ("sparse", "dense", "dense-lite")
 ENCODERS = ("resnet18", "resnet50")
 # Q5 is decoded on the encoder's 1/32 map, so the level count is fixed by the encoder's depth.
 SUPPORTED_LEVELS = 6
@@ -22,7 +22,9 @@ class ModelConfig:
     """Architecture of the quadtree segmentation network.
 
     arch: "sparse" (decoder runs on the active quadtree nodes only) or "dense" (every cell of every
-        level; the paper's dense counterpart, same parameter names).
+        level; the paper's dense counterpart, same parameter names), or "dense-lite" (a conventional
+        FPN head to stride 4 with bilinear logits, no quadtree: train.dense_lite; the decoder_*,
+        blocks_per_level, stem_channels and level_weights fields do not apply to it).
     encoder: "resnet18" | "resnet50" (torchvision layout, so torchvision weights load).
     num_classes: leaf classes (0 ground, 1 close, 2 middle, 3 far); the heads add one "mixed" output.
     num_levels: quadtree levels Q5..Q0 (only 6: Q5 is the encoder's 1/32 map).

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 from train.config import ModelConfig
 from train.decoder import LevelOutput, SparseDecoder
 from train.dense import DenseDecoder
+from train.dense_lite import DenseLiteNet
 from train.resnet import ENCODER_BUILDERS
 
 __all__ = ["QuadtreeNet", "QuadtreeOutput", "LevelOutput", "build_model", "IMAGENET_MEAN", "IMAGENET_STD",
@@ -82,6 +83,9 @@ class QuadtreeNet(nn.Module):
             raise ModelInputError(f"targets: levels {[int(t.level) for t in targets]}, expected {list(self.cfg.levels)}")
 
 
-def build_model(cfg: ModelConfig) -> QuadtreeNet:
-    """The network for `cfg` (sparse or dense decoder, same parameter names either way)."""
+def build_model(cfg: ModelConfig) -> QuadtreeNet | DenseLiteNet:
+    """The network for `cfg`: sparse or dense quadtree decoder (same parameter names either way), or
+    the conventional dense baseline `train.dense_lite.DenseLiteNet` for arch "dense-lite"."""
+    if cfg.arch == "dense-lite":
+        return DenseLiteNet(cfg)
     return QuadtreeNet(cfg)

@@ -30,6 +30,7 @@ from pipeline.io_utils import atomic_write_text, canonical_json
 from train.checkpoint import (CheckpointError, load_checkpoint, load_model_weights, restore_rng,
                               save_checkpoint)
 from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
+from train.dense_lite import DenseOutput, dense_lite_loss
 from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
                                gather_floats, setup_distributed, wrap_model)
 from train.evaluate import predict_maps
@@ -166,7 +167,10 @@ class _Run:
     def forward_loss(self, batch: Batch):
         with torch.autocast(self.ctx.device.type, dtype=torch.float16, enabled=self.amp):
             output = self.net(batch.images, batch.targets)
-            total, per_level = quadtree_loss(output, batch.targets, self.weights)
+            if isinstance(output, DenseOutput):  # dense-lite: plain pixel cross-entropy, no levels
+                total, per_level = dense_lite_loss(output, batch.labels)
+            else:
+                total, per_level = quadtree_loss(output, batch.targets, self.weights)
         return total, per_level
 
     def train_step(self, batch: Batch) -> dict:
