@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import json
 
+import cv2
+import numpy as np
 import pandas as pd
 import pytest
 import torch
 from click.testing import CliRunner
 
+from labels.quadtree import QuadtreeLevel, decode_quadtree
 from tests._train_helpers import fast_overrides, make_train_shards, set_args
+from train.checkpoint import save_checkpoint
 from train.cli import main
 from train.config import ModelConfig
 from train.dense_lite import DenseOutput, dense_lite_loss
+from train.fit_config import load_fit_config
 from train.model import build_model
 
 
@@ -48,11 +53,26 @@ def test_fit_and_eval_dense_lite(shards, tmp_path):
     log = pd.read_csv(tmp_path / "train.csv")
     assert len(log) == 12 and log["loss"].iloc[-3:].mean() < log["loss"].iloc[:3].mean()
     result = CliRunner().invoke(main, ["eval", str(tmp_path / "last.pt"), "--shards", str(shards), "--json",
-                                       "--device", "cpu"])
+                                       "--device", "cpu", "--boundary-width", "2"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     assert report["arch"] == "dense-lite" and report["table3"]["applies"] is False
-    assert 0.0 <= report["table1"]["miou"] <= 1.0 and report["boundary"]["width_px"] == 3
+    assert 0.0 <= report["table1"]["miou"] <= 1.0 and report["boundary"]["width_px"] == 2
     assert report["boundary"]["pixels"] > 0 and report["table4"]["gflops_per_frame"] > 0
     text = CliRunner().invoke(main, ["eval", str(tmp_path / "last.pt"), "--shards", str(shards), "--device", "cpu"])
     assert "Table III: does not apply to dense-lite" in text.output and "Boundary IoU" in text.output
+
+
+def test_predict_draws_the_quadtree_of_the_dense_map(tmp_path):
+    config = load_fit_config(None, ["data.shards=unused", "model.arch=dense-lite"])
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "m.pt", config=config.to_dict(), model=build_model(config.model), step=0, epoch=0,
+                    batch_in_epoch=0)
+    cv2.imwrite(str(tmp_path / "a.png"), np.random.default_rng(0).integers(0, 255, (70, 100, 3), np.uint8))
+    result = CliRunner().invoke(main, ["predict", str(tmp_path / "m.pt"), str(tmp_path / "a.png"), "--out",
+                                       str(tmp_path / "out"), "--device", "cpu"])
+    assert result.exit_code == 0, result.output
+    npz = np.load(tmp_path / "out" / "a.npz")
+    levels = [QuadtreeLevel(lv, npz[f"q{lv}_yx"].astype(np.int32), npz[f"q{lv}_value"]) for lv in range(5, -1, -1)]
+    painted = decode_quadtree(levels, 64, 96)
+    assert painted.shape == (64, 96) and painted.max() < 4  # the leaves cover the crop

@@ -89,9 +89,12 @@ def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write the report as JSON to this file.")
+@click.option("--boundary-width", default=3, show_default=True, type=click.IntRange(1),
+              help="Pixels either side of a reference class boundary scored by the boundary IoU.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of markdown.")
-def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, device, out_file, as_json) -> None:
-    """Tables I-IV (IoU, confusion, level distribution, cost) of CHECKPOINT on shards.
+def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, device, out_file, boundary_width,
+                 as_json) -> None:
+    """Tables I-IV (IoU, confusion, level distribution, cost) and the boundary IoU of CHECKPOINT on shards.
 
     \b
     Example:
@@ -102,7 +105,8 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
     from train.evaluate import EvalConfig, evaluate, render_markdown
 
     with _user_errors():
-        cfg = EvalConfig(tuple(shards), split, structure, batch_size, 0, max_frames, device=device)
+        cfg = EvalConfig(tuple(shards), split, structure, batch_size, 0, max_frames, device=device,
+                         boundary_width=boundary_width)
         report = evaluate(checkpoint, cfg)
         text = json.dumps(report, indent=1, sort_keys=True)
         if out_file is not None:

@@ -17,11 +17,12 @@ import numpy as np
 import torch
 
 from labels.geometry import plan_geometry
-from labels.quadtree import QuadtreeLevel
+from labels.quadtree import QuadtreeLevel, compile_quadtree
 from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
 from pipeline.frames import FrameError
 from pipeline.io_utils import atomic_path
 from train.data import image_to_tensor
+from train.dense_lite import DenseOutput
 from train.evaluate import model_from_checkpoint, predict_maps, resolve_device
 
 __all__ = ["IMAGE_SUFFIXES", "list_images", "output_levels", "predict_image", "predict_paths"]
@@ -71,6 +72,8 @@ def predict_image(model: torch.nn.Module, rgb: np.ndarray, num_levels: int, devi
     geom = plan_geometry(rgb.shape[1], rgb.shape[0], num_levels)
     crop = geom.image(rgb)
     maps, output = predict_maps(model, image_to_tensor(crop)[None].to(device))
+    if isinstance(output, DenseOutput):  # dense-lite has no quadtree: the leaves of its map's quadtree
+        return geom, crop, maps[0], compile_quadtree(maps[0], num_levels)
     return geom, crop, maps[0], output_levels(output)
 
 
