@@ -1,7 +1,8 @@
 """Cost of the quadtree network, sparse decoder vs its dense twin, measured in one run.
 
 For each image size, encoder and active-set source (quadtrees of synthetic road-scene label maps
-compiled by labels.quadtree, and random trees with the TABLE3_LEAF_AREA level distribution), batch 1:
+compiled by labels.quadtree, and random trees with the level distribution of the paper's Table III
+for that encoder: pipeline.paper_figures.table3_leaf_area), batch 1:
   FLOPs (torch.utils.flop_counter.FlopCounterMode: convs and the gather-matmuls; BN/ReLU not counted),
   wall-clock (best of --reps, median beside it, after one warm-up) of the decoder alone and of the whole model,
   peak memory (peak RSS rise over the RSS before the call, measured after all timings with glibc told to
@@ -30,10 +31,11 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from model_scenes import TABLE3_LEAF_AREA, distribution_targets, level_stats, road_scene_labels, tree_targets  # noqa: E402
+from model_scenes import distribution_targets, level_stats, road_scene_labels, tree_targets  # noqa: E402
 
 import pipeline  # noqa: E402
 from pipeline.io_utils import atomic_write_text  # noqa: E402
+from pipeline.paper_figures import table3_leaf_area  # noqa: E402
 from train.config import ModelConfig  # noqa: E402
 from train.loss import quadtree_loss  # noqa: E402
 from train.model import build_model  # noqa: E402
@@ -133,18 +135,19 @@ def measure_memory(calls: dict) -> dict:
             for name, fns in calls.items()}
 
 
-def active_sets(height: int, width: int, seed: int) -> dict:
+def active_sets(height: int, width: int, seed: int, encoder: str) -> dict:
+    """Two batch-1 trees: a synthetic scene's quadtree, and one with the paper's Table III for `encoder`."""
     return {"synthetic-quadtree": tree_targets([road_scene_labels(height, width, seed)]),
-            "table3-distribution": distribution_targets(height, width, TABLE3_LEAF_AREA, seed)}
+            "table3-distribution": distribution_targets(height, width, table3_leaf_area(encoder), seed)}
 
 
 def build_groups(sizes, encoders, seed: int) -> list[dict]:
     """One group per size and encoder: dense and sparse models with the same weights, their calls."""
     groups = []
     for width, height in sizes:
-        sets = active_sets(height, width, seed)
         image = torch.rand(1, 3, height, width, generator=torch.Generator().manual_seed(seed))
         for encoder in encoders:
+            sets = active_sets(height, width, seed, encoder)
             torch.manual_seed(seed)
             sparse = build_model(ModelConfig(arch="sparse", encoder=encoder))
             dense = build_model(ModelConfig(arch="dense", encoder=encoder))
@@ -232,11 +235,12 @@ def main(sizes: str, encoders: str, reps: int, seed: int, threads: int, out_path
         torch.set_num_threads(threads)
     size_list = [parse_size(s) for s in sizes.split(",")]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}; "
-          f"TABLE3_LEAF_AREA (assumed) {TABLE3_LEAF_AREA}", flush=True)
+          "wide rows: the paper's Table III per encoder "
+          f"{ {e: [round(a, 4) for a in table3_leaf_area(e)] for e in encoders.split(',')} }", flush=True)
     rows = run(size_list, encoders.split(","), reps, seed)
     report = {"qseg_version": pipeline.__version__, "torch": torch.__version__, "threads": torch.get_num_threads(),
               "machine": platform.machine(), "batch": 1, "reps": reps, "seed": seed,
-              "table3_leaf_area_assumed": list(TABLE3_LEAF_AREA),
+              "table3_leaf_area_paper": {e: list(table3_leaf_area(e)) for e in encoders.split(",")},
               "memory_method": "peak RSS rise over pre-call RSS (VmHWM reset via /proc/self/clear_refs, "
                                "M_MMAP_THRESHOLD=64KiB set for the memory pass only)",
               "load_average_at_end": list(os.getloadavg()),

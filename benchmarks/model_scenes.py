@@ -1,5 +1,6 @@
 """Active sets for the model benchmark: quadtrees of synthetic road-scene label maps, and random
-trees with a prescribed per-level leaf-area distribution.  Outputs are batched LevelTargets."""
+trees with a prescribed per-level leaf-area distribution (the paper's Table III, per encoder:
+`pipeline.paper_figures.table3_leaf_area`).  Outputs are batched LevelTargets."""
 
 from __future__ import annotations
 
@@ -9,11 +10,6 @@ import numpy as np
 import torch
 
 from labels.quadtree import IGNORE, MIXED, compile_quadtree
-
-# Fraction of the image area covered by the leaves of each level, Q5..Q0.  ASSUMPTION: the paper's
-# Table III could not be read offline here; these stand in for it and are printed with the results.
-# Replace with the paper's numbers when available (the benchmark derives the node counts from them).
-TABLE3_LEAF_AREA = (0.40, 0.25, 0.15, 0.10, 0.06, 0.04)
 
 
 class LevelTarget(NamedTuple):

@@ -20,6 +20,7 @@ import torch
 
 from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
 from pipeline.inspect_shard import render_frame
+from pipeline import paper_figures as paper
 from pipeline.io_utils import atomic_write_text
 from pipeline.shards import ShardReader, read_index
 from train.evaluate import model_from_checkpoint
@@ -29,12 +30,9 @@ __all__ = ["pick_frames", "write_figures", "render_report"]
 
 ARCHS = ("sparse", "dense")
 CLASSES = ("ground", "close", "middle", "far")
-# The paper's own figures (Braun et al.), as quoted in our issues: decoder cost and Table III.
-PAPER = {
-    "gflops": {"resnet18": {"sparse": 10, "dense": 24}, "resnet50": {"sparse": 19, "dense": 56}},
-    "memory_gb": {"sparse": 0.83, "dense": 0.78},
-    "q5_area": "over 40 %",
-}
+# The paper's rows beside ours (pipeline.paper_figures, Braun et al. Tables I-IV): label and key.
+PAPER_ROWS = (("paper dense ResNet-18", "dense18"), ("paper sparse ResNet-18", "sparse18"),
+              ("paper dense ResNet-50", "dense50"), ("paper sparse ResNet-50", "sparse50"))
 
 
 def pick_frames(shard_dir: Path, split: str = "test", count: int = 2) -> list[tuple[Path, int, str]]:
@@ -127,8 +125,9 @@ def _labels_section(out: Path) -> list[str]:
                   f"ignore {_pct(overall['ignore_fraction'])} % of all pixels:", "",
                   "| " + " | ".join(CLASSES) + " |", "|" + "---|" * len(CLASSES),
                   "| " + " | ".join(_pct(overall["class_fraction"][c]) for c in CLASSES) + " |", "",
-                  "Image area decided per quadtree level (%), reference maps (paper: Q5 decides "
-                  f"{PAPER['q5_area']} of the image):", "",
+                  "Image area decided per quadtree level (%), reference maps (the paper's predicted "
+                  f"Q5 decides {paper.TABLE3_LEVEL_PERCENT['sparse18'][0]} % (ResNet-18) and "
+                  f"{paper.TABLE3_LEVEL_PERCENT['sparse50'][0]} % (ResNet-50), section 5):", "",
                   "| " + " | ".join(overall["level_area_fraction"]) + " | pixels/leaf |",
                   "|" + "---|" * (len(overall["level_area_fraction"]) + 1),
                   "| " + " | ".join(_pct(v) for v in overall["level_area_fraction"].values())
@@ -155,6 +154,12 @@ def _table1(out: Path) -> list[str]:
                 t1 = data["table1"]
                 lines.append(f"| {arch} ResNet-18 | {structure} | {reference} | "
                              + " | ".join(_pct(t1["iou"][c]) for c in CLASSES) + f" | {_pct(t1['miou'])} |")
+    lines += [f"| {name} | predicted | its stereo labels | "
+              + " | ".join(f"{paper.TABLE1_IOU[key][c]:.1f}" for c in CLASSES) + f" | {paper.TABLE1_IOU[key]['miou']:.1f} |"
+              for name, key in PAPER_ROWS]
+    lines += ["", "The paper's rows are its Table I on KITTI (real images, its own stereo network and class "
+              "thresholds); ours are synthetic scenes, a short CPU run: the rows sit side by side for scale, "
+              "they do not measure the same thing."]
     sparse, dense = _load(out / "eval-sparse.json"), _load(out / "eval-dense.json")
     if sparse and dense and dense["table1"]["miou"]:
         ratio = sparse["table1"]["miou"] / dense["table1"]["miou"]
@@ -175,7 +180,22 @@ def _table2(out: Path) -> list[str]:
             if name != "other" or sum(counts):
                 lines.append(f"| {name} | " + " | ".join(_num(v, 1) for v in row) + " |")
         lines.append("")
-    return lines
+    return lines + _table2_diagonal(out)
+
+
+def _table2_diagonal(out: Path) -> list[str]:
+    """The diagonal (% of each predicted class that is right), ours beside the paper's."""
+    ours = [(f"{arch} ResNet-18 (this run)", _load(out / f"eval-{arch}.json")) for arch in ARCHS]
+    ours = [(name, data) for name, data in ours if data]
+    heads = [name for name, _ in ours] + [name for name, _ in PAPER_ROWS]
+    lines = ["Diagonal of Table II beside the paper's:", "", "| class | " + " | ".join(heads) + " |",
+             "|---|" + "---|" * len(heads)]
+    for c in CLASSES:
+        cells = [_num(data["table2"]["percent"][data["table2"]["rows"].index(c)][data["table2"]["cols"].index(c)], 1)
+                 for _, data in ours]
+        cells += [f"{paper.TABLE2_DIAGONAL[key][c]:.2f}" for _, key in PAPER_ROWS]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def _table3_4(out: Path) -> list[str]:
@@ -189,18 +209,31 @@ def _table3_4(out: Path) -> list[str]:
                 lines += ["| | " + " | ".join(t3["levels"]) + " |", "|---|" + "---|" * len(t3["levels"])]
                 rows.append("| reference | " + " | ".join(_num(v, 1) for v in t3["reference_percent"]) + " |")
             rows.append(f"| {arch} predicted | " + " | ".join(_num(v, 1) for v in t3["predicted_percent"]) + " |")
-    lines += rows + [f"| paper | Q5: {PAPER['q5_area']} | | | | | |", "",
-                     "## 6. Table IV: cost per frame", "",
-                     "| model | params (M) | GFLOPs (this run) | GFLOPs (paper, 1216x352) | peak memory | ms/frame |",
-                     "|---|---|---|---|---|---|"]
+    if rows:
+        rows += [f"| paper {name.removeprefix('paper ')} predicted | "
+                 + " | ".join(f"{v:.1f}" for v in paper.TABLE3_LEVEL_PERCENT[key]) + " |"
+                 for name, key in PAPER_ROWS if key in paper.TABLE3_LEVEL_PERCENT]
+    return lines + rows + [""] + _table4(out)
+
+
+def _table4(out: Path) -> list[str]:
+    """Our cost per frame beside the paper's Table IV, each number with its convention."""
+    lines = ["## 6. Table IV: cost per frame", "",
+             f"GFLOPs: {paper.FLOPS_NOTE}. Ours are per frame at the evaluated size; peak memory is ours "
+             "as measured (see its kind), the paper's as printed.", "",
+             "| model | params (M) | GFLOPs (2 per multiply-add) | at | peak memory | ms/frame |",
+             "|---|---|---|---|---|---|"]
     for arch in ARCHS:
         data = _load(out / f"eval-{arch}.json")
         if data:
-            t4 = data["table4"]
-            paper = PAPER["gflops"]["resnet18"][arch]
-            lines.append(f"| {arch} ResNet-18 | {t4['params_m']:.2f} | {t4['gflops_per_frame']:.2f} | {paper} "
-                         f"| {t4['peak_memory_mb']:.0f} MiB ({t4['peak_memory_kind']}; paper "
-                         f"{PAPER['memory_gb'][arch]} GB) | {t4['ms_per_frame']:.1f} ({t4['device']}) |")
+            t4, (h, w) = data["table4"], data["image_size"]
+            lines.append(f"| {arch} ResNet-18 (this run) | {t4['params_m']:.2f} | {t4['gflops_per_frame']:.2f} "
+                         f"| {w}x{h} | {t4['peak_memory_mb']:.0f} MiB ({t4['peak_memory_kind']}) "
+                         f"| {t4['ms_per_frame']:.1f} ({t4['device']}) |")
+    for name, key in PAPER_ROWS:
+        cost = paper.TABLE4_COST[key]
+        lines.append(f"| {name} | {cost['params_m']} | {cost['gflops']:.0f} (convention not stated) "
+                     f"| not stated | {cost['memory_gb']} GB | not reported |")
     return lines + [""]
 
 
