@@ -211,7 +211,8 @@ def render_markdown(report: dict) -> str:
                   + " |"]
     else:
         lines += ["", f"Table III: does not apply to {report['arch']} (it predicts every pixel; no quadtree levels)"]
-    lines += ["", "Table IV: cost per frame", "", "| params (M) | GFLOPs | peak memory (MiB) | ms/frame | device |",
+    lines += ["", "Table IV: cost per frame (GFLOPs: FlopCounterMode, 2 per multiply-add, at the evaluated size)", "",
+              "| params (M) | GFLOPs | peak memory (MiB) | ms/frame | device |",
               "|---|---|---|---|---|",
               f"| {t4['params_m']:.2f} | {t4['gflops_per_frame']:.2f} | {t4['peak_memory_mb']:.0f} "
               f"({t4['peak_memory_kind']}) | {t4['ms_per_frame']:.1f} | {t4['device']} |", ""]
