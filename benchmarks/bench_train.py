@@ -37,9 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline import __version__  # noqa: E402
+from pipeline import paper_figures as paper  # noqa: E402
 from pipeline.io_utils import atomic_write_text  # noqa: E402
 from train.data import Augment, ShardDataset, collate  # noqa: E402
-from train.evaluate import EvalConfig, evaluate  # noqa: E402
+from train.evaluate import EvalConfig, evaluate, model_from_checkpoint, predict_maps  # noqa: E402
 from train.fit_config import load_fit_config  # noqa: E402
 from train.metrics import CLASS_NAMES  # noqa: E402
 from train.trainer import fit  # noqa: E402
@@ -102,7 +103,7 @@ def markdown(result: dict) -> str:
         t1, t4, b = e["table1"], e["table4"], e["boundary"]
         lines.append(f"| {arch} | {r['steps']} | {r['median_step_s']:.2f} | {100 * t1['miou']:.1f} | "
                      f"{100 * b['miou']:.1f} | " + " | ".join(f"{100 * t1['iou'][c]:.1f}" for c in CLASS_NAMES)
-                     + f" | {t4['gflops_per_frame']:.2f} | {t4['ms_per_frame']:.0f} | {t4['peak_memory_mb']:.0f} | "
+                     + f" | {t4['gflops_per_frame']:.2f} | {_ms(result, arch):.0f} | {t4['peak_memory_mb']:.0f} | "
                      f"{t4['params_m']:.2f} |")
     lines += ["", "| level share (%) | " + " | ".join(f"Q{lv}" for lv in range(5, -1, -1)) + " |", "|---" * 7 + "|"]
     for arch in ("sparse", "dense"):
@@ -111,6 +112,71 @@ def markdown(result: dict) -> str:
     ref = result["eval"]["sparse"]["table3"]["reference_percent"]
     lines.append("| reference | " + " | ".join(f"{v:.1f}" for v in ref) + " |")
     return "\n".join(lines)
+
+
+def beside_paper(result: dict) -> str:
+    """Tables I, II (diagonal), III and IV of this run (ResNet-18) beside the paper's ResNet-18 rows."""
+    ev = result["eval"]
+    ours = [(f"{arch} (this run)", ev[arch]) for arch in ARCHS]
+    theirs = [("paper dense", "dense18"), ("paper sparse", "sparse18")]
+    cls = paper.CLASSES
+    lines = ["| Table I: IoU (%) | " + " | ".join(cls) + " | mIoU |", "|---" * (len(cls) + 2) + "|"]
+    lines += [f"| {name} | " + " | ".join(f"{100 * e['table1']['iou'][c]:.1f}" for c in cls)
+              + f" | {100 * e['table1']['miou']:.1f} |" for name, e in ours]
+    lines += [f"| {name} | " + " | ".join(f"{paper.TABLE1_IOU[k][c]:.1f}" for c in cls)
+              + f" | {paper.TABLE1_IOU[k]['miou']:.1f} |" for name, k in theirs]
+    lines += ["", "| Table II diagonal (%) | " + " | ".join(cls) + " |", "|---" * (len(cls) + 1) + "|"]
+    for name, e in ours:
+        t2 = e["table2"]
+        lines.append(f"| {name} | " + " | ".join(f"{t2['percent'][t2['rows'].index(c)][t2['cols'].index(c)]:.1f}"
+                                              for c in cls) + " |")
+    lines += [f"| {name} | " + " | ".join(f"{paper.TABLE2_DIAGONAL[k][c]:.1f}" for c in cls) + " |"
+              for name, k in theirs]
+    lines += ["", "| Table III: area per level (%) | Q5 | Q4 | Q3 | Q2 | Q1 | Q0 |", "|---" * 7 + "|"]
+    lines += [f"| {arch} predicted (this run) | " + " | ".join(f"{v:.1f}" for v in ev[arch]["table3"]["predicted_percent"])
+              + " |" for arch in ("sparse", "dense")]
+    lines.append("| reference quadtrees (this run) | "
+                 + " | ".join(f"{v:.1f}" for v in ev["sparse"]["table3"]["reference_percent"]) + " |")
+    lines.append("| paper sparse predicted | " + " | ".join(f"{v:.1f}" for v in paper.TABLE3_LEVEL_PERCENT["sparse18"])
+                 + " |")
+    h, w = ev["sparse"]["image_size"]
+    lines += ["", f"| Table IV | GFLOPs | at | params (M) | peak memory |", "|---" * 5 + "|"]
+    lines += [f"| {name} | {e['table4']['gflops_per_frame']:.1f} (2 per multiply-add) | {w}x{h} | "
+              f"{e['table4']['params_m']:.1f} | {e['table4']['peak_memory_mb']:.0f} MiB (CPU RSS) |" for name, e in ours]
+    lines += [f"| {name} | {paper.TABLE4_COST[k]['gflops']:.0f} (convention not stated) | not stated | "
+              f"{paper.TABLE4_COST[k]['params_m']} | {paper.TABLE4_COST[k]['memory_gb']} GB |" for name, k in theirs]
+    return "\n".join(lines)
+
+
+def interleaved_latency(result: dict, shards: Path, frames: int, reps: int) -> dict:
+    """ms/frame (batch 1, CPU, predicted structure) of the three final checkpoints, timed in turn on the
+    same test frames so that a load change on the shared machine hits every model alike.
+
+    Per model: one warm-up call per frame, then `reps` rounds; in each round every model runs every
+    frame once.  Returns arch -> {"median_ms", "best_ms"} over the rounds' per-frame means."""
+    device = torch.device("cpu")
+    models = {a: model_from_checkpoint(result["eval"][a]["checkpoint"], device)[0] for a in ARCHS}
+    test = ShardDataset([shards], "test")
+    images = [test[i]["image"][None] for i in range(min(frames, len(test)))]
+    for model in models.values():
+        for image in images:
+            predict_maps(model, image)
+    rounds: dict[str, list[float]] = {a: [] for a in ARCHS}
+    for _ in range(reps):
+        for arch, model in models.items():
+            t = time.perf_counter()
+            for image in images:
+                predict_maps(model, image)
+            rounds[arch].append(1000 * (time.perf_counter() - t) / len(images))
+    return {a: {"median_ms": float(sorted(v)[len(v) // 2]), "best_ms": min(v), "rounds_ms": v, "frames": len(images)}
+            for a, v in rounds.items()}
+
+
+def _ms(result: dict, arch: str) -> float:
+    """ms/frame of `arch`: the interleaved timing when the run has it, else eval's Table IV."""
+    if "latency" in result:
+        return result["latency"][arch]["median_ms"]
+    return result["eval"][arch]["table4"]["ms_per_frame"]
 
 
 def checks(result: dict, workers: int) -> dict:
@@ -123,13 +189,26 @@ def checks(result: dict, workers: int) -> dict:
            "sparse_speedup_per_step": tr["dense"]["median_step_s"] / tr["sparse"]["median_step_s"],
            "sparse_minus_lite_miou_points": 100 * (sparse["table1"]["miou"] - lite["table1"]["miou"]),
            "sparse_minus_lite_boundary_points": 100 * (sparse["boundary"]["miou"] - lite["boundary"]["miou"]),
-           "sparse_over_lite_ms_per_frame": sparse["table4"]["ms_per_frame"] / lite["table4"]["ms_per_frame"],
+           "sparse_over_lite_ms_per_frame": _ms(result, "sparse") / _ms(result, "dense-lite"),
            "sparse_over_lite_gflops": sparse["table4"]["gflops_per_frame"] / lite["table4"]["gflops_per_frame"],
            "sparse_over_lite_train_s_per_step": tr["sparse"]["median_step_s"] / tr["dense-lite"]["median_step_s"]}
     out["targets_vs_lite"] = {"miou_within_1_point": out["sparse_minus_lite_miou_points"] >= -1.0,
                               "boundary_better": out["sparse_minus_lite_boundary_points"] > 0.0,
                               "ms_per_frame_at_most_1.5x": out["sparse_over_lite_ms_per_frame"] <= 1.5}
     return out
+
+
+def retime(args) -> None:
+    """--latency-from: add the interleaved ms/frame to a result written before it existed, redo the checks."""
+    torch.set_num_threads(args.threads)
+    result = json.loads(args.latency_from.read_text())
+    shards = Path(result["args"]["data"]) / "shards"
+    result["latency"] = interleaved_latency(result, shards, args.cost_frames, args.latency_reps)
+    result["latency_note"] = f"timed after the run by --latency-from, {time.strftime('%Y-%m-%d %H:%M:%S')}"
+    result["checks"] = checks(result, int(result["args"]["workers"]))
+    atomic_write_text(args.latency_from, json.dumps(result, indent=1, sort_keys=True) + "\n")
+    atomic_write_text(args.latency_from.with_suffix(".md"), markdown(result) + "\n\n" + beside_paper(result) + "\n")
+    print(markdown(result) + "\n\n" + beside_paper(result) + "\n" + json.dumps(result["checks"], indent=1))
 
 
 def main() -> None:
@@ -144,9 +223,14 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared CPU)")
     p.add_argument("--val-batches", type=int, default=4)
     p.add_argument("--cost-frames", type=int, default=8, help="frames timed (batch 1) for ms/frame")
+    p.add_argument("--latency-reps", type=int, default=5, help="interleaved rounds of the ms/frame timing")
+    p.add_argument("--latency-from", type=Path, default=None,
+                   help="only (re)time the checkpoints of this earlier result JSON, interleaved, and update it")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "bench-train")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "train.json")
     args = p.parse_args()
+    if args.latency_from is not None:
+        return retime(args)
     t0 = time.perf_counter()
     shards = make_data(args.data, args.frames, args.size)
     torch.set_num_threads(args.threads)
@@ -160,11 +244,13 @@ def main() -> None:
         result["eval"][arch] = evaluate(run / "last.pt", EvalConfig((str(shards),), split="test",
                                                                   cost_frames=args.cost_frames,
                                                                   batch_size=args.batch_size))
+    result["latency"] = interleaved_latency(result, shards, args.cost_frames, args.latency_reps)
     result["checks"] = checks(result, args.workers)
     result["total_seconds"] = time.perf_counter() - t0
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(result, indent=1, sort_keys=True) + "\n")
-    print(markdown(result))
+    atomic_write_text(args.out.with_suffix(".md"), markdown(result) + "\n\n" + beside_paper(result) + "\n")
+    print(markdown(result) + "\n\n" + beside_paper(result))
     rates = {a: round(result["train"][a]["train_frames_per_s"], 2) for a in ARCHS}
     print(f"\nloader frames/s: {loader}; training frames/s: {rates}")
     print(json.dumps(result["checks"], indent=1), f"\ntotal {result['total_seconds']:.0f} s -> {args.out}")
