@@ -40,8 +40,10 @@ from pipeline import __version__  # noqa: E402
 from pipeline import paper_figures as paper  # noqa: E402
 from pipeline.io_utils import atomic_write_text  # noqa: E402
 from train.data import Augment, ShardDataset, collate  # noqa: E402
+from train.dense_lite import DenseOutput, dense_lite_loss  # noqa: E402
 from train.evaluate import EvalConfig, evaluate, model_from_checkpoint, predict_maps  # noqa: E402
 from train.fit_config import load_fit_config  # noqa: E402
+from train.loss import quadtree_loss  # noqa: E402
 from train.metrics import CLASS_NAMES  # noqa: E402
 from train.trainer import fit  # noqa: E402
 
@@ -96,12 +98,14 @@ ARCHS = ("sparse", "dense", "dense-lite")
 
 def markdown(result: dict) -> str:
     """The one table (accuracy, boundaries, cost) and the sparse model's level distribution."""
-    lines = ["| model | steps | train s/step | mIoU | boundary mIoU | " + " | ".join(f"IoU {c}" for c in CLASS_NAMES)
+    lines = ["| model | steps | train s/step (run / interleaved) | mIoU | boundary mIoU | " + " | ".join(f"IoU {c}" for c in CLASS_NAMES)
              + " | GFLOPs/frame | ms/frame | peak MiB | params (M) |", "|---" * 14 + "|"]
     for arch in ARCHS:
         r, e = result["train"][arch], result["eval"][arch]
         t1, t4, b = e["table1"], e["table4"], e["boundary"]
-        lines.append(f"| {arch} | {r['steps']} | {r['median_step_s']:.2f} | {100 * t1['miou']:.1f} | "
+        inter = result.get("train_step_interleaved", {}).get(arch)
+        step = f"{r['median_step_s']:.2f} / " + (f"{inter['median_s']:.2f}" if inter else "-")
+        lines.append(f"| {arch} | {r['steps']} | {step} | {100 * t1['miou']:.1f} | "
                      f"{100 * b['miou']:.1f} | " + " | ".join(f"{100 * t1['iou'][c]:.1f}" for c in CLASS_NAMES)
                      + f" | {t4['gflops_per_frame']:.2f} | {_ms(result, arch):.0f} | {t4['peak_memory_mb']:.0f} | "
                      f"{t4['params_m']:.2f} |")
@@ -172,6 +176,39 @@ def interleaved_latency(result: dict, shards: Path, frames: int, reps: int) -> d
             for a, v in rounds.items()}
 
 
+def interleaved_train_step(result: dict, shards: Path, batch_size: int, reps: int) -> dict:
+    """Seconds per training step (forward, loss, backward, AdamW step; batch of `batch_size` training
+    frames) of the three final checkpoints, timed in turn like `interleaved_latency`: the run's own
+    per-step times were taken one model after the other, under whatever load each met."""
+    device = torch.device("cpu")
+    batch = collate([ShardDataset([shards], "train")[i] for i in range(batch_size)])
+    steps = {}
+    for arch in ARCHS:
+        model = model_from_checkpoint(result["eval"][arch]["checkpoint"], device)[0].train()
+        optimizer = torch.optim.AdamW(model.parameters(), lr=1e-6)
+        weights = model.cfg.level_weights
+
+        def step(model=model, optimizer=optimizer, weights=weights):
+            output = model(batch.images, batch.targets)
+            if isinstance(output, DenseOutput):
+                loss = dense_lite_loss(output, batch.labels)[0]
+            else:
+                loss = quadtree_loss(output, batch.targets, weights)[0]
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+        step()  # warm-up
+        steps[arch] = step
+    rounds: dict[str, list[float]] = {a: [] for a in ARCHS}
+    for _ in range(reps):
+        for arch, step in steps.items():
+            t = time.perf_counter()
+            step()
+            rounds[arch].append(time.perf_counter() - t)
+    return {a: {"median_s": float(sorted(v)[len(v) // 2]), "best_s": min(v), "rounds_s": v} for a, v in rounds.items()}
+
+
 def _ms(result: dict, arch: str) -> float:
     """ms/frame of `arch`: the interleaved timing when the run has it, else eval's Table IV."""
     if "latency" in result:
@@ -192,6 +229,10 @@ def checks(result: dict, workers: int) -> dict:
            "sparse_over_lite_ms_per_frame": _ms(result, "sparse") / _ms(result, "dense-lite"),
            "sparse_over_lite_gflops": sparse["table4"]["gflops_per_frame"] / lite["table4"]["gflops_per_frame"],
            "sparse_over_lite_train_s_per_step": tr["sparse"]["median_step_s"] / tr["dense-lite"]["median_step_s"]}
+    if "train_step_interleaved" in result:
+        inter = result["train_step_interleaved"]
+        out["sparse_over_lite_train_s_per_step_interleaved"] = inter["sparse"]["median_s"] / inter["dense-lite"]["median_s"]
+        out["dense_over_sparse_train_s_per_step_interleaved"] = inter["dense"]["median_s"] / inter["sparse"]["median_s"]
     out["targets_vs_lite"] = {"miou_within_1_point": out["sparse_minus_lite_miou_points"] >= -1.0,
                               "boundary_better": out["sparse_minus_lite_boundary_points"] > 0.0,
                               "ms_per_frame_at_most_1.5x": out["sparse_over_lite_ms_per_frame"] <= 1.5}
@@ -204,6 +245,8 @@ def retime(args) -> None:
     result = json.loads(args.latency_from.read_text())
     shards = Path(result["args"]["data"]) / "shards"
     result["latency"] = interleaved_latency(result, shards, args.cost_frames, args.latency_reps)
+    result["train_step_interleaved"] = interleaved_train_step(result, shards, int(result["args"]["batch_size"]),
+                                                              args.latency_reps)
     result["latency_note"] = f"timed after the run by --latency-from, {time.strftime('%Y-%m-%d %H:%M:%S')}"
     result["checks"] = checks(result, int(result["args"]["workers"]))
     atomic_write_text(args.latency_from, json.dumps(result, indent=1, sort_keys=True) + "\n")
@@ -245,6 +288,7 @@ def main() -> None:
                                                                   cost_frames=args.cost_frames,
                                                                   batch_size=args.batch_size))
     result["latency"] = interleaved_latency(result, shards, args.cost_frames, args.latency_reps)
+    result["train_step_interleaved"] = interleaved_train_step(result, shards, args.batch_size, args.latency_reps)
     result["checks"] = checks(result, args.workers)
     result["total_seconds"] = time.perf_counter() - t0
     args.out.parent.mkdir(parents=True, exist_ok=True)
