@@ -76,7 +76,7 @@ class DenseLiteNet(nn.Module):
 
     forward(images (B, 3, H, W) float RGB in [0, 1], targets=None) -> DenseOutput.  `targets` (the
     quadtree) is accepted so that trainer and evaluator call every arch alike, and ignored.  H and W
-    must be multiples of 32 (checked by the caller's shards; the encoder needs it for the top-down sums).
+    must be multiples of 32 (the top-down sums need the encoder maps to halve exactly); ValueError if not.
     """
 
     def __init__(self, cfg):
