@@ -1,6 +1,6 @@
 """Acceptance benchmark of the trainer: sparse vs dense twin vs dense-lite ResNet-18, `--depth gt` shards.
 
-    flock /tmp/qseg-heavy.lock python benchmarks/bench_train.py            # ~30 min on a 2-core CPU
+    flock /tmp/qseg-heavy.lock python benchmarks/bench_train.py --steps 100   # 46 min on the shared 2-core CPU
     python benchmarks/bench_train.py --frames 40 --steps 10                 # a quick smoke run
 
 1. Data: `qseg-pipeline synth` (FRAMES frames at SIZE) and `qseg-pipeline labels --depth gt`, reused
