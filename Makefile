@@ -33,7 +33,7 @@ help:
 	@echo "make stereonet               train the self-supervised stereo network -> STEREONET_CKPT"
 	@echo "make stereonet-real          adapt the stereo network to REAL_ROOT's own pairs (no labels), score it"
 	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=stereonet|fused|sgbm|gt   write per-level HDF5 shards"
-	@echo "make train SHARDS=.. ARCH=sparse|dense ENCODER=resnet18|resnet50   train the quadtree network"
+	@echo "make train SHARDS=.. ARCH=sparse|dense|dense-lite ENCODER=resnet18|resnet50   train the network"
 	@echo "make demo                    the whole method end to end on synthetic scenes -> demo_out/REPORT.md"
 	@echo "make bench                   run every benchmark in benchmarks/"
 
