@@ -99,3 +99,26 @@ def test_bad_geometry_is_an_error():
         sgbm_disparity(frame.left, frame.right[:, :60], SgbmConfig())
     with pytest.raises(BackendError, match="block_size"):
         SgbmConfig(block_size=4)
+
+
+def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
+    ckpt = tmp_path / "net.pt"
+    save_checkpoint(ckpt, build_model(SMALL), step=0)
+    frame = make_frame(96, 256, seed=4, d_far=6, d_near=20, boxes=2)
+    fused = make_backend("fused", checkpoint=ckpt, device="cpu")(frame)
+    _check_result(fused, frame)
+    classic = make_backend("sgbm")(frame)
+    net = make_backend("stereonet", checkpoint=ckpt, device="cpu")(frame)
+    assert fused.valid.all()  # every pixel answers, the left border included
+    np.testing.assert_array_equal(fused.disparity[classic.valid], classic.disparity[classic.valid])
+    only_net = net.valid & ~classic.valid
+    np.testing.assert_array_equal(fused.disparity[only_net], net.disparity[only_net])
+    # where neither answers, the row's nearest answered neighbour (background fill) stands in
+    hole = ~(classic.valid | net.valid)
+    assert hole.any()
+    y, x = np.argwhere(hole)[0]
+    answered = np.flatnonzero(~hole[y])
+    right = answered[answered > x].min() if (answered > x).any() else None
+    left = answered[answered < x].max() if (answered < x).any() else None
+    expect = min(fused.disparity[y, i] for i in (left, right) if i is not None)
+    assert fused.disparity[y, x] == pytest.approx(expect)
