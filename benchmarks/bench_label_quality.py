@@ -21,6 +21,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -31,6 +32,13 @@ FRAMES = {"KITTI 2015 000005": REALDATA / "kitti2015-huyaoyu-Tutorial2020_Stereo
           "KITTI 2012 000070": REALDATA / "kitti2012-000070-rob501"}
 OUT = Path(__file__).resolve().parent / "out" / "label_quality.json"
 CLASSES = ("ground", "close", "middle", "far")
+
+
+def default_qseg() -> str:
+    """The qseg-pipeline installed beside this interpreter (a venv's own), else the first on PATH:
+    run as `.venv/bin/python` without activating, PATH may name another checkout's executable."""
+    beside = Path(sys.executable).with_name("qseg-pipeline")
+    return str(beside) if beside.exists() else shutil.which("qseg-pipeline") or "qseg-pipeline"
 
 
 def label(qseg: str, root: Path, out: Path, depth: str, checkpoint: str | None) -> None:
@@ -63,7 +71,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backend", action="append", default=None,
                         help="NAME or NAME=CHECKPOINT (repeatable; default: sgbm)")
-    parser.add_argument("--qseg", default=shutil.which("qseg-pipeline") or "qseg-pipeline",
+    parser.add_argument("--qseg", default=default_qseg(),
                         help="the qseg-pipeline executable that labels (default: this environment's)")
     parser.add_argument("--work", default=None, help="keep the shard folders here (default: a temp dir)")
     args = parser.parse_args()

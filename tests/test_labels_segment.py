@@ -110,3 +110,32 @@ def test_real_kitti_frame_camera_height():
     assert abs(fit.camera_height - 1.64) <= 0.05, fit.camera_height
     assert fit.tilt_deg < 3
     assert (label == GROUND).sum() > 20000  # the road in front is labelled ground
+
+
+def _wall_on_the_road(width: int = 64, height: int = 96, wall_z: float = 8.0):
+    """Flat road (camera CAMERA_HEIGHT above it, no tilt) and a vertical wall at wall_z standing on it:
+    (depth, height above the road, road mask, calib)."""
+    calib = Calibration(400.0, 400.0, width / 2 - 0.5, 10.0, 0.54, width, height)
+    v = (np.arange(height, dtype=np.float32) - calib.cy) / calib.fy
+    road_z = np.where(v > 0, CAMERA_HEIGHT / np.maximum(v, 1e-6), np.inf)
+    z = np.minimum(road_z, wall_z)[:, None].repeat(width, 1).astype(np.float32)
+    road = (road_z < wall_z)[:, None].repeat(width, 1)
+    above = CAMERA_HEIGHT - z * v[:, None]
+    return z, above, road, calib
+
+
+def test_the_bottom_of_a_wall_is_not_ground_with_exact_depth():
+    depth, above, road, calib = _wall_on_the_road()
+    valid = np.isfinite(depth)
+    plane = np.array([0.0, 1.0, 0.0, -CAMERA_HEIGHT])
+    bottom = ~road & valid & (above <= CONFIG.ground_tolerance)  # within the band, yet on the wall
+    assert bottom.sum() >= 2 * depth.shape[1]  # the case exists: rows of wall inside the band
+    label = segment(depth, valid, calib, plane, CONFIG)
+    assert not (label[bottom] == GROUND).any()
+    # the road keeps its label, but for the one row whose neighbour above is the wall's foot
+    contact = road & np.roll(~road, 1, axis=0)
+    assert (label[road & ~contact] == GROUND).all()
+    # with a stereo-size disparity tolerance a pixel's height error exceeds a wall's step per row:
+    # the test is off and the band counts as ground, as before
+    stereo = segment(depth, valid, calib, plane, LabelConfig(disparity_tolerance=1.0))
+    assert (stereo[bottom] == GROUND).all()
