@@ -65,33 +65,40 @@ def _ground_mask(z: np.ndarray, finite: np.ndarray, calib: Calibration, plane: n
     height *= zn
     height += d
     slope = height_slope(calib, config)
-    rising = _rising(height, zn, finite, calib) if slope * calib.fy < 0.5 else None
+    signed = height.copy() if slope * calib.fy < 0.5 else None  # precise depth: the wall test below
     np.abs(height, out=height)
     tol = zn * np.float32(slope)
     tol += np.float32(config.ground_tolerance)
     mask = height <= tol
     mask &= finite
-    if rising is not None:
-        mask &= ~rising
+    if signed is not None and mask.any():
+        # The road's own height noise, measured on the band (robust sigma of a half-normal |h|).
+        noise = 1.4826 * float(np.median(height[mask]))
+        mask &= ~_rising(signed, zn, finite, calib, noise)
     if config.ground_max_depth is not None:
         mask &= z <= np.float32(config.ground_max_depth)
     return mask
 
 
-def _rising(height: np.ndarray, z: np.ndarray, finite: np.ndarray, calib: Calibration) -> np.ndarray:
+def _rising(height: np.ndarray, z: np.ndarray, finite: np.ndarray, calib: Calibration,
+            noise: float) -> np.ndarray:
     """(H, W) bool: pixels on a surface that rises like a wall, not like the road.
 
-    height: (H, W) signed plane distance [m]; z: (H, W) depth [m], 0 where not finite.  One image row
-    up, a vertical surface at depth Z gains Z / fy metres of height while the road stays on the plane.
-    The band `ground_tolerance` above the road thus also holds the bottom centimetres of every
-    obstacle standing on it (measured on synthetic scenes with exact depth: all of the gt labels'
-    obstacle errors, 0 to 5.4 cm up); a pixel whose neighbour above is more than half a wall's step
-    higher or lower is on such a face.  Only used where the disparity tolerance keeps a pixel's height
-    error under half that step (`segment`): with stereo's ~1 px the test would be noise.
+    height: (H, W) signed plane distance [m]; z: (H, W) depth [m], 0 where not finite; noise: the
+    road's measured height noise [m].  One image row up, a vertical surface at depth Z gains Z / fy
+    metres of height while the road stays on the plane.  The band `ground_tolerance` above the road
+    thus also holds the bottom centimetres of every obstacle standing on it (on synthetic scenes with
+    exact depth: all of the gt labels' obstacle errors, 0 to 5.4 cm up); a pixel whose neighbour above
+    is more than half a wall's step higher or lower is on such a face.  The test is used only where
+    half a step exceeds three standard deviations of the difference of two road heights
+    (3 * sqrt(2) * noise), so the road's own noise cannot trip it: with exact depth that is
+    everywhere, with LiDAR GT (centimetres of noise) almost nowhere, and with stereo's ~1 px
+    disparity tolerance the caller does not run it at all (`_ground_mask`).
     """
     rising = np.zeros(height.shape, bool)
+    half_step = z[1:] * np.float32(0.5 / calib.fy)
     step = np.abs(height[:-1] - height[1:])
-    rising[1:] = (step > z[1:] * np.float32(0.5 / calib.fy)) & finite[:-1] & finite[1:]
+    rising[1:] = (step > half_step) & (half_step > np.float32(3 * np.sqrt(2) * noise)) & finite[:-1] & finite[1:]
     return rising
 
 

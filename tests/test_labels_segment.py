@@ -112,7 +112,7 @@ def test_real_kitti_frame_camera_height():
     assert (label == GROUND).sum() > 20000  # the road in front is labelled ground
 
 
-def _wall_on_the_road(width: int = 64, height: int = 96, wall_z: float = 8.0):
+def _wall_on_the_road(width: int = 64, height: int = 200, wall_z: float = 8.0):
     """Flat road (camera CAMERA_HEIGHT above it, no tilt) and a vertical wall at wall_z standing on it:
     (depth, height above the road, road mask, calib)."""
     calib = Calibration(400.0, 400.0, width / 2 - 0.5, 10.0, 0.54, width, height)
@@ -139,3 +139,15 @@ def test_the_bottom_of_a_wall_is_not_ground_with_exact_depth():
     # the test is off and the band counts as ground, as before
     stereo = segment(depth, valid, calib, plane, LabelConfig(disparity_tolerance=1.0))
     assert (stereo[bottom] == GROUND).all()
+
+
+def test_a_noisy_road_does_not_trip_the_wall_test():
+    depth, above, road, calib = _wall_on_the_road()
+    rng = np.random.default_rng(0)
+    noisy = (depth * (1 + 0.012 * rng.standard_normal(depth.shape))).astype(np.float32)  # ~2 cm in height
+    valid = np.isfinite(noisy)
+    plane = np.array([0.0, 1.0, 0.0, -CAMERA_HEIGHT])
+    label = segment(noisy, valid, calib, plane, CONFIG)
+    v = (np.arange(depth.shape[0]) - calib.cy) / calib.fy
+    in_band = road & (np.abs(CAMERA_HEIGHT - noisy * v[:, None]) <= CONFIG.ground_tolerance)
+    assert in_band.sum() > 1000 and (label[in_band] == GROUND).all()
