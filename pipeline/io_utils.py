@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 __all__ = ["atomic_path", "atomic_write_text", "sha256_file", "canonical_json", "config_hash", "first_sentence",
-           "write_error", "json_safe", "TMP_SUFFIX"]
+           "write_error", "real_name", "json_safe", "TMP_SUFFIX"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -112,11 +112,11 @@ def write_error(err: OSError, path: object = "?") -> str:
 
     `path` names the output when the error carries no file name of its own.
     """
-    name = _real_name(err.filename) if err.filename is not None else path
+    name = real_name(err.filename) if err.filename is not None else path
     return f"{name}: cannot write ({err.strerror or err})"
 
 
-def _real_name(name: object) -> str:
+def real_name(name: object) -> str:
     """The user's path behind one of atomic_path's temporary names (`d/.m.csv.n9x0nn83.tmp` -> `d/m.csv`)."""
     p = Path(str(name))
     parts = p.name.split(".")

@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from pipeline.io_utils import TMP_SUFFIX, sha256_file
+from pipeline.io_utils import TMP_SUFFIX, real_name, sha256_file
 from pipeline.shards import INDEX_NAME, ShardError, read_index, shard_name, shard_status
 
 __all__ = ["LabellingError", "check_writable", "missing_dirs", "remove_if_empty", "prepare_output",
@@ -59,11 +59,7 @@ def check_writable(out: Path) -> None:
 
 def user_path(filename: object, default: Path) -> Path:
     """The file a user knows for an OSError's file name: `.index.json.x1y2.tmp` -> `index.json`."""
-    if not filename:
-        return default
-    path = Path(str(filename))
-    match = re.match(rf"^\.(.+)\.[^.]+{re.escape(TMP_SUFFIX)}$", path.name)
-    return path.with_name(match.group(1)) if match else path
+    return Path(real_name(filename)) if filename else default
 
 
 def write_cause(err: OSError) -> str:
