@@ -22,7 +22,7 @@ from pipeline.shards import ShardReader, ShardWriter, read_index
 from pipeline.synth import SynthConfig, write_synth
 from tests._labels_helpers import FakeManifest
 
-from tests.test_labels_run import REPO, file_hashes, run  # run: FakeManifest(8), 3 frames per shard, gt
+from tests.test_pipeline_labelling import REPO, file_hashes, run  # run: FakeManifest(8), 3 frames per shard, gt
 
 
 def leftovers(directory: Path) -> list[str]:
