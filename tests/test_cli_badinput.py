@@ -52,12 +52,12 @@ def _one_line_error(result, *needles: str) -> str:
     return lines[0]
 
 
-def test_stats_csv_and_plot_into_unwritable_place(world):
+@pytest.mark.parametrize("flag", ["--csv", "--plot"])
+def test_stats_csv_and_plot_into_unwritable_place(world, flag):
     shard_dir, bad = str(world["shards"]), world["blocker"] / "x"
-    for flag in ("--csv", "--plot"):
-        result = CliRunner().invoke(pipeline_main, ["stats", shard_dir, flag, str(bad / "out.png")])
-        _one_line_error(result, str(world["blocker"]), "cannot write")
-        assert world["blocker"].read_text() == "not a directory\n"
+    result = CliRunner().invoke(pipeline_main, ["stats", shard_dir, flag, str(bad / "out.png")])
+    _one_line_error(result, str(world["blocker"]), "cannot write")
+    assert world["blocker"].read_text() == "not a directory\n"
 
 
 def test_inspect_png_into_unwritable_place(world):
@@ -67,11 +67,15 @@ def test_inspect_png_into_unwritable_place(world):
     _one_line_error(result, str(world["blocker"]), "cannot write")
 
 
-def test_train_predict_and_eval_out_unwritable(world):
+def test_train_predict_out_unwritable(world):
     bad = world["blocker"] / "sub"
     result = CliRunner().invoke(train_main, ["predict", str(world["ckpt"]), str(world["root"] / "images"),
                                              "--out", str(bad), "--device", "cpu"])
     _one_line_error(result, str(bad), "Not a directory")
+
+
+def test_train_eval_out_unwritable(world):
+    bad = world["blocker"] / "sub"
     result = CliRunner().invoke(train_main, ["eval", str(world["ckpt"]), "--shards", str(world["shards"]),
                                              "--split", "val", "--device", "cpu", "--out", str(bad / "r.json")])
     _one_line_error(result, str(world["blocker"]), "Not a directory")
@@ -90,6 +94,9 @@ def test_truncated_checkpoint_message_is_short(world):
     line = _one_line_error(result, str(world["truncated"]), "unreadable checkpoint")
     # torch appends several sentences of advice ("This is an internal miniz error. ..."); keep the first.
     assert "miniz" not in line and len(line) < 200, line
+
+
+def test_a_text_file_as_checkpoint_message_is_short(world):
     garbage = world["root"] / "garbage.pt"
     garbage.write_text("garbage\n")
     result = CliRunner().invoke(train_main, ["eval", str(garbage), "--shards", str(world["shards"])])

@@ -49,9 +49,12 @@ def train_ckpt(tmp_path_factory):
 
 def test_resolve_device():
     assert resolve_device(None).type in ("cpu", "cuda") and resolve_device("CPU") == torch.device("cpu")
-    for bad in ("banana", "cpu:1", "cuda:x", ""):
-        with pytest.raises(DeviceError, match="not a device"):
-            resolve_device(bad)
+
+
+@pytest.mark.parametrize("bad", ["banana", "cpu:1", "cuda:x", ""])
+def test_resolve_device_refuses(bad):
+    with pytest.raises(DeviceError, match="not a device"):
+        resolve_device(bad)
 
 
 @pytest.fixture(scope="module")

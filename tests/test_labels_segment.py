@@ -75,11 +75,14 @@ def test_no_road_falls_back_to_the_prior():
     assert fit.source == PRIOR and fit.camera_height == 1.65
 
 
-def test_config_validation():
-    with pytest.raises(ConfigError, match="close_max"):
-        LabelConfig(close_max=30.0)
-    with pytest.raises(ConfigError, match="resize 1000x352"):
-        LabelConfig(resize=(1000, 352))
+@pytest.mark.parametrize("bad, match", [(dict(close_max=30.0), "close_max"),
+                                        (dict(resize=(1000, 352)), "resize 1000x352")])
+def test_config_validation(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        LabelConfig(**bad)
+
+
+def test_config_round_trip():
     cfg = LabelConfig(resize=(640, 192))
     assert LabelConfig.from_dict(cfg.to_dict()) == cfg
 

@@ -100,9 +100,12 @@ def test_corrupt_png_data_needs_decode(good_root, tmp_path):
     assert decoded.exit_code != 0 and LEFT in decoded.output and "cannot decode" in decoded.output
 
 
-def test_missing_root_and_unknown_layout(tmp_path):
+def test_missing_root(tmp_path):
     missing = run_cli("manifest", tmp_path / "nowhere", "-o", tmp_path / "m.csv")
     assert missing.exit_code != 0 and "nowhere" in missing.output and "does not exist" in missing.output
+
+
+def test_unknown_layout(tmp_path):
     (tmp_path / "junk" / "photos").mkdir(parents=True)
     unknown = run_cli("manifest", tmp_path / "junk", "-o", tmp_path / "m.csv")
     assert unknown.exit_code != 0 and "unknown KITTI layout" in unknown.output

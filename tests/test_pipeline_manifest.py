@@ -79,20 +79,23 @@ def test_stock_csv_readers_read_the_manifest(raw_root, tmp_path):
     assert meta["root"] == str(raw_root.resolve())
 
 
-def test_edited_manifest_is_refused(raw_root, tmp_path):
+@pytest.mark.parametrize("name, old, new", [
+    ("m.csv", ",train,", ",val,"),
+    ("m.json", '"seed": 0', '"seed": 5'),  # the sidecar alone
+    ("m.json", "ROOT", "/elsewhere")], ids=["csv-split", "sidecar-seed", "sidecar-root"])
+def test_edited_manifest_is_refused(raw_root, tmp_path, name, old, new):
     assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
-    csv, side = (tmp_path / "m.csv").read_text(), (tmp_path / "m.json").read_text()
-    (tmp_path / "m.csv").write_text(csv.replace(",train,", ",val,", 1))
+    read_manifest(tmp_path / "m.csv")  # unedited, it reads
+    old = str(raw_root.resolve()) if old == "ROOT" else old
+    text = (tmp_path / name).read_text()
+    assert old in text
+    (tmp_path / name).write_text(text.replace(old, new, 1))
     with pytest.raises(ManifestError, match="content hash mismatch: m.csv or m.json was edited"):
         read_manifest(tmp_path / "m.csv")
-    (tmp_path / "m.csv").write_text(csv)
-    read_manifest(tmp_path / "m.csv")
-    (tmp_path / "m.json").write_text(side.replace('"seed": 0', '"seed": 5'))  # the sidecar alone
-    with pytest.raises(ManifestError, match="content hash mismatch"):
-        read_manifest(tmp_path / "m.csv")
-    (tmp_path / "m.json").write_text(side.replace(str(raw_root.resolve()), "/elsewhere"))
-    with pytest.raises(ManifestError, match="content hash mismatch"):
-        read_manifest(tmp_path / "m.csv")
+
+
+def test_manifest_without_sidecar_is_refused(raw_root, tmp_path):
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
     (tmp_path / "m.json").unlink()
     with pytest.raises(ManifestError, match=r"m\.json: manifest sidecar not found .*m\.csv") as err:
         read_manifest(tmp_path / "m.csv")
@@ -100,10 +103,16 @@ def test_edited_manifest_is_refused(raw_root, tmp_path):
     result = run_cli("labels", tmp_path / "m.csv", "--out", tmp_path / "out", "--depth", "gt")
     assert result.exit_code == 1 and "m.json: manifest sidecar not found" in result.output
     assert "Traceback" not in result.output
+
+
+def test_a_foreign_sidecar_is_refused(tmp_path):
     (tmp_path / "plain.csv").write_text("frame_id,layout\nx,raw\n")
     (tmp_path / "plain.json").write_text('{"other": "tool"}')
     with pytest.raises(ManifestError, match="plain.json: not a qseg manifest sidecar"):
         read_manifest(tmp_path / "plain.csv")
+
+
+def test_a_manifest_named_json_is_refused(raw_root, tmp_path):
     with pytest.raises(ManifestError, match="must not end in .json"):
         write_manifest(build_manifest(raw_root), tmp_path / "m.json")
 
@@ -161,24 +170,30 @@ def test_split_file_import(raw_root, tmp_path):
     assert (mirrored.left == plain.right[:, ::-1]).all() and mirrored.gt_disparity is None
 
 
-def test_split_file_problems(raw_root, tmp_path):
-    listed = _split_file(tmp_path / "test_files.txt", [
-        "2011_09_26/2011_09_26_drive_0001_sync 0 l", "2011_09_26/2011_09_26_drive_0009_sync 4 l"])
+_LISTED = ("test_files.txt", ["2011_09_26/2011_09_26_drive_0001_sync 0 l",
+                               "2011_09_26/2011_09_26_drive_0009_sync 4 l"])  # line 2: no such frame
+
+
+def test_split_file_lines_without_a_frame_are_skipped_unless_strict(raw_root, tmp_path):
+    listed = _split_file(tmp_path / _LISTED[0], _LISTED[1])
     result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv", "--split-file", listed)
     assert result.exit_code == 0 and "test_files.txt:2" in result.output and "1 skipped" in result.output
     strict = run_cli("manifest", raw_root, "-o", tmp_path / "s.csv", "--split-file", listed, "--strict")
     assert strict.exit_code != 0 and "test_files.txt:2" in strict.output and not (tmp_path / "s.csv").exists()
-    evil = _split_file(tmp_path / "val_files.txt", ["../../etc 3 l"])
-    refused = run_cli("manifest", raw_root, "-o", tmp_path / "e.csv", "--split-file", evil)
-    assert refused.exit_code != 0 and "escapes" in refused.output
-    garbled = _split_file(tmp_path / "train.txt", ["2011_09_26/2011_09_26_drive_0001_sync l 0"])
-    bad = run_cli("manifest", raw_root, "-o", tmp_path / "g.csv", "--split-file", garbled)
-    assert bad.exit_code != 0 and "train.txt:1" in bad.output
-    unnamed = run_cli("manifest", raw_root, "-o", tmp_path / "u.csv", "--split-file", tmp_path / "x.txt")
-    assert unnamed.exit_code != 0 and "cannot tell the split" in unnamed.output
-    both = _split_file(tmp_path / "val.txt", ["2011_09_26/2011_09_26_drive_0001_sync 0 l"])
-    twice = run_cli("manifest", raw_root, "-o", tmp_path / "t.csv", "--split-file", listed, "--split-file", both)
-    assert twice.exit_code != 0 and "two splits" in twice.output
+
+
+@pytest.mark.parametrize("files, message", [
+    ([("val_files.txt", ["../../etc 3 l"])], "escapes"),
+    ([("train.txt", ["2011_09_26/2011_09_26_drive_0001_sync l 0"])], "train.txt:1"),
+    ([("x.txt", None)], "cannot tell the split"),
+    ([_LISTED, ("val.txt", ["2011_09_26/2011_09_26_drive_0001_sync 0 l"])], "two splits")],
+    ids=["escapes-root", "garbled-line", "unnamed-split", "frame-in-two-splits"])
+def test_split_file_problems(raw_root, tmp_path, files, message):
+    args = []
+    for name, lines in files:
+        args += ["--split-file", tmp_path / name if lines is None else _split_file(tmp_path / name, lines)]
+    result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv", *args)
+    assert result.exit_code != 0 and message in result.output
 
 
 def test_bad_ratios_are_refused(raw_root, tmp_path):

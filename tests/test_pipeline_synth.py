@@ -126,10 +126,16 @@ def test_rig_calibration_scales_with_size(tmp_path):
         assert (rows["width"] == width).all()
 
 
-def test_synth_refuses_bad_settings(tmp_path):
+def test_synth_refuses_a_bad_size(tmp_path):
     bad = run_cli("synth", tmp_path / "x", "--size", "640by192")
     assert bad.exit_code != 0 and "640by192" in bad.output and len(bad.output.strip().splitlines()) == 1
+
+
+def test_synth_refuses_zero_frames(tmp_path):
     assert run_cli("synth", tmp_path / "y", "--frames", 0).exit_code != 0
+
+
+def test_synth_refuses_a_folder_that_is_not_empty_unless_overwrite(tmp_path):
     (tmp_path / "z").mkdir()
     (tmp_path / "z" / "keep.txt").write_text("mine")
     busy = run_cli("synth", tmp_path / "z", "--frames", 1, "--size", "64x32")

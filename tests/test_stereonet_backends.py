@@ -80,25 +80,27 @@ def test_stereonet_backend_shapes_any_size(tmp_path):
     assert cfg["backend"] == "stereonet" and len(cfg["checkpoint_sha256"]) == 64 and cfg["model_config"] == SMALL.to_dict()
 
 
-def test_make_backend_errors(tmp_path):
-    with pytest.raises(BackendError, match="unknown depth backend 'mono'"):
-        make_backend("mono")
-    with pytest.raises(BackendError, match="needs a checkpoint"):
-        make_backend("stereonet")
-    with pytest.raises(BackendError, match="no such checkpoint"):
-        make_backend("stereonet", checkpoint=tmp_path / "missing.pt")
+@pytest.mark.parametrize("name, checkpoint, match", [("mono", None, "unknown depth backend 'mono'"),
+                                                     ("stereonet", None, "needs a checkpoint"),
+                                                     ("stereonet", "missing.pt", "no such checkpoint")])
+def test_make_backend_errors(tmp_path, name, checkpoint, match):
+    with pytest.raises(BackendError, match=match):
+        make_backend(name, checkpoint=None if checkpoint is None else tmp_path / checkpoint)
 
 
-def test_bad_geometry_is_an_error():
-    frame = make_frame(32, 64, seed=6)
-    with pytest.raises(FrameError, match="size mismatch"):
-        dataclasses.replace(frame, right=frame.right[:, :60])
-    with pytest.raises(BackendError, match="baseline"):
-        depth_from_disparity(np.ones((2, 2), np.float32), np.ones((2, 2), bool), 700.0, 0.0)
-    with pytest.raises(BackendError, match="one size"):
-        sgbm_disparity(frame.left, frame.right[:, :60], SgbmConfig())
-    with pytest.raises(BackendError, match="block_size"):
-        SgbmConfig(block_size=4)
+_FRAME = make_frame(32, 64, seed=6)
+
+
+@pytest.mark.parametrize("error, match, call", [
+    (FrameError, "size mismatch", lambda: dataclasses.replace(_FRAME, right=_FRAME.right[:, :60])),
+    (BackendError, "baseline",
+     lambda: depth_from_disparity(np.ones((2, 2), np.float32), np.ones((2, 2), bool), 700.0, 0.0)),
+    (BackendError, "one size", lambda: sgbm_disparity(_FRAME.left, _FRAME.right[:, :60], SgbmConfig())),
+    (BackendError, "block_size", lambda: SgbmConfig(block_size=4))],
+    ids=["frame-size", "baseline", "sgbm-size", "block-size"])
+def test_bad_geometry_is_an_error(error, match, call):
+    with pytest.raises(error, match=match):
+        call()
 
 
 def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):

@@ -83,26 +83,34 @@ def test_checkpoint_round_trip_rebuilds_the_same_model(tmp_path):
     assert torch.equal(model(x, x).disparity, loaded(x, x).disparity)
 
 
-def test_bad_checkpoints_are_clear_errors(tmp_path):
-    good = tmp_path / "good.pt"
-    save_checkpoint(good, build_model(small_config()))
-    truncated = tmp_path / "truncated.pt"
-    truncated.write_bytes(good.read_bytes()[:500])
-    with pytest.raises(CheckpointError, match="truncated.pt: not a readable checkpoint"):
-        load_model(truncated)
-    foreign = tmp_path / "foreign.pt"
-    torch.save({"state_dict": torch.nn.Linear(2, 2).state_dict()}, foreign)
-    with pytest.raises(CheckpointError, match="foreign.pt: not a qseg-stereonet checkpoint"):
-        load_model(foreign)
-    other = tmp_path / "other.pt"  # right format, but weights of a different architecture
+def _truncated(good, path):
+    path.write_bytes(good.read_bytes()[:500])
+
+
+def _foreign(good, path):
+    torch.save({"state_dict": torch.nn.Linear(2, 2).state_dict()}, path)
+
+
+def _other_architecture(good, path):
+    """The right format, but weights of a different architecture (a consistent file otherwise)."""
     payload = read_checkpoint(good)
     payload["state_dict"] = build_model().state_dict()
-    payload[CHECKSUM_KEY] = tensor_checksum(payload)  # a consistent file, only the architecture is wrong
-    torch.save(payload, other)
-    with pytest.raises(CheckpointError, match="other.pt: weights do not match"):
-        load_model(other)
-    with pytest.raises(CheckpointError, match="no such checkpoint"):
-        load_model(tmp_path / "nope.pt")
+    payload[CHECKSUM_KEY] = tensor_checksum(payload)
+    torch.save(payload, path)
+
+
+@pytest.mark.parametrize("name, write, match", [
+    ("truncated.pt", _truncated, "truncated.pt: not a readable checkpoint"),
+    ("foreign.pt", _foreign, "foreign.pt: not a qseg-stereonet checkpoint"),
+    ("other.pt", _other_architecture, "other.pt: weights do not match"),
+    ("nope.pt", None, "no such checkpoint")])
+def test_bad_checkpoints_are_clear_errors(tmp_path, name, write, match):
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, build_model(small_config()))
+    if write is not None:
+        write(good, tmp_path / name)
+    with pytest.raises(CheckpointError, match=match):
+        load_model(tmp_path / name)
 
 
 def test_train_writes_checkpoints_log_and_resumes(bank, tmp_path):
@@ -219,26 +227,28 @@ def test_init_starts_from_a_checkpoint_and_refuses_bad_ones(bank, tmp_path):
               log=lambda s: None, init=src)
 
 
-def test_cli_init_errors_are_one_line(tmp_path):
-    runner = CliRunner()
-    root = tmp_path / "synth"
-    assert runner.invoke(main, ["synth", str(root), "--frames", "2", "--size", "160x64"]).exit_code == 0
-    base = ["stereonet", "train", str(root), "--out", str(tmp_path / "run"), "--steps", "1", "--split", "all",
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("init") / "synth"
+    assert CliRunner().invoke(main, ["synth", str(root), "--frames", "2", "--size", "160x64"]).exit_code == 0
+    return root
+
+
+@pytest.mark.parametrize("name, write, message", [
+    ("missing.pt", None, "missing.pt: no such checkpoint"),
+    ("corrupt.pt", lambda path: path.write_bytes(b"junk"), "corrupt.pt: not a readable checkpoint"),
+    ("wrong.pt", lambda path: torch.save({"format": "qseg-segnet", "state_dict": {}}, path),
+     "wrong.pt: not a qseg-stereonet checkpoint"),
+    ("good.pt", lambda path: save_checkpoint(path, build_model(small_config())),
+     "good.pt: checkpoint has max_disparity=")])
+def test_cli_init_errors_are_one_line(synth_root, tmp_path, name, write, message):
+    if write is not None:
+        write(tmp_path / name)
+    base = ["stereonet", "train", str(synth_root), "--out", str(tmp_path / "run"), "--steps", "1", "--split", "all",
             "--crop", "64x32", "--batch-size", "1", "--no-progress"]
-    corrupt = tmp_path / "corrupt.pt"
-    corrupt.write_bytes(b"junk")
-    wrong_kind = tmp_path / "wrong.pt"
-    torch.save({"format": "qseg-segnet", "state_dict": {}}, wrong_kind)
-    good = tmp_path / "good.pt"
-    save_checkpoint(good, build_model(small_config()))
-    cases = [(tmp_path / "missing.pt", "missing.pt: no such checkpoint"),
-             (corrupt, "corrupt.pt: not a readable checkpoint"),
-             (wrong_kind, "wrong.pt: not a qseg-stereonet checkpoint"),
-             (good, "good.pt: checkpoint has max_disparity=")]
-    for path, message in cases:
-        res = runner.invoke(main, base + ["--init", str(path)])
-        assert res.exit_code == 1 and message in res.output, res.output
-        assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+    res = CliRunner().invoke(main, base + ["--init", str(tmp_path / name)])
+    assert res.exit_code == 1 and message in res.output, res.output
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
 
 
 def test_candidate_cross_entropy_alone_teaches_the_matcher():

@@ -37,18 +37,27 @@ def test_round_trip_with_weights_only(saved):
     assert not list(path.parent.glob("*.tmp"))
 
 
-def test_missing_truncated_foreign(saved, tmp_path):
-    path, _, _ = saved
-    with pytest.raises(CheckpointError, match="no such checkpoint"):
-        load_checkpoint(tmp_path / "none.pt")
+def _missing(good, tmp_path):
+    return tmp_path / "none.pt"
+
+
+def _cut(good, tmp_path):
     cut = tmp_path / "cut.pt"
-    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(CheckpointError, match="cut.pt: unreadable checkpoint"):
-        load_checkpoint(cut)
-    foreign = tmp_path / "foreign.pt"
-    torch.save({"weights": torch.zeros(2)}, foreign)
-    with pytest.raises(CheckpointError, match="not a qseg-train checkpoint"):
-        load_checkpoint(foreign)
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    return cut
+
+
+def _foreign(good, tmp_path):
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "foreign.pt")
+    return tmp_path / "foreign.pt"
+
+
+@pytest.mark.parametrize("make_bad, match", [(_missing, "no such checkpoint"),
+                                             (_cut, "cut.pt: unreadable checkpoint"),
+                                             (_foreign, "not a qseg-train checkpoint")])
+def test_missing_truncated_foreign(saved, tmp_path, make_bad, match):
+    with pytest.raises(CheckpointError, match=match):
+        load_checkpoint(make_bad(saved[0], tmp_path))
 
 
 def test_mismatched_model(saved):

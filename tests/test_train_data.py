@@ -99,13 +99,12 @@ def test_workers_see_the_same_data(shards):
     assert all(torch.equal(a, b) for a, b in zip(serial, parallel)) and len(serial) == 3
 
 
-def test_errors_name_the_directory(shards, tmp_path):
-    with pytest.raises(ShardDataError, match="no such shard directory"):
-        ShardDataset([tmp_path / "nope"], "train")
-    with pytest.raises(ShardDataError, match="no index"):
-        ShardDataset([tmp_path], "train")
-    with pytest.raises(ShardDataError, match="no frame of split 'test'"):
-        ShardDataset([shards], "test")
-    other = make_train_shards(tmp_path / "other", frames=2, height=32, width=64)
-    with pytest.raises(ShardDataError, match="HxWxL"):
-        ShardDataset([shards, other], "train")
+@pytest.mark.parametrize("dirs, split, match", [
+    (lambda shards, tmp: [tmp / "nope"], "train", "no such shard directory"),
+    (lambda shards, tmp: [tmp], "train", "no index"),
+    (lambda shards, tmp: [shards], "test", "no frame of split 'test'"),
+    (lambda shards, tmp: [shards, make_train_shards(tmp / "other", frames=2, height=32, width=64)], "train", "HxWxL")],
+    ids=["missing", "no-index", "empty-split", "other-size"])
+def test_errors_name_the_directory(shards, tmp_path, dirs, split, match):
+    with pytest.raises(ShardDataError, match=match):
+        ShardDataset(dirs(shards, tmp_path), split)

@@ -65,14 +65,21 @@ def test_paint_of_the_reference_tree_reproduces_the_label_map():
     assert np.array_equal(painted[valid], labels[valid])
 
 
-def test_config_validation_and_roundtrip():
+def test_config_roundtrip():
     cfg = ModelConfig(arch="dense", encoder="resnet50", decoder_channels=[8, 8, 8, 8, 8, 8])
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg and cfg.decoder_channels == (8,) * 6
-    for bad, match in [(dict(arch="octree"), "model.arch='octree'"), (dict(encoder="vgg"), "model.encoder"),
-                       (dict(num_levels=5), "num_levels=5"), (dict(decoder_channels=(8, 8)), "decoder_channels"),
-                       (dict(level_weights=(1, 1, 1, 1, 1, -1)), "level_weights")]:
-        with pytest.raises(ConfigError, match=match):
-            ModelConfig(**bad)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(arch="octree"), "model.arch='octree'"), (dict(encoder="vgg"), "model.encoder"),
+    (dict(num_levels=5), "num_levels=5"), (dict(decoder_channels=(8, 8)), "decoder_channels"),
+    (dict(level_weights=(1, 1, 1, 1, 1, -1)), "level_weights")])
+def test_config_validation(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        ModelConfig(**bad)
+
+
+def test_config_refuses_an_unknown_key():
     with pytest.raises(ConfigError, match="unknown key"):
         ModelConfig.from_dict({"arch": "sparse", "chanels": 3})
 

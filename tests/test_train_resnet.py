@@ -70,21 +70,23 @@ def test_load_encoder_weights_roundtrip(tmp_path):
     torch.testing.assert_close(model.encoder.layer3[1].conv2.weight, src.layer3[1].conv2.weight)
 
 
-def test_load_encoder_weights_errors(tmp_path):
-    model = build_model(ModelConfig())
-    with pytest.raises(EncoderWeightsError, match="not found"):
-        load_encoder_weights(model, tmp_path / "nope.pth")
-    r50 = tmp_path / "r50.pth"
-    torch.save(resnet50().state_dict(), r50)
-    with pytest.raises(EncoderWeightsError, match="r50.pth: not a torchvision resnet18"):
-        load_encoder_weights(model, r50)
+def _r50(path):
+    torch.save(resnet50().state_dict(), path)
+
+
+def _bad_conv1(path):
     state = resnet18().state_dict()
     state["conv1.weight"] = torch.zeros(64, 3, 3, 3)
-    bad = tmp_path / "bad.pth"
-    torch.save(state, bad)
-    with pytest.raises(EncoderWeightsError, match=r"conv1.weight has shape \(64, 3, 3, 3\)"):
-        load_encoder_weights(model, bad)
-    junk = tmp_path / "junk.pth"
-    junk.write_bytes(b"not a torch file")
-    with pytest.raises(EncoderWeightsError, match="not a readable"):
-        load_encoder_weights(model, junk)
+    torch.save(state, path)
+
+
+@pytest.mark.parametrize("name, write, match", [
+    ("nope.pth", None, "not found"),
+    ("r50.pth", _r50, "r50.pth: not a torchvision resnet18"),
+    ("bad.pth", _bad_conv1, r"conv1.weight has shape \(64, 3, 3, 3\)"),
+    ("junk.pth", lambda path: path.write_bytes(b"not a torch file"), "not a readable")])
+def test_load_encoder_weights_errors(tmp_path, name, write, match):
+    if write is not None:
+        write(tmp_path / name)
+    with pytest.raises(EncoderWeightsError, match=match):
+        load_encoder_weights(build_model(ModelConfig()), tmp_path / name)

@@ -111,13 +111,13 @@ def test_patch_conv_matches_conv2d(k, stride, pad):
     torch.testing.assert_close(out, ref_map[coords[:, 0], :, coords[:, 1], coords[:, 2]], rtol=1e-12, atol=1e-12)
 
 
-def test_active_set_rejects_bad_coords():
-    with pytest.raises(SparseIndexError, match="duplicated"):
-        ActiveSet(torch.tensor([[0, 1, 1], [0, 1, 1]]), 1, (4, 4), level=2)
-    with pytest.raises(SparseIndexError, match="outside the grid"):
-        ActiveSet(torch.tensor([[0, 4, 0]]), 1, (4, 4), level=2)
-    with pytest.raises(SparseIndexError, match=r"\(N, 3\)"):
-        ActiveSet(torch.zeros(3, 2, dtype=torch.long), 1, (4, 4))
+@pytest.mark.parametrize("coords, match", [
+    ([[0, 1, 1], [0, 1, 1]], "duplicated"),
+    ([[0, 4, 0]], "outside the grid"),
+    ([[0, 0], [0, 0], [0, 0]], r"\(N, 3\)")])
+def test_active_set_rejects_bad_coords(coords, match):
+    with pytest.raises(SparseIndexError, match=match):
+        ActiveSet(torch.tensor(coords, dtype=torch.long), 1, (4, 4), level=2)
 
 
 def test_chunked_gather_matmul_matches_conv2d(monkeypatch):
