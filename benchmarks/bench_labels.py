@@ -45,7 +45,7 @@ from labels.segment import segment_depth
 from pipeline import __version__
 from pipeline.commands.labels import DISPARITY_TOLERANCE
 from pipeline.kitti import LAYOUTS, LayoutError, detect_layout
-from pipeline.labelling import RunConfig, run_labelling
+from pipeline.labelling import LabelRunConfig, run_labelling
 from pipeline.labelling_work import frame_geometry, target_size
 from pipeline.manifest import Manifest, manifest_or_root
 import pipeline.shards
@@ -207,7 +207,7 @@ def end_to_end(root: Path, out: Path, frames: int, workers: int, image_gzip: int
     full = manifest_or_root(root)
     manifest = Manifest(full.root, full.rows.iloc[:frames].reset_index(drop=True), full.content_hash, full.meta)
     summary = run_labelling(manifest, out, make_backend("sgbm"), LabelConfig(),
-                            RunConfig(frames_per_shard=64, workers=workers, image_gzip=image_gzip, progress=False,
+                            LabelRunConfig(frames_per_shard=64, workers=workers, image_gzip=image_gzip, progress=False,
                                       score_per_shard=0))
     steps = {k: summary.seconds[k] / summary.frames * 1000 for k in STAGE}
     return {"frames_per_s": summary.frames / summary.wall_seconds, "stage_ms": sum(steps.values()),
@@ -281,7 +281,7 @@ def gt_truth_iou(root: Path, tmp: Path) -> dict[str, float]:
     config is the one `labels --depth gt` uses (its disparity tolerance on the road)."""
     config = LabelConfig(disparity_tolerance=DISPARITY_TOLERANCE["gt"])
     out = tmp / "run-gt"
-    run_labelling(manifest_or_root(root), out, make_backend("gt"), config, RunConfig(progress=False))
+    run_labelling(manifest_or_root(root), out, make_backend("gt"), config, LabelRunConfig(progress=False))
     inter, union = np.zeros(4), np.zeros(4)
     for entry in read_index(out)["shards"]:
         with ShardReader(out / entry["file"]) as reader:

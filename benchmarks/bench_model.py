@@ -36,6 +36,7 @@ from model_scenes import distribution_targets, level_stats, road_scene_labels, t
 import pipeline  # noqa: E402
 from pipeline.io_utils import atomic_write_text  # noqa: E402
 from pipeline.paper_figures import table3_leaf_area  # noqa: E402
+from pipeline.sizes import SizeError, parse_size  # noqa: E402
 from train.config import ModelConfig  # noqa: E402
 from train.loss import quadtree_loss  # noqa: E402
 from train.model import build_model  # noqa: E402
@@ -209,11 +210,12 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def parse_size(text: str) -> tuple[int, int]:
+def model_size(text: str) -> tuple[int, int]:
+    """'1216x352' -> (1216, 352); both must be multiples of 32 (the encoder's stride)."""
     try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError as exc:
-        raise click.BadParameter(f"{text!r}: expected WxH, e.g. 1216x352") from exc
+        w, h = parse_size(text, "--sizes")
+    except SizeError as exc:
+        raise click.BadParameter(str(exc)) from exc
     if w % 32 or h % 32:
         raise click.BadParameter(f"{text}: width and height must be multiples of 32")
     return w, h
@@ -233,7 +235,7 @@ def main(sizes: str, encoders: str, reps: int, seed: int, threads: int, out_path
     """
     if threads:
         torch.set_num_threads(threads)
-    size_list = [parse_size(s) for s in sizes.split(",")]
+    size_list = [model_size(s) for s in sizes.split(",")]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}; "
           "wide rows: the paper's Table III per encoder "
           f"{ {e: [round(a, 4) for a in table3_leaf_area(e)] for e in encoders.split(',')} }", flush=True)

@@ -16,7 +16,8 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.kitti import load_frame, scan
-from pipeline.synth import SynthConfig, parse_size, write_synth
+from pipeline.sizes import parse_size
+from pipeline.synth import SynthConfig, write_synth
 from pipeline.synth.render import render_frame
 from pipeline.synth.scene import drive_style, sample_scene
 
@@ -56,7 +57,7 @@ def main() -> None:
     for _ in range(50):
         a * a + a
     numpy_op_ms = (time.perf_counter() - start) / 100 * 1e3  # one elementwise op on a 1242x375 image
-    rows = [bench_size(*parse_size(s), args.frames) for s in args.sizes.split(",")]
+    rows = [bench_size(*parse_size(s, "--sizes"), args.frames) for s in args.sizes.split(",")]
     print(f"reference: one numpy float32 op on 1242x375 = {numpy_op_ms:.3f} ms on this machine")
     print(f"{'size':>10} {'render s/frame (median)':>24} {'max':>7} {'synth incl. PNG writes':>23} {'read back (baseline)':>21}")
     for r in rows:

@@ -6,11 +6,9 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-__all__ = ["LabelConfig", "ConfigError"]
+from labels.errors import LabelConfigError
 
-
-class ConfigError(ValueError):
-    """A labels configuration value out of range (the message names the field and the value)."""
+__all__ = ["LabelConfig", "LabelConfigError"]
 
 
 @dataclass(frozen=True)
@@ -53,32 +51,32 @@ class LabelConfig:
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_levels <= 10:
-            raise ConfigError(f"num_levels must be in 1..10, got {self.num_levels}")
+            raise LabelConfigError(f"num_levels must be in 1..10, got {self.num_levels}")
         if not 0 < self.close_max < self.middle_max:
-            raise ConfigError(f"need 0 < close_max < middle_max, got {self.close_max}, {self.middle_max}")
+            raise LabelConfigError(f"need 0 < close_max < middle_max, got {self.close_max}, {self.middle_max}")
         if self.distance not in ("z", "range"):
-            raise ConfigError(f"distance must be 'z' or 'range', got {self.distance!r}")
+            raise LabelConfigError(f"distance must be 'z' or 'range', got {self.distance!r}")
         for name in ("ground_tolerance", "camera_height", "fit_threshold", "ground_max_depth"):
             value = getattr(self, name)
             if value is None and name == "ground_max_depth":
                 continue
             if not (value > 0 and math.isfinite(value)):
-                raise ConfigError(f"{name} must be a positive finite number, got {value}")
+                raise LabelConfigError(f"{name} must be a positive finite number, got {value}")
         if not 0 <= self.disparity_tolerance <= 16:
-            raise ConfigError(f"disparity_tolerance must be within 0..16 px, got {self.disparity_tolerance}")
+            raise LabelConfigError(f"disparity_tolerance must be within 0..16 px, got {self.disparity_tolerance}")
         if not 0 < self.fit_min_depth < self.fit_max_depth:
-            raise ConfigError(f"need 0 < fit_min_depth < fit_max_depth, got {self.fit_min_depth}, {self.fit_max_depth}")
+            raise LabelConfigError(f"need 0 < fit_min_depth < fit_max_depth, got {self.fit_min_depth}, {self.fit_max_depth}")
         for name in ("fit_iterations", "fit_points", "fit_sample", "min_inliers"):
             if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+                raise LabelConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.max_tilt_deg < 90 or not self.max_height_error > 0:
-            raise ConfigError(f"max_tilt_deg must be in (0, 90) and max_height_error > 0, got "
+            raise LabelConfigError(f"max_tilt_deg must be in (0, 90) and max_height_error > 0, got "
                               f"{self.max_tilt_deg}, {self.max_height_error}")
         if self.resize is not None:
             cell = 1 << (self.num_levels - 1)
             w, h = self.resize
             if w <= 0 or h <= 0 or w % cell or h % cell:
-                raise ConfigError(f"resize {w}x{h} must be positive multiples of 2**(num_levels-1) = {cell}")
+                raise LabelConfigError(f"resize {w}x{h} must be positive multiples of 2**(num_levels-1) = {cell}")
             object.__setattr__(self, "resize", (int(w), int(h)))  # tuples survive JSON as lists
 
     def to_dict(self) -> dict[str, Any]:
@@ -92,7 +90,7 @@ class LabelConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise ConfigError(f"unknown labels config keys: {sorted(unknown)}")
+            raise LabelConfigError(f"unknown labels config keys: {sorted(unknown)}")
         d = dict(d)
         if d.get("resize") is not None:
             d["resize"] = tuple(d["resize"])

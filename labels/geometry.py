@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.frames import Calibration, FrameError
+from labels.errors import FrameError
+from pipeline.frames import Calibration
 
 __all__ = ["Geometry", "plan_geometry"]
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labels.errors import LabelsError
+
 __all__ = [
     "GROUND", "CLOSE", "MIDDLE", "FAR", "MIXED", "IGNORE", "NUM_CLASSES", "CLASS_NAMES", "CLASS_COLORS",
     "QuadtreeError", "QuadtreeLevel", "compile_quadtree", "decode_quadtree", "class_counts", "level_counts",
@@ -30,7 +32,7 @@ CLASS_NAMES = ["ground", "close", "middle", "far"]
 CLASS_COLORS = [[128, 128, 128], [255, 0, 0], [255, 255, 0], [0, 200, 0]]
 
 
-class QuadtreeError(ValueError):
+class QuadtreeError(LabelsError, ValueError):
     """A label map or a node list that does not fit the quadtree contract (message names the value)."""
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from labels.config import LabelConfig
+from labels.errors import LabelsError
 from labels.ground import GroundFit, fit_ground, height_slope, rays
 from labels.quadtree import CLOSE, GROUND, IGNORE
 from pipeline.frames import Calibration
@@ -16,7 +17,7 @@ from pipeline.frames import Calibration
 __all__ = ["SegmentError", "segment", "segment_depth"]
 
 
-class SegmentError(ValueError):
+class SegmentError(LabelsError, ValueError):
     """Depth, validity and calibration that do not fit together (the message names the shapes)."""
 
 

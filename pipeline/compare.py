@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from labels.quadtree import decode_quadtree
+from pipeline.errors import PipelineError
 from pipeline.shards import ShardReader, read_index
 from train.metrics import CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou
 
@@ -32,7 +33,7 @@ __all__ = ["ClassAgreement", "Agreement", "CompareError", "compare_label_dirs", 
 NUM = len(CLASS_NAMES)
 
 
-class CompareError(ValueError):
+class CompareError(PipelineError, ValueError):
     """Two runs that cannot be compared (sizes or images differ for a frame id); names the frame."""
 
 

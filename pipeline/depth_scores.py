@@ -2,7 +2,7 @@
 
 A `labels` run knows, for every frame with GT (KITTI stereo 2015/2012, raw with LiDAR, synthetic
 scenes), how far its backend's disparity is from the truth.  A sample of them (the first
-`RunConfig.score_per_shard` frames with GT of each shard) gets a score row,
+`LabelRunConfig.score_per_shard` frames with GT of each shard) gets a score row,
 stored with the frame's shard (attribute `depth_scores`, so a resumed run keeps the scores of
 the shards it keeps) and summed up in index.json (`depth_scores`, `quality_gates`).  Beside the
 backend, SGBM is scored on the same frames when the backend is neither SGBM nor GT: the depth gate

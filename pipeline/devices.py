@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import re
 
+from pipeline.errors import PipelineError
+
 __all__ = ["DeviceError", "DEVICE_HELP", "resolve_device"]
 
 DEVICE_HELP = "auto, cpu, cuda or cuda:N"
 _PATTERN = re.compile(r"(auto|cpu|cuda)(:\d+)?")
 
 
-class DeviceError(ValueError):
+class DeviceError(PipelineError, ValueError):
     """A device name that is not valid or not usable here; the message names it and says why."""
 
 

@@ -9,14 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labels.errors import FrameError
+
 __all__ = ["Calibration", "StereoFrame", "FrameError"]
-
-
-class FrameError(ValueError):
-    """Bad input for one frame (missing or corrupt file, malformed calibration).
-
-    The message names the offending file or value and the cause, on one line.
-    """
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ import numpy as np
 
 from labels.quadtree import MIXED
 from pipeline.draw import TITLE_HEIGHT, colourise, draw_quadtree_borders, enlarge, level_panel, tile, titled
+from pipeline.errors import PipelineError
 from pipeline.shards import ShardReader
 
 __all__ = ["InspectError", "describe", "format_description", "describe_frame", "format_frame",
@@ -30,7 +31,7 @@ FIGURE_COLS = 2  # panels per row of the frame picture
 FIGURE_PAD = 8   # pixels between and around panels
 
 
-class InspectError(ValueError):
+class InspectError(PipelineError, ValueError):
     """A frame that is not in the shard (the message names it and the shard)."""
 
 

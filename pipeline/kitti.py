@@ -30,6 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from pipeline.calib import read_calib_file, stereo_calibration
+from pipeline.errors import PipelineError
 from pipeline.frames import Calibration, FrameError, StereoFrame
 from pipeline.kitti_odometry import ODOMETRY_KEYS, is_sequence_folder, odometry_candidates, sequences_prefix
 from pipeline.pngio import png_size, read_rgb, read_uint16_scaled
@@ -45,7 +46,7 @@ RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_\d{4}_sync$")
 _SUBSETS = ("training", "testing")
 
 
-class LayoutError(ValueError):
+class LayoutError(PipelineError, ValueError):
     """A root that is missing or in no known KITTI layout (message names the root and the cause)."""
 
 

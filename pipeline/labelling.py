@@ -46,12 +46,12 @@ from pipeline.shards import (
     read_index, shard_name, shard_status, write_index,
 )
 
-__all__ = ["LabellingError", "RunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
+__all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
            "check_writable"]  # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
 
 @dataclass(frozen=True)
-class RunConfig:
+class LabelRunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
     this machine's share (shard_index of num_shards), depth stored, the image's gzip level (None:
     stored without deflate, the fast default; 1..9 smaller files, ~35 ms per real frame more),
@@ -117,7 +117,7 @@ def _depth_in_main(backend: Any) -> bool:
     return str(getattr(backend, "device", "cpu")).startswith("cuda")
 
 
-def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelConfig, run: RunConfig,
+def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelConfig, run: LabelRunConfig,
                   frame_errors: tuple[type[BaseException], ...] = (FrameError,)) -> RunSummary:
     """Label this process's share of `manifest` into shards under `out`; returns the summary.
 
@@ -147,7 +147,7 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     return summary
 
 
-def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run: RunConfig,
+def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run: LabelRunConfig,
                 frame_errors: tuple[type[BaseException], ...]) -> RunSummary:
     rows = manifest.rows
     k = run.frames_per_shard
@@ -216,7 +216,7 @@ def _scored_rows(rows: Any, k: int, per_shard: int) -> list[int]:
 
 
 def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcome], attrs: dict,
-                 target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
+                 target: tuple[int, int], config: LabelConfig, run: LabelRunConfig, summary: RunSummary,
                  bar: tqdm) -> None:
     """Consume group g's outcomes from the ordered stream into shard g (renamed into place on success).
 
@@ -234,7 +234,7 @@ def _write_group(out: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
 
 
 def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcome], attrs: dict,
-                target: tuple[int, int], config: LabelConfig, run: RunConfig, summary: RunSummary,
+                target: tuple[int, int], config: LabelConfig, run: LabelRunConfig, summary: RunSummary,
                 bar: tqdm) -> None:
     failures: list[list[str]] = []
     scores: list[list] = []  # [frame_id, score row] of the group's frames with GT
@@ -280,7 +280,7 @@ def _failures_csv(failures: list[tuple[str, str]]) -> str:
 
 
 def _finish(out: Path, groups: list[int], stage_config: dict, chash: str, mhash: str,
-            target: tuple[int, int], config: LabelConfig, run: RunConfig, num_groups: int,
+            target: tuple[int, int], config: LabelConfig, run: LabelRunConfig, num_groups: int,
             skipped: list[list[str]]) -> Path:
     """Write this process's part index (and, for an unsplit run, failures.csv and index.json)."""
     part = {

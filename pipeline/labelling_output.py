@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from pipeline.errors import PipelineError
 from pipeline.io_utils import TMP_SUFFIX, real_name, sha256_file
 from pipeline.shards import INDEX_NAME, ShardError, read_index, shard_name, shard_status
 
@@ -22,7 +23,7 @@ __all__ = ["LabellingError", "check_writable", "missing_dirs", "remove_if_empty"
 _SHARD = re.compile(r"^shard-(\d{5})\.h5$")
 
 
-class LabellingError(RuntimeError):
+class LabellingError(PipelineError, RuntimeError):
     """A run that cannot start or finish (unwritable or locked output, differing config, missing
     index parts, a dead worker); the message names the file or frames and the cause.  Defined
     here, the lowest module that raises it; `pipeline.labelling` re-exports it."""

@@ -20,6 +20,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator
 
+from pipeline.errors import PipelineError
 from pipeline.labelling_work import FrameOutcome, FrameWork
 
 __all__ = ["WorkerLost", "outcomes"]
@@ -29,7 +30,7 @@ __all__ = ["WorkerLost", "outcomes"]
 _WORK: FrameWork | None = None
 
 
-class WorkerLost(RuntimeError):
+class WorkerLost(PipelineError, RuntimeError):
     """A worker process died (killed, out of memory) before it returned its frame's outcome."""
 
     def __init__(self, frame_ids: list[str]) -> None:

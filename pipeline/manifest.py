@@ -28,6 +28,7 @@ from typing import Any
 import pandas as pd
 
 from pipeline import __version__
+from pipeline.errors import PipelineError
 from pipeline.frames import FrameError, StereoFrame
 from pipeline.io_utils import atomic_write_text, canonical_json
 from pipeline.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan
@@ -49,7 +50,7 @@ _STR_COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left",
                 "subset", "side"]
 
 
-class ManifestError(ValueError):
+class ManifestError(PipelineError, ValueError):
     """A bad manifest, split file or build option (message names the file or value and the cause)."""
 
 

@@ -21,10 +21,12 @@ import socket
 from pathlib import Path
 from typing import Iterator
 
+from pipeline.errors import PipelineError
+
 __all__ = ["RunLocked", "lock_name", "hold_run_lock"]
 
 
-class RunLocked(RuntimeError):
+class RunLocked(PipelineError, RuntimeError):
     """Another process holds the directory's run lock (the message names it)."""
 
 

@@ -24,6 +24,7 @@ import pandas as pd
 
 from labels.quadtree import CLASS_COLORS, CLASS_NAMES, QuadtreeLevel, class_counts, level_counts
 from pipeline import __version__
+from pipeline.errors import PipelineError
 from pipeline.io_utils import atomic_path, canonical_json, sha256_file
 from pipeline.shard_codec import encode_chunk
 
@@ -50,7 +51,7 @@ NODE_CHUNK = 1 << 16   # nodes per chunk of the quadtree datasets
 JSON_ATTRS = ("class_names", "class_colors", "config", "failures", "depth_scores")
 
 
-class ShardError(ValueError):
+class ShardError(PipelineError, ValueError):
     """A shard or index that is missing, incomplete or does not follow the layout (names the file)."""
 
 

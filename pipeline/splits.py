@@ -7,12 +7,14 @@ import os
 import re
 from pathlib import Path
 
+from pipeline.errors import PipelineError
+
 __all__ = ["SPLITS", "assign_splits", "parse_split_file", "split_name_for", "SplitFileError"]
 
 SPLITS = ("train", "val", "test")
 
 
-class SplitFileError(ValueError):
+class SplitFileError(PipelineError, ValueError):
     """A malformed split file or --split-file argument (message names the file and line)."""
 
 

@@ -32,6 +32,7 @@ import pandas as pd
 
 from labels.quadtree import CLASS_NAMES
 from pipeline.draw import CLASS_COLORS, bar_chart, tile
+from pipeline.errors import PipelineError
 from pipeline.shards import ShardError, ShardReader
 
 __all__ = [
@@ -44,7 +45,7 @@ BY_CHOICES = ("split", "drive", "shard")
 COUNT_COLUMNS = [f"count_{name}" for name in CLASS_NAMES] + ["count_ignore"]
 
 
-class StatsError(ValueError):
+class StatsError(PipelineError, ValueError):
     """Bad input to stats (no usable shard, inconsistent level counts); the message says which."""
 
 

@@ -21,13 +21,15 @@ from typing import Any
 
 import torch
 
+from pipeline.errors import PipelineError
+
 __all__ = ["CHECKSUM_KEY", "ChecksumError", "iter_tensors", "tensor_checksum", "verify_tensor_checksum",
            "check_checkpoint_tensors", "non_finite_tensors"]
 
 CHECKSUM_KEY = "tensor_sha256"
 
 
-class ChecksumError(ValueError):
+class ChecksumError(PipelineError, ValueError):
     """The tensors of a checkpoint do not match the checksum stored with them (the file changed)."""
 
 

@@ -1,14 +1,7 @@
-"""qseg stereonet: self-supervised stereo depth (a StereoNet-style network), an SGBM baseline, evaluation.
+"""qseg stereonet: self-supervised stereo depth compute on arrays (a StereoNet-style network, losses,
+warping, the SGBM baseline, depth metrics).
 
-Public surface: `make_backend`, `BACKENDS`, `DepthResult`, `BackendError` (CONTRACTS section 4), the
-network (`StereoNetConfig`, `build_model`), checkpoints (`load_model`, `save_checkpoint`, `CheckpointError`).
+Imports nothing on import (so that `stereonet.errors` is cheap for the CLI's `--help`); the public
+modules are `stereonet.config`, `stereonet.model`, `stereonet.sgbm`, `stereonet.evaluate` and
+`stereonet.errors` (CONTRACTS section 4).
 """
-
-from stereonet.backends import BACKENDS, BackendError, DepthResult, make_backend
-from stereonet.checkpoint import load_model, save_checkpoint
-from stereonet.config import StereoNetConfig
-from stereonet.errors import CheckpointError
-from stereonet.model import build_model
-
-__all__ = ["BACKENDS", "BackendError", "DepthResult", "make_backend", "load_model", "save_checkpoint",
-           "StereoNetConfig", "CheckpointError", "build_model"]

@@ -16,10 +16,11 @@ from typing import Any
 import torch
 
 from pipeline import __version__
+from pipeline.errors import StereoCheckpointError
 from pipeline.io_utils import atomic_path, first_sentence
 from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, tensor_checksum
-from stereonet.config import ConfigError, StereoNetConfig
-from stereonet.errors import CheckpointError
+from stereonet.config import StereoNetConfig
+from stereonet.errors import StereoConfigError
 from stereonet.model import StereoNet, build_model
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint", "load_model", "load_init"]
@@ -47,23 +48,23 @@ def save_checkpoint(path: str | os.PathLike, model: StereoNet, **extra: Any) -> 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """The checkpoint's dict, after checking it is a readable qseg stereonet checkpoint.
 
-    Raises CheckpointError (missing, truncated/corrupt, or not a stereonet checkpoint).
+    Raises StereoCheckpointError (missing, truncated/corrupt, or not a stereonet checkpoint).
     """
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
+        raise StereoCheckpointError(f"{path}: no such checkpoint file")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for damaged files; all mean the same here
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {first_sentence(exc)}") from None
+        raise StereoCheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {first_sentence(exc)}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format: {found!r})")
+        raise StereoCheckpointError(f"{path}: not a {FORMAT} checkpoint (format: {found!r})")
     if payload.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(
+        raise StereoCheckpointError(
             f"{path}: checkpoint format_version {payload.get('format_version')!r}, this code reads {FORMAT_VERSION}"
         )
-    check_checkpoint_tensors(payload, path, CheckpointError)
+    check_checkpoint_tensors(payload, path, StereoCheckpointError)
     return payload
 
 
@@ -76,14 +77,14 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
     payload = read_checkpoint(path)
     try:
         cfg = StereoNetConfig.from_dict(payload["model_config"])
-    except (KeyError, TypeError, ConfigError) as exc:
-        raise CheckpointError(f"{path}: bad model_config: {exc}") from exc
+    except (KeyError, TypeError, StereoConfigError) as exc:
+        raise StereoCheckpointError(f"{path}: bad model_config: {exc}") from exc
     model = build_model(cfg)
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
     except (KeyError, RuntimeError) as exc:
         first = str(exc).strip().splitlines()[:3]
-        raise CheckpointError(f"{path}: weights do not match the stored architecture: {' '.join(first)}") from exc
+        raise StereoCheckpointError(f"{path}: weights do not match the stored architecture: {' '.join(first)}") from exc
     return model.to(device).eval(), payload
 
 
@@ -92,11 +93,11 @@ def load_init(path: str | os.PathLike, model_cfg: StereoNetConfig) -> StereoNet:
 
     Its max_disparity and downsample must equal `model_cfg`'s: they fix what the disparity values
     and the cost volume mean, so a mismatch would silently train another model.  The other
-    architecture fields come from the checkpoint.  Raises CheckpointError naming the file.
+    architecture fields come from the checkpoint.  Raises StereoCheckpointError naming the file.
     """
     model, _payload = load_model(path)
     for field in ("max_disparity", "downsample"):
         have, want = getattr(model.cfg, field), getattr(model_cfg, field)
         if have != want:
-            raise CheckpointError(f"{path}: checkpoint has {field}={have}, this run asks for {want}")
+            raise StereoCheckpointError(f"{path}: checkpoint has {field}={have}, this run asks for {want}")
     return model.train()

@@ -5,11 +5,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-__all__ = ["StereoNetConfig", "ConfigError"]
+from stereonet.errors import StereoConfigError
 
-
-class ConfigError(ValueError):
-    """A configuration value is out of range; the message names the field and the value."""
+__all__ = ["StereoNetConfig", "StereoConfigError"]
 
 
 @dataclass(frozen=True)
@@ -42,23 +40,23 @@ class StereoNetConfig:
 
     def __post_init__(self) -> None:
         if not 1 <= self.downsample <= 4:
-            raise ConfigError(f"downsample must be in 1..4, got {self.downsample}")
+            raise StereoConfigError(f"downsample must be in 1..4, got {self.downsample}")
         if self.max_disparity <= 0 or self.max_disparity % self.factor:
-            raise ConfigError(
+            raise StereoConfigError(
                 f"max_disparity must be a positive multiple of {self.factor}, got {self.max_disparity}"
             )
         for name in ("feature_channels", "cost_channels", "cost_layers"):
             if getattr(self, name) <= 0:
-                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+                raise StereoConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if self.tower_blocks < 0:
-            raise ConfigError(f"tower_blocks must be >= 0, got {self.tower_blocks}")
+            raise StereoConfigError(f"tower_blocks must be >= 0, got {self.tower_blocks}")
         if len(self.refine_channels) != self.downsample or min(self.refine_channels) <= 0:
-            raise ConfigError(
+            raise StereoConfigError(
                 f"refine_channels needs {self.downsample} positive entries (one per x2 stage), "
                 f"got {self.refine_channels}"
             )
         if not self.refine_dilations or min(self.refine_dilations) <= 0:
-            raise ConfigError(f"refine_dilations must be positive, got {self.refine_dilations}")
+            raise StereoConfigError(f"refine_dilations must be positive, got {self.refine_dilations}")
 
     @property
     def factor(self) -> int:
@@ -78,5 +76,5 @@ class StereoNetConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise ConfigError(f"unknown StereoNetConfig keys {sorted(unknown)}")
+            raise StereoConfigError(f"unknown StereoNetConfig keys {sorted(unknown)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})

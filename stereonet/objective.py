@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import torch
 import torch.nn.functional as F
 
-from stereonet.config import ConfigError
+from stereonet.errors import StereoConfigError
 from stereonet.data import mirror_swap
 from stereonet.losses import (
     candidate_cross_entropy, candidate_errors, cost_volume_loss, lr_consistency_loss, masked_mean,
@@ -49,11 +49,11 @@ class LossConfig:
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
             if v < 0:
-                raise ConfigError(f"loss weight {k} must be >= 0, got {v}")
+                raise StereoConfigError(f"loss weight {k} must be >= 0, got {v}")
         if not 0 <= self.ssim_alpha <= 1:
-            raise ConfigError(f"ssim_alpha must be in [0, 1], got {self.ssim_alpha}")
+            raise StereoConfigError(f"ssim_alpha must be in [0, 1], got {self.ssim_alpha}")
         if not 0 < self.cost_volume_until <= 1:
-            raise ConfigError(f"cost_volume_until must be in (0, 1], got {self.cost_volume_until}")
+            raise StereoConfigError(f"cost_volume_until must be in (0, 1], got {self.cost_volume_until}")
 
     def to_dict(self) -> dict:
         return asdict(self)

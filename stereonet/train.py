@@ -24,8 +24,10 @@ from tqdm import tqdm
 
 from pipeline import __version__
 from pipeline.devices import resolve_device
+from pipeline.errors import TrainingDiverged
 from stereonet.checkpoint import load_init, read_checkpoint, save_checkpoint
-from stereonet.config import ConfigError, StereoNetConfig
+from stereonet.config import StereoNetConfig
+from stereonet.errors import StereoConfigError
 from stereonet.data import PairBank
 from stereonet.model import StereoNet, build_model
 from stereonet.objective import LossConfig, compute_loss
@@ -35,10 +37,6 @@ __all__ = ["TrainConfig", "TrainingDiverged", "train", "budget_record", "LAST", 
 LAST, FINAL, LOG = "last.pt", "stereonet.pt", "loss.csv"
 _LOG_FIELDS = ["step", "elapsed_s", "lr", "total", "photometric", "smoothness", "lr_consistency",
                "cost_volume", "supervised", "proxy", "candidate_ce"]
-
-
-class TrainingDiverged(RuntimeError):
-    """A loss became NaN/inf; the message gives the step and the last good checkpoint."""
 
 
 @dataclass(frozen=True)
@@ -65,17 +63,17 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.steps <= 0:
-            raise ConfigError(f"steps must be positive, got {self.steps}")
+            raise StereoConfigError(f"steps must be positive, got {self.steps}")
         if self.minutes is not None and not self.minutes > 0:
-            raise ConfigError(f"minutes must be positive, got {self.minutes}")
+            raise StereoConfigError(f"minutes must be positive, got {self.minutes}")
         if self.batch_size <= 0 or min(self.crop) <= 0:
-            raise ConfigError(f"batch_size and crop must be positive, got {self.batch_size}, {self.crop}")
+            raise StereoConfigError(f"batch_size and crop must be positive, got {self.batch_size}, {self.crop}")
         if self.supervision not in ("none", "gt", "sgbm"):
-            raise ConfigError(f"supervision must be 'none', 'gt' or 'sgbm', got {self.supervision!r}")
+            raise StereoConfigError(f"supervision must be 'none', 'gt' or 'sgbm', got {self.supervision!r}")
         if not (0 < self.lr and 0 < self.lr_drop_at <= 1 and 0 <= self.flip_prob <= 1):
-            raise ConfigError(f"bad lr / lr_drop_at / flip_prob: {self.lr}, {self.lr_drop_at}, {self.flip_prob}")
+            raise StereoConfigError(f"bad lr / lr_drop_at / flip_prob: {self.lr}, {self.lr_drop_at}, {self.flip_prob}")
         if self.checkpoint_every <= 0 or self.log_every <= 0:
-            raise ConfigError("checkpoint_every and log_every must be positive")
+            raise StereoConfigError("checkpoint_every and log_every must be positive")
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

@@ -17,7 +17,7 @@ from labels.config import LabelConfig
 from pipeline.calib import stereo_calibration
 from pipeline.cli import main
 from pipeline.frames import Calibration, FrameError, StereoFrame
-from pipeline.labelling import RunConfig, run_labelling
+from pipeline.labelling import LabelRunConfig, run_labelling
 from pipeline.labelling_work import target_size
 from pipeline.manifest import build_manifest, write_manifest
 from pipeline.shards import ShardReader, read_index
@@ -31,7 +31,7 @@ CONFIG = LabelConfig(disparity_tolerance=0.1)
 
 def run(out, manifest, **kwargs):
     return run_labelling(manifest, out, make_backend("gt"), CONFIG,
-                         RunConfig(frames_per_shard=kwargs.pop("frames_per_shard", 4), progress=False, **kwargs))
+                         LabelRunConfig(frames_per_shard=kwargs.pop("frames_per_shard", 4), progress=False, **kwargs))
 
 
 class OddManifest(FakeManifest):

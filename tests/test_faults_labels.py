@@ -71,13 +71,13 @@ def labels_cli(root: Path, out: Path, *extra: str):
 RUN_SCRIPT = """
 import sys
 from labels.config import LabelConfig
-from pipeline.labelling import LabellingError, RunConfig, run_labelling
+from pipeline.labelling import LabellingError, LabelRunConfig, run_labelling
 from stereonet.backends import make_backend
 from tests._labels_helpers import FakeManifest
 try:
     run_labelling(FakeManifest(int(sys.argv[2]), delay=float(sys.argv[3])), sys.argv[1], make_backend("gt"),
                   LabelConfig(disparity_tolerance=0.1),
-                  RunConfig(frames_per_shard=3, workers=int(sys.argv[4]), progress=False))
+                  LabelRunConfig(frames_per_shard=3, workers=int(sys.argv[4]), progress=False))
 except LabellingError as err:
     sys.exit(f"error: {err}")
 """

@@ -14,7 +14,7 @@ import h5py
 import pytest
 
 from labels.config import LabelConfig
-from pipeline.labelling import LabellingError, RunConfig, merge_index, run_labelling
+from pipeline.labelling import LabellingError, LabelRunConfig, merge_index, run_labelling
 from pipeline.shards import ShardReader, read_index
 from stereonet.backends import make_backend
 from tests._labels_helpers import FakeManifest
@@ -26,7 +26,7 @@ CONFIG = LabelConfig(disparity_tolerance=0.1)
 def run(out, manifest=None, **kwargs):
     kwargs.setdefault("frames_per_shard", 3)
     kwargs.setdefault("progress", False)
-    return run_labelling(manifest or FakeManifest(8), out, make_backend("gt"), CONFIG, RunConfig(**kwargs))
+    return run_labelling(manifest or FakeManifest(8), out, make_backend("gt"), CONFIG, LabelRunConfig(**kwargs))
 
 
 def digests(directory: Path) -> dict[str, dict[str, str]]:
@@ -92,11 +92,11 @@ def test_resume_keeps_complete_shards_and_redoes_the_rest(reference, tmp_path):
 KILL_SCRIPT = """
 import sys
 from labels.config import LabelConfig
-from pipeline.labelling import RunConfig, run_labelling
+from pipeline.labelling import LabelRunConfig, run_labelling
 from stereonet.backends import make_backend
 from tests._labels_helpers import FakeManifest
 run_labelling(FakeManifest(8, delay=0.25), sys.argv[1], make_backend("gt"), LabelConfig(disparity_tolerance=0.1),
-              RunConfig(frames_per_shard=3, progress=False))
+              LabelRunConfig(frames_per_shard=3, progress=False))
 """
 
 
@@ -159,7 +159,7 @@ def test_store_depth_and_resize(tmp_path):
     manifest = FakeManifest(2, width=330, height=100)
     config = LabelConfig(disparity_tolerance=0.1, resize=(160, 64))
     run_labelling(manifest, tmp_path, make_backend("gt"), config,
-                  RunConfig(frames_per_shard=4, store_depth=True, progress=False))
+                  LabelRunConfig(frames_per_shard=4, store_depth=True, progress=False))
     reader = ShardReader(tmp_path / "shard-00000.h5")
     assert reader.read_label(0).shape == (64, 160) and reader.read_image(1).shape == (64, 160, 3)
     meta = reader.read_meta(0)

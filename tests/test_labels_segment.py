@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from labels.config import ConfigError, LabelConfig
+from labels.config import LabelConfig
+from labels.errors import LabelConfigError
 from labels.geometry import plan_geometry
 from labels.ground import FITTED, PRIOR, fit_ground
 from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
@@ -76,9 +77,9 @@ def test_no_road_falls_back_to_the_prior():
 
 
 def test_config_validation():
-    with pytest.raises(ConfigError, match="close_max"):
+    with pytest.raises(LabelConfigError, match="close_max"):
         LabelConfig(close_max=30.0)
-    with pytest.raises(ConfigError, match="resize 1000x352"):
+    with pytest.raises(LabelConfigError, match="resize 1000x352"):
         LabelConfig(resize=(1000, 352))
     cfg = LabelConfig(resize=(640, 192))
     assert LabelConfig.from_dict(cfg.to_dict()) == cfg

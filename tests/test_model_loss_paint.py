@@ -6,7 +6,8 @@ import torch
 import torch.nn.functional as F
 
 from tests._model_helpers import IGNORE, LevelTarget, blob_labels, quadtree_targets
-from train.config import ConfigError, ModelConfig
+from train.config import ModelConfig
+from train.errors import TrainConfigError
 from train.decoder import LevelOutput
 from train.loss import LossInputError, quadtree_loss
 from train.model import QuadtreeOutput
@@ -71,9 +72,9 @@ def test_config_validation_and_roundtrip():
     for bad, match in [(dict(arch="octree"), "model.arch='octree'"), (dict(encoder="vgg"), "model.encoder"),
                        (dict(num_levels=5), "num_levels=5"), (dict(decoder_channels=(8, 8)), "decoder_channels"),
                        (dict(level_weights=(1, 1, 1, 1, 1, -1)), "level_weights")]:
-        with pytest.raises(ConfigError, match=match):
+        with pytest.raises(TrainConfigError, match=match):
             ModelConfig(**bad)
-    with pytest.raises(ConfigError, match="unknown key"):
+    with pytest.raises(TrainConfigError, match="unknown key"):
         ModelConfig.from_dict({"arch": "sparse", "chanels": 3})
 
 

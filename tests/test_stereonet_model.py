@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from stereonet.config import ConfigError, StereoNetConfig
+from stereonet.config import StereoNetConfig
+from stereonet.errors import StereoConfigError
 from stereonet.model import build_model, cost_volume, pad_to_multiple, soft_argmin
 
 from _stereonet_helpers import small_config
@@ -69,11 +70,11 @@ def test_default_model_size_is_small():
     ({"cost_layers": 0}, "cost_layers"),
 ])
 def test_config_errors_name_the_field(kw, match):
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(StereoConfigError, match=match):
         StereoNetConfig(**kw)
 
 
 def test_config_dict_round_trip():
     assert StereoNetConfig.from_dict(SMALL.to_dict()) == SMALL
-    with pytest.raises(ConfigError, match="unknown"):
+    with pytest.raises(StereoConfigError, match="unknown"):
         StereoNetConfig.from_dict({**SMALL.to_dict(), "layers": 3})

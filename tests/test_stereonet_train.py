@@ -10,14 +10,14 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main
+from pipeline.errors import CheckpointError, TrainingDiverged
 from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
 from stereonet.checkpoint import load_model, read_checkpoint, save_checkpoint
 from stereonet.data import PairBank, mirror_swap
-from stereonet.errors import CheckpointError
 from stereonet.losses import photometric_loss
 from stereonet.model import build_model
 from stereonet.objective import LossConfig, compute_loss
-from stereonet.train import TrainConfig, TrainingDiverged, train
+from stereonet.train import TrainConfig, train
 import stereonet.train as train_module
 
 from _stereonet_helpers import make_frame, small_config

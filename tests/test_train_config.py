@@ -7,7 +7,8 @@ import dataclasses
 import pytest
 
 from train.config import ModelConfig
-from train.fit_config import ConfigError, FitConfig, load_fit_config, parse_overrides
+from train.errors import TrainConfigError
+from train.fit_config import FitConfig, load_fit_config, parse_overrides
 
 
 def test_defaults_and_overrides_typed():
@@ -47,16 +48,16 @@ def test_round_trip_through_dict():
     ("justtext", "SECTION.KEY=VALUE"),
 ])
 def test_bad_values_name_the_key(override, match):
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(TrainConfigError, match=match):
         load_fit_config(None, [override])
 
 
 def test_bad_files(tmp_path):
-    with pytest.raises(ConfigError, match="not found"):
+    with pytest.raises(TrainConfigError, match="not found"):
         load_fit_config(tmp_path / "none.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[data\n")
-    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+    with pytest.raises(TrainConfigError, match="bad.toml: not valid TOML"):
         load_fit_config(bad)
 
 

@@ -28,8 +28,10 @@ from typing import Any
 import torch
 
 from pipeline import __version__
+from pipeline.errors import CheckpointError
 from pipeline.io_utils import atomic_path, canonical_json, config_hash, first_sentence
 from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
+from train.errors import TrainError
 
 __all__ = ["CheckpointError", "NonFiniteCheckpoint", "Checkpoint", "save_checkpoint", "load_checkpoint",
            "load_model_weights", "restore_rng"]
@@ -39,11 +41,7 @@ VERSION = 1
 _REQUIRED = ("format", "version", "config", "model", "step", "epoch", "batch_in_epoch")
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, truncated, not ours, or does not fit the model."""
-
-
-class NonFiniteCheckpoint(CheckpointError):
+class NonFiniteCheckpoint(CheckpointError, TrainError):
     """Refused to save: the model or optimizer holds nan/inf (the run diverged); `.names` lists them."""
 
     def __init__(self, path: Path, names: list[str]) -> None:

@@ -15,10 +15,10 @@ from pipeline.io_utils import json_safe
 from pipeline.shards import ShardError
 from train.checkpoint import CheckpointError
 from train.data import ShardDataError
-from train.fit_config import ConfigError, load_fit_config
+from train.fit_config import TrainConfigError, load_fit_config
 
 # Library errors a user can cause (bad flags, files, shards); anything else is a bug and keeps its traceback.
-USER_ERRORS = (ConfigError, CheckpointError, ShardDataError, ShardError, ValueError, FileNotFoundError)
+USER_ERRORS = (TrainConfigError, CheckpointError, ShardDataError, ShardError, ValueError, FileNotFoundError)
 
 
 @contextlib.contextmanager

@@ -5,16 +5,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-__all__ = ["ModelConfig", "ARCHS", "ENCODERS", "ConfigError"]
+from train.errors import TrainConfigError
+
+__all__ = ["ModelConfig", "ARCHS", "ENCODERS", "TrainConfigError"]
 
 ARCHS = ("sparse", "dense", "dense-lite")
 ENCODERS = ("resnet18", "resnet50")
 # Q5 is decoded on the encoder's 1/32 map, so the level count is fixed by the encoder's depth.
 SUPPORTED_LEVELS = 6
-
-
-class ConfigError(ValueError):
-    """A model configuration value is out of range; the message names the field and the value."""
 
 
 @dataclass(frozen=True)
@@ -48,25 +46,25 @@ class ModelConfig:
         object.__setattr__(self, "decoder_channels", tuple(int(c) for c in self.decoder_channels))
         object.__setattr__(self, "level_weights", tuple(float(w) for w in self.level_weights))
         if self.arch not in ARCHS:
-            raise ConfigError(f"model.arch={self.arch!r}: expected one of {ARCHS}")
+            raise TrainConfigError(f"model.arch={self.arch!r}: expected one of {ARCHS}")
         if self.encoder not in ENCODERS:
-            raise ConfigError(f"model.encoder={self.encoder!r}: expected one of {ENCODERS}")
+            raise TrainConfigError(f"model.encoder={self.encoder!r}: expected one of {ENCODERS}")
         if self.num_classes < 1:
-            raise ConfigError(f"model.num_classes={self.num_classes}: must be >= 1")
+            raise TrainConfigError(f"model.num_classes={self.num_classes}: must be >= 1")
         if self.num_levels != SUPPORTED_LEVELS:
-            raise ConfigError(
+            raise TrainConfigError(
                 f"model.num_levels={self.num_levels}: only {SUPPORTED_LEVELS} is supported "
                 "(Q5 is decoded on the encoder's 1/32 map)")
         if len(self.decoder_channels) != self.num_levels or min(self.decoder_channels) < 1:
-            raise ConfigError(f"model.decoder_channels={list(self.decoder_channels)}: need "
+            raise TrainConfigError(f"model.decoder_channels={list(self.decoder_channels)}: need "
                               f"{self.num_levels} positive values, coarse to fine")
         if len(self.level_weights) != self.num_levels or min(self.level_weights) < 0:
-            raise ConfigError(f"model.level_weights={list(self.level_weights)}: need "
+            raise TrainConfigError(f"model.level_weights={list(self.level_weights)}: need "
                               f"{self.num_levels} non-negative values, coarse to fine")
         if self.blocks_per_level < 0:
-            raise ConfigError(f"model.blocks_per_level={self.blocks_per_level}: must be >= 0")
+            raise TrainConfigError(f"model.blocks_per_level={self.blocks_per_level}: must be >= 0")
         if self.stem_channels < 1:
-            raise ConfigError(f"model.stem_channels={self.stem_channels}: must be >= 1")
+            raise TrainConfigError(f"model.stem_channels={self.stem_channels}: must be >= 1")
 
     @property
     def levels(self) -> tuple[int, ...]:
@@ -79,9 +77,9 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "ModelConfig":
-        """Inverse of `to_dict`; an unknown key raises ConfigError naming it."""
+        """Inverse of `to_dict`; an unknown key raises TrainConfigError naming it."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ConfigError(f"model config: unknown key(s) {unknown}; known: {sorted(known)}")
+            raise TrainConfigError(f"model config: unknown key(s) {unknown}; known: {sorted(known)}")
         return cls(**data)

@@ -26,12 +26,13 @@ from torch.utils.data import Dataset
 
 from pipeline.io_utils import first_sentence
 from pipeline.shards import ShardError, ShardReader, read_index
+from train.errors import TrainError
 
 __all__ = ["ShardDataError", "Augment", "LevelTarget", "Batch", "ShardDataset", "collate",
            "image_to_tensor", "flip_levels"]
 
 
-class ShardDataError(ValueError):
+class ShardDataError(TrainError, ValueError):
     """Shard directories that cannot be used (missing index, wrong schema, no frames of a split)."""
 
 

@@ -40,16 +40,13 @@ else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
 from train.config import ModelConfig
+from train.errors import TrainConfigError
 
-__all__ = ["ConfigError", "DataConfig", "OptimConfig", "RunConfig", "FitConfig", "load_fit_config",
+__all__ = ["TrainConfigError", "DataConfig", "OptimConfig", "RunConfig", "FitConfig", "load_fit_config",
            "parse_overrides"]
 
 SCHEDULES = ("constant", "cosine", "step")
 DEVICES = ("auto", "cpu", "cuda")
-
-
-class ConfigError(ValueError):
-    """A bad config file, key or value; the message names the key and the cause."""
 
 
 @dataclass(frozen=True)
@@ -168,10 +165,10 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "FitConfig":
-        """Build from a nested dict {section: {key: value}}; unknown sections or keys raise ConfigError."""
+        """Build from a nested dict {section: {key: value}}; unknown sections or keys raise TrainConfigError."""
         unknown = set(raw) - set(SECTIONS)
         if unknown:
-            raise ConfigError(f"unknown config section(s) {sorted(unknown)}; known: {list(SECTIONS)}")
+            raise TrainConfigError(f"unknown config section(s) {sorted(unknown)}; known: {list(SECTIONS)}")
         return cls(**{name: _build_section(name, SECTIONS[name], raw.get(name, {})) for name in SECTIONS})
 
 
@@ -180,7 +177,7 @@ SECTIONS: dict[str, type] = {"data": DataConfig, "model": ModelConfig, "optim": 
 
 def _check(ok: bool, key: str, value: Any, cause: str) -> None:
     if not ok:
-        raise ConfigError(f"{key}={value!r}: {cause}")
+        raise TrainConfigError(f"{key}={value!r}: {cause}")
 
 
 def _check_finite(config: Any, section: str) -> None:
@@ -190,7 +187,7 @@ def _check_finite(config: Any, section: str) -> None:
         value = getattr(config, f.name)
         items = value if isinstance(value, tuple) else (value,)
         if any(isinstance(v, float) and not math.isfinite(v) for v in items):
-            raise ConfigError(f"{section}.{f.name}={value!r}: must be finite")
+            raise TrainConfigError(f"{section}.{f.name}={value!r}: must be finite")
 
 
 def _coerce(key: str, value: Any, hint: Any) -> Any:
@@ -207,15 +204,15 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if hint is bool and not isinstance(value, bool):
-        raise ConfigError(f"{key}={value!r}: expected true or false")
+        raise TrainConfigError(f"{key}={value!r}: expected true or false")
     if hint in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))):
-        raise ConfigError(f"{key}={value!r}: expected a number ({hint.__name__})")
+        raise TrainConfigError(f"{key}={value!r}: expected a number ({hint.__name__})")
     if hint is int and isinstance(value, float):
-        raise ConfigError(f"{key}={value!r}: expected an integer")
+        raise TrainConfigError(f"{key}={value!r}: expected an integer")
     if hint is float and not math.isfinite(value):  # inf/nan pass every range check below and poison training
-        raise ConfigError(f"{key}={value!r}: must be a finite number")
+        raise TrainConfigError(f"{key}={value!r}: must be a finite number")
     if hint is str and not isinstance(value, str):
-        raise ConfigError(f"{key}={value!r}: expected a string")
+        raise TrainConfigError(f"{key}={value!r}: expected a string")
     return value
 
 
@@ -223,20 +220,20 @@ def _build_section(name: str, cls: type, raw: dict[str, Any]) -> Any:
     if isinstance(raw, cls):
         return raw
     if not isinstance(raw, dict):
-        raise ConfigError(f"[{name}] must be a table of key = value, got {raw!r}")
+        raise TrainConfigError(f"[{name}] must be a table of key = value, got {raw!r}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(raw) - names
     if unknown:
-        raise ConfigError(f"unknown key(s) {sorted(f'{name}.{k}' for k in unknown)}; "
+        raise TrainConfigError(f"unknown key(s) {sorted(f'{name}.{k}' for k in unknown)}; "
                           f"[{name}] has {sorted(names)}")
     values = {k: _coerce(f"{name}.{k}", v, hints.get(k, Any)) for k, v in raw.items()}
     try:
         return cls(**values)
-    except ConfigError:
+    except TrainConfigError:
         raise
     except (TypeError, ValueError) as exc:  # the model's own validation errors
-        raise ConfigError(f"[{name}]: {exc}") from exc
+        raise TrainConfigError(f"[{name}]: {exc}") from exc
 
 
 def _parse_value(text: str) -> Any:
@@ -254,7 +251,7 @@ def parse_overrides(items: typing.Iterable[str]) -> dict[str, dict[str, Any]]:
         key, sep, text = item.partition("=")
         section, dot, name = key.strip().partition(".")
         if not sep or not dot or not name:
-            raise ConfigError(f"override {item!r}: expected SECTION.KEY=VALUE, e.g. optim.lr=3e-4")
+            raise TrainConfigError(f"override {item!r}: expected SECTION.KEY=VALUE, e.g. optim.lr=3e-4")
         out.setdefault(section, {})[name] = _parse_value(text.strip())
     return out
 
@@ -267,11 +264,11 @@ def load_fit_config(path: str | Path | None = None, overrides: typing.Iterable[s
         try:
             raw = tomllib.loads(path.read_text())
         except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
+            raise TrainConfigError(f"{path}: config file not found") from None
         except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+            raise TrainConfigError(f"{path}: not valid TOML ({exc})") from None
     for section, values in parse_overrides(overrides).items():
         if not isinstance(raw.setdefault(section, {}), dict):
-            raise ConfigError(f"[{section}] in {path} is not a table")
+            raise TrainConfigError(f"[{section}] in {path} is not a table")
         raw[section].update(values)
     return FitConfig.from_dict(raw)

@@ -9,12 +9,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from train.errors import TrainError
+
 __all__ = ["quadtree_loss", "IGNORE", "LossInputError"]
 
 IGNORE = 255
 
 
-class LossInputError(ValueError):
+class LossInputError(TrainError, ValueError):
     """Outputs and targets that do not describe the same nodes."""
 
 

@@ -17,6 +17,7 @@ from train.config import ModelConfig
 from train.decoder import LevelOutput, SparseDecoder
 from train.dense import DenseDecoder
 from train.dense_lite import DenseLiteNet
+from train.errors import TrainError
 from train.resnet import ENCODER_BUILDERS
 
 __all__ = ["QuadtreeNet", "QuadtreeOutput", "LevelOutput", "build_model", "IMAGENET_MEAN", "IMAGENET_STD",
@@ -27,7 +28,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 DECODERS = {"sparse": SparseDecoder, "dense": DenseDecoder}
 
 
-class ModelInputError(ValueError):
+class ModelInputError(TrainError, ValueError):
     """Images or targets the network cannot take (shape, size, level order)."""
 
 

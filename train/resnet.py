@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from pipeline.io_utils import first_sentence
+from train.errors import TrainError
 
 __all__ = ["ResNet", "resnet18", "resnet50", "load_encoder_weights", "EncoderWeightsError", "SKIP_CHANNELS"]
 
@@ -23,7 +24,7 @@ SKIP_CHANNELS = {"resnet18": (64, 128, 256, 512), "resnet50": (256, 512, 1024, 2
 CLASSIFIER_KEYS = ("fc.weight", "fc.bias")
 
 
-class EncoderWeightsError(ValueError):
+class EncoderWeightsError(TrainError, ValueError):
     """An encoder weights file that does not match the architecture; the message names file and key."""
 
 

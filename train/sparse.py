@@ -16,11 +16,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from train.errors import TrainError
+
 __all__ = ["ActiveSet", "subm_conv", "sparse_linear", "sparse_batch_norm", "children_transposed",
            "children_coords", "gather_dense", "patch_conv", "SparseIndexError"]
 
 
-class SparseIndexError(ValueError):
+class SparseIndexError(TrainError, ValueError):
     """Coordinates that do not fit their level grid (out of range, duplicated, orphaned)."""
 
 

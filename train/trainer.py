@@ -33,13 +33,15 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from pipeline.errors import CheckpointError, TrainingDiverged
 from pipeline.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
 from pipeline.tensor_checksum import non_finite_tensors
-from train.checkpoint import CheckpointError, load_checkpoint, load_model_weights, restore_rng, save_checkpoint
+from train.checkpoint import load_checkpoint, load_model_weights, restore_rng, save_checkpoint
 from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
 from train.dense_lite import DenseOutput, dense_lite_loss
 from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
                                gather_floats, setup_distributed, wrap_model)
+from train.errors import TrainError
 from train.evaluate import predict_maps
 from train.fit_config import FitConfig, OptimConfig
 from train.logs import RunLogger
@@ -60,20 +62,17 @@ RESUMABLE_KEYS = {("run", "max_steps"), ("run", "log_every"), ("run", "checkpoin
                   ("data", "num_workers")}
 
 
-class TrainingDiverged(RuntimeError):
-    """The loss, validation loss or weights became NaN or infinite; `.step` is the step of it.
+def _diverged(step: int, what: str, checkpoint: Path | None) -> TrainingDiverged:
+    """The error for a loss, validation loss or weights that became NaN or infinite at `step`.
 
     `what` says which, e.g. "loss is nan"; `checkpoint` is the last (finite) checkpoint written.
     """
-
-    def __init__(self, step: int, what: str, checkpoint: Path | None) -> None:
-        kept = f"last good checkpoint {checkpoint}" if checkpoint else "no checkpoint written yet"
-        super().__init__(f"{what} at step {step}: training stopped ({kept}); lower optim.lr or "
-                         "raise optim.warmup_steps")
-        self.step = step
+    kept = f"last good checkpoint {checkpoint}" if checkpoint else "no checkpoint written yet"
+    return TrainingDiverged(f"{what} at step {step}: training stopped ({kept}); lower optim.lr or "
+                            "raise optim.warmup_steps")
 
 
-class LoaderFailed(RuntimeError):
+class LoaderFailed(TrainError, RuntimeError):
     """A DataLoader worker process died (killed, e.g. by the out-of-memory killer, or crashed)."""
 
 
@@ -222,7 +221,7 @@ class _Run:
         total, per_level = self.forward_loss(batch)
         bad = float(not torch.isfinite(total.detach()).item())
         if all_reduce_sum(np.array([bad]), self.ctx)[0] > 0:  # every rank stops together
-            raise TrainingDiverged(s.step + 1, f"loss is {float(total.detach())}", self.last_ckpt)
+            raise _diverged(s.step + 1, f"loss is {float(total.detach())}", self.last_ckpt)
         opt.zero_grad(set_to_none=True)
         self.scaler.scale(total).backward()
         self.scaler.unscale_(opt)
@@ -242,7 +241,7 @@ class _Run:
         # Every rank checks its own copy, so that all of them stop together (DDP keeps them equal).
         bad = non_finite_tensors({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()})
         if all_reduce_sum(np.array([float(bool(bad))]), self.ctx)[0] > 0:
-            raise TrainingDiverged(s.step, f"non-finite values in {', '.join(bad) or 'another rank'}",
+            raise _diverged(s.step, f"non-finite values in {', '.join(bad) or 'another rank'}",
                                    self.last_ckpt)
         if not self.ctx.is_main:
             return
@@ -260,7 +259,7 @@ class _Run:
         with torch.random.fork_rng(devices=cuda):
             row = self._validate()
         if not math.isfinite(row["val_loss"]):
-            raise TrainingDiverged(self.state.step, f"validation loss is {row['val_loss']}", self.last_ckpt)
+            raise _diverged(self.state.step, f"validation loss is {row['val_loss']}", self.last_ckpt)
         return row
 
     @torch.no_grad()

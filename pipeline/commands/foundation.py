@@ -12,12 +12,13 @@ from pipeline.io_utils import write_error
 from pipeline.kitti import LayoutError
 from pipeline.manifest import (ManifestConfig, ManifestError, build_manifest, sidecar_path, split_name_for,
                                write_manifest)
+from pipeline.sizes import SizeError, parse_size
 from pipeline.splits import SplitFileError
-from pipeline.synth import SYNTH_LAYOUTS, SynthConfig, SynthError, parse_size, write_synth
+from pipeline.synth import SYNTH_LAYOUTS, SynthConfig, SynthError, write_synth
 
 __all__ = ["manifest", "synth"]
 
-_USER_ERRORS = (FrameError, LayoutError, ManifestError, SplitFileError, SynthError)
+_USER_ERRORS = (FrameError, LayoutError, ManifestError, SplitFileError, SynthError, SizeError)
 
 
 @click.command("manifest")
@@ -88,7 +89,7 @@ def synth(out, frames, layout, size, seed, drives, overwrite, as_json) -> None:
       qseg-pipeline manifest /tmp/k -o /tmp/m.csv
     """
     try:
-        width, height = parse_size(size)
+        width, height = parse_size(size, "--size")
         config = SynthConfig(frames=frames, layout=layout, width=width, height=height, seed=seed, drives=drives)
         start = time.perf_counter()
         summary = write_synth(out, config, overwrite=overwrite, progress=not as_json)

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import click
 
-from labels.config import ConfigError, LabelConfig
+from labels.config import LabelConfig
+from labels.errors import LabelConfigError
 from pipeline.commands.params import with_flag_names
 from pipeline.devices import DeviceError, resolve_device
 from pipeline.frames import FrameError
-from pipeline.labelling import LabellingError, RunConfig, check_writable, merge_index, run_labelling
+from pipeline.labelling import LabellingError, LabelRunConfig, check_writable, merge_index, run_labelling
 from pipeline.run_interrupt import interrupt_guard
 from pipeline.shards import ShardError
 
@@ -73,7 +74,7 @@ def _size(text: str | None) -> tuple[int, int] | None:
 @click.option("--disparity-tolerance", type=float, default=None,
               help="Disparity error (px) tolerated on the road [default: 0.1 for gt, 1.0 otherwise].")
 @click.option("--camera-height", default=1.65, show_default=True, help="Rig prior: camera height above the road (m).")
-@click.option("--score-frames", default=RunConfig.score_per_shard, show_default=True,
+@click.option("--score-frames", default=LabelRunConfig.score_per_shard, show_default=True,
               help="Score the depth on the first N frames with GT of each shard (0: none).")
 @click.option("--no-sgbm-score", is_flag=True,
               help="On frames with GT, score only the backend (not SGBM beside it; no depth gate).")
@@ -110,18 +111,18 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
                 ground_tolerance=ground_tolerance, camera_height=camera_height, resize=_size(resize),
                 disparity_tolerance=DISPARITY_TOLERANCE[depth] if disparity_tolerance is None else disparity_tolerance,
             )
-            run = RunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
+            run = LabelRunConfig(frames_per_shard=frames_per_shard, workers=workers, num_shards=num_shards,
                             shard_index=shard_index, store_depth=store_depth, image_gzip=image_gzip,
                             overwrite=overwrite, progress=not no_progress, score_per_shard=score_frames,
                             score_sgbm=not no_sgbm_score)
-        except (ConfigError, LabellingError) as err:  # an option's own value: say it as the flag
+        except (LabelConfigError, LabellingError) as err:  # an option's own value: say it as the flag
             raise click.ClickException(with_flag_names(str(err))) from None
         check_writable(Path(out))  # before scanning a large root, not after
         with interrupt_guard():  # from here on a SIGINT always ends the command (exit 130)
             manifest = manifest_or_root(source)
             backend = make_backend(depth, checkpoint=checkpoint, device=device)
             summary = run_labelling(manifest, out, backend, config, run, frame_errors=(FrameError, BackendError))
-    except (ConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError,
+    except (LabelConfigError, LabellingError, BackendError, ShardError, FrameError, ManifestError, LayoutError,
             DeviceError) as err:
         raise click.ClickException(str(err)) from None
     except KeyboardInterrupt:

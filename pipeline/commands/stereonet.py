@@ -15,19 +15,20 @@ from tqdm import tqdm
 from pipeline import __version__
 from pipeline.commands.params import POSITIVE_FLOAT, FiniteFloat, with_flag_names
 from pipeline.devices import resolve_device
+from pipeline.errors import TrainingDiverged
 from pipeline.frames import FrameError
 from pipeline.manifest import ManifestError, manifest_or_root
 from stereonet.backends import BACKENDS, make_backend
 from stereonet.colorize import colorize_disparity, write_disparity_png
-from stereonet.config import ConfigError, StereoNetConfig
+from stereonet.config import StereoNetConfig
 from stereonet.data import PairBank, load_frames, select_rows
-from stereonet.errors import BackendError
+from stereonet.errors import BackendError, StereoConfigError
 from stereonet.evaluate import METRICS, evaluate_frames, summarize
 from stereonet.objective import LossConfig
 from stereonet.sgbm import SgbmConfig
-from stereonet.train import TrainConfig, TrainingDiverged, train
+from stereonet.train import TrainConfig, train
 
-_USER_ERRORS = (ManifestError, FrameError, BackendError, ConfigError, TrainingDiverged, ValueError, OSError)
+_USER_ERRORS = (ManifestError, FrameError, BackendError, StereoConfigError, TrainingDiverged, ValueError, OSError)
 
 
 def _crop(text: str) -> tuple[int, int]:
@@ -111,7 +112,7 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
                               supervision=supervision, seed=seed)
             model_cfg = StereoNetConfig(max_disparity=max_disparity)
             loss_cfg = loss_config(supervision)
-        except (ConfigError, ValueError) as exc:  # an option's own value: say it as the flag
+        except (StereoConfigError, ValueError) as exc:  # an option's own value: say it as the flag
             raise click.ClickException(with_flag_names(str(exc))) from None
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")

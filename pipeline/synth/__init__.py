@@ -4,12 +4,12 @@
 exact depth and semantic truth written beside it in `gt/`.
 """
 
-from pipeline.synth.config import KITTI_RIG, SYNTH_LAYOUTS, SynthConfig, SynthError, parse_size
+from pipeline.synth.config import KITTI_RIG, SYNTH_LAYOUTS, SynthConfig, SynthError
 from pipeline.synth.render import SEM_OBSTACLE, SEM_ROAD, SEM_SKY, RenderedFrame, render_frame
 from pipeline.synth.truth import load_truth
 from pipeline.synth.writer import frame_plan, write_synth
 
 __all__ = [
-    "SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "parse_size", "write_synth", "load_truth",
+    "SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "write_synth", "load_truth",
     "frame_plan", "render_frame", "RenderedFrame", "SEM_ROAD", "SEM_OBSTACLE", "SEM_SKY",
 ]

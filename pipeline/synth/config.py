@@ -6,25 +6,18 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from pipeline.errors import PipelineError
 from pipeline.frames import Calibration
 
-__all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "parse_size"]
+__all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG"]
 
 SYNTH_LAYOUTS = ("raw", "stereo2015")
 # KITTI's rectified colour cameras (2011_09_26): intrinsics at the native 1242x375 size.
 KITTI_RIG = Calibration(fx=721.5377, fy=721.5377, cx=609.5593, cy=172.854, baseline=0.5327, width=1242, height=375)
 
 
-class SynthError(ValueError):
+class SynthError(PipelineError, ValueError):
     """A bad synthetic-scene setting (message names the value)."""
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """'WxH' -> (W, H); SynthError on anything else."""
-    parts = text.lower().split("x")
-    if len(parts) != 2 or not all(p.isdigit() for p in parts):
-        raise SynthError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 1242x375")
-    return int(parts[0]), int(parts[1])
 
 
 @dataclass(frozen=True)
