@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from labels.config import ConfigError, LabelConfig
+from labels.config import LabelConfig
+from labels.errors import LabelConfigError
 from labels.geometry import plan_geometry
 from labels.ground import FITTED, PRIOR, fit_ground
 from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
@@ -78,7 +79,7 @@ def test_no_road_falls_back_to_the_prior():
 @pytest.mark.parametrize("bad, match", [(dict(close_max=30.0), "close_max"),
                                         (dict(resize=(1000, 352)), "resize 1000x352")])
 def test_config_validation(bad, match):
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(LabelConfigError, match=match):
         LabelConfig(**bad)
 
 
