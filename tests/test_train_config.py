@@ -6,9 +6,10 @@ import dataclasses
 
 import pytest
 
+from pipeline.errors import ConfigFileError
 from train.config import ModelConfig
 from train.errors import TrainConfigError
-from train.fit_config import FitConfig, load_fit_config, parse_overrides
+from train.fit_config import FitConfig, load_fit_config
 
 
 def test_defaults_and_overrides_typed():
@@ -37,30 +38,18 @@ def test_round_trip_through_dict():
     assert again == cfg and again.model.decoder_channels == (32, 16, 16, 8, 8, 8)
 
 
-@pytest.mark.parametrize("override, match", [
-    ("optim.lr=-1", "optim.lr=-1"),
-    ("run.epochs=1.5", "run.epochs"),
-    ("run.amp=3", "run.amp"),
-    ("data.nope=1", "data.nope"),
-    ("nosection.x=1", "nosection"),
-    ("model.arch=tiny", "model.arch"),
-    ("optim.schedule=linear", "optim.schedule"),
-    ("justtext", "SECTION.KEY=VALUE"),
+# Out of range: the trainer's own TrainConfigError; not a key or not the key's type: the shared
+# machinery's ConfigFileError (pipeline.config_overrides).
+@pytest.mark.parametrize("override, error, match", [
+    ("optim.lr=-1", TrainConfigError, "optim.lr=-1"),
+    ("run.epochs=1.5", ConfigFileError, "run.epochs"),
+    ("run.amp=3", ConfigFileError, "run.amp"),
+    ("data.nope=1", ConfigFileError, "data.nope"),
+    ("nosection.x=1", ConfigFileError, "nosection"),
+    ("model.arch=tiny", TrainConfigError, "model.arch"),
+    ("optim.schedule=linear", TrainConfigError, "optim.schedule"),
+    ("justtext", ConfigFileError, "SECTION.KEY=VALUE"),
 ])
-def test_bad_values_name_the_key(override, match):
-    with pytest.raises(TrainConfigError, match=match):
+def test_bad_values_name_the_key(override, error, match):
+    with pytest.raises(error, match=match):
         load_fit_config(None, [override])
-
-
-def test_bad_files(tmp_path):
-    with pytest.raises(TrainConfigError, match="not found"):
-        load_fit_config(tmp_path / "none.toml")
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[data\n")
-    with pytest.raises(TrainConfigError, match="bad.toml: not valid TOML"):
-        load_fit_config(bad)
-
-
-def test_parse_overrides_values():
-    got = parse_overrides(["a.b=1", "a.c=true", "d.e=some/path", "d.f=\"quoted\""])
-    assert got == {"a": {"b": 1, "c": True}, "d": {"e": "some/path", "f": "quoted"}}

@@ -24,6 +24,7 @@ from tests._train_helpers import fast_overrides, make_train_shards, set_args
 from train.checkpoint import CheckpointError, NonFiniteCheckpoint, load_checkpoint, save_checkpoint
 from train.cli import main
 from train.data import ShardDataError, ShardDataset
+from pipeline.errors import ConfigFileError
 from train.errors import TrainConfigError
 from train.fit_config import load_fit_config
 from train.model import build_model
@@ -74,7 +75,8 @@ def _strict_json(text: str):
                                            ("optim.betas=[0.9, nan]", "optim.betas"),
                                            ("model.level_weights=[1, 1, 1, 1, 1, inf]", "model.level_weights")])
 def test_non_finite_config_values_are_refused(override, key):
-    with pytest.raises(TrainConfigError, match=f"{key}=.*finite"):
+    # --set values are refused while typed (ConfigFileError), dict values by the section (TrainConfigError)
+    with pytest.raises((ConfigFileError, TrainConfigError), match=f"{key}=.*finite"):
         load_fit_config(None, [override])
 
 

@@ -1,5 +1,8 @@
 """The trainer's configuration: frozen dataclasses loaded from TOML plus `--set key=value` overrides.
 
+The generic TOML / `--set` machinery (value parsing, typing, unknown keys) is
+`pipeline.config_overrides`, shared with `qseg-pipeline labels`; this module holds the trainer's sections.
+
 A run is described by four sections, each a frozen dataclass validated on construction:
 
     [data]   where the shards are and how samples are augmented      (DataConfig)
@@ -27,23 +30,16 @@ store it that way so a model can be rebuilt with no flags).
 from __future__ import annotations
 
 import dataclasses
-import math
-import sys
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on 3.10 only
-    import tomli as tomllib
-
+from pipeline.config_overrides import build_section, check_sections, non_finite_field, read_sections
 from train.config import ModelConfig
 from train.errors import TrainConfigError
 
-__all__ = ["TrainConfigError", "DataConfig", "OptimConfig", "RunConfig", "FitConfig", "load_fit_config",
-           "parse_overrides"]
+__all__ = ["TrainConfigError", "DataConfig", "OptimConfig", "RunConfig", "FitConfig", "load_fit_config"]
 
 SCHEDULES = ("constant", "cosine", "step")
 DEVICES = ("auto", "cpu", "cuda")
@@ -165,11 +161,10 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "FitConfig":
-        """Build from a nested dict {section: {key: value}}; unknown sections or keys raise TrainConfigError."""
-        unknown = set(raw) - set(SECTIONS)
-        if unknown:
-            raise TrainConfigError(f"unknown config section(s) {sorted(unknown)}; known: {list(SECTIONS)}")
-        return cls(**{name: _build_section(name, SECTIONS[name], raw.get(name, {})) for name in SECTIONS})
+        """Build from a nested dict {section: {key: value}}; unknown sections or keys raise ConfigFileError,
+        values out of range TrainConfigError."""
+        check_sections(raw, SECTIONS)
+        return cls(**{name: build_section(name, SECTIONS[name], raw.get(name, {})) for name in SECTIONS})
 
 
 SECTIONS: dict[str, type] = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "run": RunConfig}
@@ -181,94 +176,12 @@ def _check(ok: bool, key: str, value: Any, cause: str) -> None:
 
 
 def _check_finite(config: Any, section: str) -> None:
-    """Refuse inf/nan in any float field (or tuple of floats): comparisons with nan are all False,
-    so the range checks alone would let it through."""
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        items = value if isinstance(value, tuple) else (value,)
-        if any(isinstance(v, float) and not math.isfinite(v) for v in items):
-            raise TrainConfigError(f"{section}.{f.name}={value!r}: must be finite")
-
-
-def _coerce(key: str, value: Any, hint: Any) -> Any:
-    """Convert a TOML/override value to the field's annotated type (lists -> tuples, int -> float)."""
-    origin = typing.get_origin(hint)
-    if origin is tuple:
-        if isinstance(value, str):  # `--set model.decoder_channels=16,16,8`: each item is a TOML value
-            value = [_parse_value(v.strip()) for v in value.split(",") if v.strip()]
-        if not isinstance(value, (list, tuple)):
-            value = [value]
-        args = typing.get_args(hint)
-        item = args[0] if args else Any
-        return tuple(_coerce(key, v, item) for v in value)
-    if hint is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if hint is bool and not isinstance(value, bool):
-        raise TrainConfigError(f"{key}={value!r}: expected true or false")
-    if hint in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))):
-        raise TrainConfigError(f"{key}={value!r}: expected a number ({hint.__name__})")
-    if hint is int and isinstance(value, float):
-        raise TrainConfigError(f"{key}={value!r}: expected an integer")
-    if hint is float and not math.isfinite(value):  # inf/nan pass every range check below and poison training
-        raise TrainConfigError(f"{key}={value!r}: must be a finite number")
-    if hint is str and not isinstance(value, str):
-        raise TrainConfigError(f"{key}={value!r}: expected a string")
-    return value
-
-
-def _build_section(name: str, cls: type, raw: dict[str, Any]) -> Any:
-    if isinstance(raw, cls):
-        return raw
-    if not isinstance(raw, dict):
-        raise TrainConfigError(f"[{name}] must be a table of key = value, got {raw!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(raw) - names
-    if unknown:
-        raise TrainConfigError(f"unknown key(s) {sorted(f'{name}.{k}' for k in unknown)}; "
-                          f"[{name}] has {sorted(names)}")
-    values = {k: _coerce(f"{name}.{k}", v, hints.get(k, Any)) for k, v in raw.items()}
-    try:
-        return cls(**values)
-    except TrainConfigError:
-        raise
-    except (TypeError, ValueError) as exc:  # the model's own validation errors
-        raise TrainConfigError(f"[{name}]: {exc}") from exc
-
-
-def _parse_value(text: str) -> Any:
-    """A TOML value (`3e-4`, `true`, `[1, 2]`, `"x"`), or the raw text as a string (`data/shards`)."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def parse_overrides(items: typing.Iterable[str]) -> dict[str, dict[str, Any]]:
-    """`["optim.lr=3e-4", "data.shards=d"]` -> `{"optim": {"lr": 0.0003}, "data": {"shards": "d"}}`."""
-    out: dict[str, dict[str, Any]] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or not name:
-            raise TrainConfigError(f"override {item!r}: expected SECTION.KEY=VALUE, e.g. optim.lr=3e-4")
-        out.setdefault(section, {})[name] = _parse_value(text.strip())
-    return out
+    """Refuse inf/nan in any float field (or tuple of floats) of a section."""
+    name = non_finite_field(config)
+    if name is not None:
+        raise TrainConfigError(f"{section}.{name}={getattr(config, name)!r}: must be finite")
 
 
 def load_fit_config(path: str | Path | None = None, overrides: typing.Iterable[str] = ()) -> FitConfig:
     """Read a TOML file (optional), apply `SECTION.KEY=VALUE` overrides, validate, return FitConfig."""
-    raw: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            raw = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise TrainConfigError(f"{path}: config file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise TrainConfigError(f"{path}: not valid TOML ({exc})") from None
-    for section, values in parse_overrides(overrides).items():
-        if not isinstance(raw.setdefault(section, {}), dict):
-            raise TrainConfigError(f"[{section}] in {path} is not a table")
-        raw[section].update(values)
-    return FitConfig.from_dict(raw)
+    return FitConfig.from_dict(read_sections(path, overrides))
