@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from labels.errors import LabelConfigError
@@ -30,14 +30,15 @@ class LabelConfig:
     replaced by the prior.  Geometry: crop to multiples of 2**(num_levels-1), or resize to `resize`.
     """
 
-    num_levels: int = 6
-    close_max: float = 10.0
-    middle_max: float = 20.0
-    distance: str = "z"
-    ground_tolerance: float = 0.05
-    disparity_tolerance: float = 1.0
+    num_levels: int = field(default=6, metadata={"help": "Quadtree levels L (cells of 2^(L-1) px on top)."})
+    close_max: float = field(default=10.0, metadata={"help": "close <= this many metres."})
+    middle_max: float = field(default=20.0, metadata={"help": "middle <= this many metres < far."})
+    distance: str = field(default="z", metadata={
+        "help": "Obstacle distance: z (depth along the optical axis) or range (Euclidean)."})
+    ground_tolerance: float = field(default=0.05, metadata={"help": "Metres from the road plane that count as ground."})
+    disparity_tolerance: float = field(default=1.0, metadata={"help": "Disparity error (px) tolerated on the road."})
     ground_max_depth: float | None = None
-    camera_height: float = 1.65
+    camera_height: float = field(default=1.65, metadata={"help": "Rig prior: camera height above the road (m)."})
     fit_min_depth: float = 3.0
     fit_max_depth: float = 40.0
     fit_threshold: float = 0.05
@@ -47,7 +48,8 @@ class LabelConfig:
     min_inliers: int = 200
     max_tilt_deg: float = 10.0
     max_height_error: float = 0.5
-    resize: tuple[int, int] | None = None
+    resize: tuple[int, int] | None = field(default=None, metadata={
+        "help": "Resize frames to WIDTHxHEIGHT instead of cropping."})
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_levels <= 10:

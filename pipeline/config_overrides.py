@@ -31,8 +31,8 @@ else:  # pragma: no cover - exercised on 3.10 only
 
 from pipeline.errors import ConfigFileError
 
-__all__ = ["ConfigFileError", "parse_value", "parse_overrides", "read_sections", "check_sections", "build_section", "coerce",
-           "non_finite_field", "NONE_WORD"]
+__all__ = ["ConfigFileError", "parse_value", "parse_overrides", "read_sections", "check_sections", "build_section",
+           "coerce", "non_finite_field", "NONE_WORD"]
 
 # The word that sets an optional field to None (TOML has no null).
 NONE_WORD = "none"
@@ -64,7 +64,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise ConfigFileError(f"{path}: config file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigFileError(f"{path}: cannot read the config file ({getattr(exc, 'strerror', None) or exc})") from None
+        cause = getattr(exc, "strerror", None) or exc
+        raise ConfigFileError(f"{path}: cannot read the config file ({cause})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigFileError(f"{path}: not valid TOML ({exc})") from None
 

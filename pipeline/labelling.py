@@ -62,17 +62,21 @@ class LabelRunConfig:
     because scoring is not free: KITTI-style hole filling plus one SGBM pass cost about half a
     second per 1242x375 frame on one core."""
 
-    frames_per_shard: int = 256
-    workers: int = 1
-    num_shards: int = 1
-    shard_index: int = 0
-    store_depth: bool = False
-    image_gzip: int | None = IMAGE_GZIP_LEVEL
-    overwrite: bool = False
+    frames_per_shard: int = field(default=256, metadata={"help": "Frames per shard file (K)."})
+    workers: int = field(default=1, metadata={"help": "Parallel worker processes."})
+    num_shards: int = field(default=1, metadata={"help": "Split the run over this many machines."})
+    shard_index: int = field(default=0, metadata={"help": "This machine's share, 0..num-shards-1."})
+    store_depth: bool = field(default=False, metadata={"help": "Also store depth (float16 m) per frame."})
+    image_gzip: int | None = field(default=IMAGE_GZIP_LEVEL, metadata={
+        "help": "Deflate /image at this gzip level 1..9 (smaller files, ~35 ms more per real frame) "
+                "[default: stored without deflate]."})
+    overwrite: bool = field(default=False, metadata={"help": "Replace output written with a different config."})
     progress: bool = True
     depth_in_main: bool = False  # also chosen automatically for a CUDA backend
-    score_per_shard: int = 8
-    score_sgbm: bool = True
+    score_per_shard: int = field(default=8, metadata={
+        "help": "Score the depth on the first N frames with GT of each shard (0: none)."})
+    score_sgbm: bool = field(default=True, metadata={
+        "help": "SGBM scored beside the backend on frames with GT (the depth gate's reference)."})
 
     def __post_init__(self) -> None:
         if self.score_per_shard < 0:

@@ -94,10 +94,7 @@ def test_bad_device_is_one_line_in_every_command(command, device, tmp_path, trai
     cv2.imwrite(str(tmp_path / "image.png"), np.full((64, 64, 3), 128, np.uint8))
     group, args = _device_commands(tmp_path, *train_ckpt, *stereo_inputs)[command]
     result = CliRunner().invoke(group, [str(a) for a in args] + ["--device", device])
-    if command.startswith("qseg-train") and device == "banana":  # a click.Choice: a usage error (exit 2)
-        one_line_error(result, "--device", code=2)
-    else:
-        one_line_error(result, f"--device {device!r}")
+    one_line_error(result, f"--device {device!r}")  # both CLIs: one --device option, one resolver
 
 
 @pytest.mark.skipif(not NO_CUDA, reason="needs a machine where torch has no CUDA")

@@ -86,7 +86,7 @@ def test_image_gzip_deflates_the_image_only(synth_root, gt_shards, tmp_path):
         np.testing.assert_array_equal(f["label"][()], g["label"][()])
     result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(tmp_path / "x"), "--depth", "gt",
                                        "--image-gzip", "0"])
-    assert result.exit_code == 2 and "--image-gzip" in result.output
+    assert result.exit_code == 1 and "--image-gzip 0" in result.output
 
 
 def test_split_run_and_index_merge(synth_root, gt_shards, tmp_path):

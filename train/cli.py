@@ -2,45 +2,18 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-import re
-from collections.abc import Iterator
 from pathlib import Path
 
 import click
 
 from pipeline import __version__
+from pipeline.commands.cli_errors import user_errors, writing
+from pipeline.commands.options import config_file_option, device_option, json_option, progress_option, set_option
 from pipeline.io_utils import json_safe
-from pipeline.shards import ShardError
-from train.checkpoint import CheckpointError
-from train.data import ShardDataError
-from train.fit_config import TrainConfigError, load_fit_config
+from train.errors import TrainError
 
-# Library errors a user can cause (bad flags, files, shards); anything else is a bug and keeps its traceback.
-USER_ERRORS = (TrainConfigError, CheckpointError, ShardDataError, ShardError, ValueError, FileNotFoundError)
-
-
-@contextlib.contextmanager
-def _user_errors(*extra: type[Exception]) -> Iterator[None]:
-    """Turn USER_ERRORS (and `extra`) into one-line click errors.  Other OSErrors (an --out with a
-    file in the way, no permission, disk full) become one line naming the path and the cause."""
-    try:
-        yield
-    except (*USER_ERRORS, *extra) as exc:
-        raise click.ClickException(_one_line(exc)) from None
-    except OSError as exc:
-        raise click.ClickException(f"{exc.filename or '?'}: {exc.strerror or exc}") from None
-
-
-def _one_line(exc: BaseException) -> str:
-    """The error's message; for one re-raised from a DataLoader worker (torch puts the worker's
-    whole traceback in it) only the worker's own message, its traceback's last line."""
-    text = str(exc)
-    if "Original Traceback" not in text:
-        return text
-    last = text.strip().splitlines()[-1]
-    return re.sub(r"^[\w.]+(Error|Exception): ", "", last)
+# The library (and torch) is imported by each command when it runs, not for --help.
 
 
 def _dumps(obj) -> str:
@@ -61,15 +34,13 @@ def main() -> None:
 
 
 @main.command()
-@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="TOML file with [data] [model] [optim] [run] tables.")
-@click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
-              help="Override one config value (repeatable), e.g. --set optim.lr=3e-4.")
+@config_file_option("[data] [model] [optim] [run]")
+@set_option("optim.lr=3e-4")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Run directory: checkpoints (last.pt, best.pt), train.csv, val.csv, summary.json.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt, exactly.")
-@click.option("--no-progress", is_flag=True, help="No progress bar (logs still go to the console and CSV).")
-@click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
+@progress_option("No progress bar (logs still go to the console and CSV).")
+@json_option("the run summary")
 def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
     """Train the network on shards.
 
@@ -80,11 +51,13 @@ def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
       qseg-train fit --config run.toml --out runs/sparse --resume
       torchrun --nproc_per_node 4 -m train.cli fit --config run.toml --out runs/ddp
     """
-    from train.trainer import LoaderFailed, TrainingDiverged, fit as run_fit
+    from train.fit_config import load_fit_config
+    from train.trainer import fit as run_fit
 
-    with _user_errors(TrainingDiverged, LoaderFailed):
+    with user_errors(TrainError):
         config = load_fit_config(config_file, overrides)
-        summary = run_fit(config, out, resume=resume, progress=not no_progress)
+        with writing(out):
+            summary = run_fit(config, out, resume=resume, progress=not no_progress)
     if summary["rank"] != 0:  # under torchrun only rank 0 reports
         return
     if as_json:
@@ -104,12 +77,12 @@ def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
               help="predicted: structure from the network's argmax; oracle: the reference quadtree's.")
 @click.option("--batch-size", default=4, show_default=True, type=click.IntRange(1))
 @click.option("--max-frames", default=0, show_default=True, type=click.IntRange(0), help="0 = all frames.")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@device_option()
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write the report as JSON to this file.")
 @click.option("--boundary-width", default=3, show_default=True, type=click.IntRange(1),
               help="Pixels either side of a reference class boundary scored by the boundary IoU.")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of markdown.")
+@json_option("the report")
 def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, device, out_file, boundary_width,
                  as_json) -> None:
     """Tables I-IV (IoU, confusion, level distribution, cost) and the boundary IoU of CHECKPOINT on shards.
@@ -122,13 +95,14 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
     from pipeline.io_utils import atomic_write_text
     from train.evaluate import EvalConfig, evaluate, render_markdown
 
-    with _user_errors():
+    with user_errors(TrainError):
         cfg = EvalConfig(tuple(shards), split, structure, batch_size, 0, max_frames, device=device,
                          boundary_width=boundary_width)
         report = evaluate(checkpoint, cfg)
         text = _dumps(report)
         if out_file is not None:
-            atomic_write_text(out_file, text + "\n")
+            with writing(out_file):
+                atomic_write_text(out_file, text + "\n")
     click.echo(text if as_json else render_markdown(report))
 
 
@@ -137,8 +111,8 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
 @click.argument("images", type=click.Path(exists=True, path_type=Path))
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for <name>.png (map + quadtree) and <name>.npz (nodes).")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--json", "as_json", is_flag=True, help="Print the written files as JSON.")
+@device_option()
+@json_option("the written files")
 def predict(checkpoint, images, out, device, as_json) -> None:
     """Predict IMAGES (one image file or a folder of .png/.jpg) with CHECKPOINT.
 
@@ -154,7 +128,7 @@ def predict(checkpoint, images, out, device, as_json) -> None:
     """
     from train.predict import predict_paths
 
-    with _user_errors():
+    with user_errors(TrainError), writing(out):
         written, failed = predict_paths(checkpoint, images, out, device)
     if as_json:
         click.echo(json.dumps([{k: str(v) for k, v in w.items()} for w in written], indent=1))

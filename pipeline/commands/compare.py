@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import json
+from typing import TYPE_CHECKING
 
 import click
 
-from pipeline.compare import Agreement, CompareError, compare_label_dirs
-from pipeline.shards import ShardError
+from pipeline.commands.cli_errors import user_errors
+from pipeline.commands.options import json_option
+
+if TYPE_CHECKING:  # the library is imported when the command runs
+    from pipeline.compare import Agreement
 
 
 def _cell(value: float) -> str:
@@ -44,7 +48,7 @@ def _mismatch(result: Agreement, scored: str, reference: str) -> str | None:
 @click.argument("scored", type=click.Path(exists=True, file_okay=False))
 @click.argument("reference", type=click.Path(exists=True, file_okay=False))
 @click.option("--split", default=None, help="Only frames of this split (train, val or test).")
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@json_option("the result")
 def compare(scored: str, reference: str, split: str | None, as_json: bool) -> None:
     """Score the labels of shard dir SCORED against those of shard dir REFERENCE, per class.
 
@@ -58,10 +62,10 @@ def compare(scored: str, reference: str, split: str | None, as_json: bool) -> No
     Example:
       qseg-pipeline compare data/shards-sgbm data/shards-gt --split val
     """
-    try:
+    from pipeline.compare import compare_label_dirs
+
+    with user_errors():
         result = compare_label_dirs(scored, reference, split=split)
-    except (ShardError, CompareError) as err:
-        raise click.ClickException(str(err)) from None
     if result.frames == 0:
         raise click.ClickException(f"no frame id is shared by {scored} and {reference}"
                                    + (f" in split {split!r}" if split else ""))

@@ -1,7 +1,7 @@
 """`qseg-pipeline stats | inspect | verify`: look at shards without training on them.
 
-Thin shells over `pipeline.stats`, `pipeline.inspect_shard` and `pipeline.verify`; library errors
-become one-line `click.ClickException`s.
+Thin shells over `pipeline.stats`, `pipeline.inspect_shard` and `pipeline.verify` (imported when a
+command runs); library errors become one-line `click.ClickException`s.
 """
 
 from __future__ import annotations
@@ -11,15 +11,9 @@ import json
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
-from pipeline import inspect_shard
-from pipeline import stats as stats_lib
-from pipeline.draw import save_png
-from pipeline.io_utils import atomic_write_text, write_error
-from pipeline.shards import ShardError
-from pipeline.stats import shard_files
-from pipeline.verify import verify_paths
+from pipeline.commands.cli_errors import user_errors, writing
+from pipeline.commands.options import json_option
 
 __all__ = ["stats", "inspect", "verify"]
 
@@ -28,7 +22,7 @@ __all__ = ["stats", "inspect", "verify"]
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--by", type=click.Choice(["split", "drive", "shard"]), default=None,
               help="Also break the numbers down by split, drive or shard file.")
-@click.option("--json", "as_json", is_flag=True, help="Print the numbers as JSON instead of a table.")
+@json_option("the numbers")
 @click.option("--csv", "csv_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write one CSV row per group (and 'all') to this file.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -47,24 +41,25 @@ def stats(inputs: tuple[Path, ...], by: str | None, as_json: bool, csv_path: Pat
     Example:
       qseg-pipeline stats data/shards --by split --plot stats.png
     """
-    lib = stats_lib
+    from pipeline import stats as lib
+    from pipeline.draw import save_png
+    from pipeline.io_utils import atomic_write_text
+
     loaded = lib.load_frames(inputs)
     for path, reason in loaded.skipped:
         click.echo(f"skipped {path}: {reason}", err=True)
     if not loaded.used:
         raise click.ClickException(f"no usable shard among the {len(inputs)} input(s)")
-    try:
+    with user_errors():
         overall = lib.summarize(loaded.table)
         grouped = lib.summarize(loaded.table, by=by) if by else None
-    except lib.StatsError as err:
-        raise click.ClickException(str(err)) from None
-    try:
         if csv_path:
-            atomic_write_text(csv_path, lib.summary_to_csv(overall, grouped))
+            with writing(csv_path):
+                atomic_write_text(csv_path, lib.summary_to_csv(overall, grouped))
         if plot_path:
-            save_png(plot_path, lib.plot_summary(overall, grouped))
-    except OSError as err:
-        raise click.ClickException(write_error(err)) from None
+            image = lib.plot_summary(overall, grouped)
+            with writing(plot_path):
+                save_png(plot_path, image)
     if as_json:
         doc = lib.summary_to_json(overall, grouped)
         doc["shards"] = [str(p) for p in loaded.used]
@@ -82,7 +77,7 @@ def stats(inputs: tuple[Path, ...], by: str | None, as_json: bool, csv_path: Pat
               help="Write the frame's picture here (needs --frame).")
 @click.option("--scale", type=click.IntRange(1, 16), default=1, show_default=True,
               help="Enlarge every panel of the picture by this integer factor (for small frames).")
-@click.option("--json", "as_json", is_flag=True, help="Print the structure as JSON.")
+@json_option("the structure")
 def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_json: bool) -> None:
     """Structure of a shard: groups, datasets (shape, dtype, chunks, filters), root attributes
     with the decoded config, and the frame list. With --frame alone, that frame's metadata and
@@ -97,13 +92,16 @@ def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_jso
       qseg-pipeline inspect data/shards/shard-00000.h5
       qseg-pipeline inspect data/shards/shard-00000.h5 --frame stereo2015_training_000005 --png f.png
     """
-    lib = inspect_shard
+    from pipeline import inspect_shard as lib
+    from pipeline.draw import save_png
+
     if png is not None and frame is None:
         raise click.UsageError("--png needs --frame ID")
-    try:
+    with user_errors():
         if png is not None:
             image = lib.render_frame(shard, frame, scale)
-            save_png(png, image)
+            with writing(png):  # a folder that cannot be made or written
+                save_png(png, image)
             click.echo(f"wrote {png} ({image.shape[1]}x{image.shape[0]} pixels)")
             return
         if frame is not None:
@@ -111,16 +109,12 @@ def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_jso
             click.echo(json.dumps(info, indent=1) if as_json else lib.format_frame(info))
             return
         info = lib.describe(shard)
-    except (ShardError, lib.InspectError) as err:
-        raise click.ClickException(str(err)) from None
-    except OSError as err:  # --png into a folder that cannot be made or written
-        raise click.ClickException(write_error(err)) from None
     click.echo(json.dumps(info, indent=1) if as_json else lib.format_description(info))
 
 
 @click.command("verify")
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@json_option("the report")
 def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
     """Integrity of shards and of each directory's index.json; exits 1 when anything is wrong.
 
@@ -134,6 +128,11 @@ def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
     Example:
       qseg-pipeline verify data/shards
     """
+    from tqdm import tqdm
+
+    from pipeline.stats import shard_files
+    from pipeline.verify import verify_paths
+
     total = sum(len(shard_files(p)) for p in inputs)
     bar = tqdm(total=total, desc="verify", unit="shard", disable=as_json, leave=False)
     report = verify_paths(inputs, progress=lambda _path: bar.update(1))

@@ -7,40 +7,25 @@ import math
 from pathlib import Path
 
 import click
-import cv2
-import numpy as np
-import torch
-from tqdm import tqdm
 
 from pipeline import __version__
-from pipeline.commands.params import POSITIVE_FLOAT, FiniteFloat, with_flag_names
-from pipeline.devices import resolve_device
-from pipeline.errors import TrainingDiverged
-from pipeline.frames import FrameError
-from pipeline.manifest import ManifestError, manifest_or_root
-from stereonet.backends import BACKENDS, make_backend
-from stereonet.colorize import colorize_disparity, write_disparity_png
+from pipeline.backend_registry import backend_names
+from pipeline.commands.cli_errors import user_errors, writing
+from pipeline.commands.options import (POSITIVE_FLOAT, FiniteFloat, SizeType, device_option, json_option,
+                                       progress_option, with_flag_names)
 from stereonet.config import StereoNetConfig
-from stereonet.data import PairBank, load_frames, select_rows
-from stereonet.errors import BackendError, StereoConfigError
-from stereonet.evaluate import METRICS, evaluate_frames, summarize
-from stereonet.objective import LossConfig
-from stereonet.sgbm import SgbmConfig
-from stereonet.train import TrainConfig, train
+from stereonet.train import TrainConfig
 
-_USER_ERRORS = (ManifestError, FrameError, BackendError, StereoConfigError, TrainingDiverged, ValueError, OSError)
-
-
-def _crop(text: str) -> tuple[int, int]:
-    parts = text.lower().split("x")
-    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
-        raise click.BadParameter(f"{text!r}: expected WIDTHxHEIGHT, e.g. 320x160", param_hint="--crop")
-    return int(parts[1]), int(parts[0])
+# torch, cv2 and the stage's library are imported by each command when it runs (or via TrainConfig
+# for `stereonet --help`), never by `qseg-pipeline --help`.
 
 
 def _threads(n: int) -> None:
     # One thread by default: on a shared 2-core machine torch's two OpenMP threads are up to 30x
     # slower than one whenever another process holds a core (measured on this stage's workload).
+    import cv2
+    import torch
+
     if n < 0:
         raise click.BadParameter(f"{n}: must be >= 0", param_hint="--threads")
     if n:
@@ -50,9 +35,13 @@ def _threads(n: int) -> None:
 
 _THREADS = click.option("--threads", default=1, show_default=True,
                         help="torch CPU threads (0 = torch's default: one per core).")
+_BACKEND = click.option("--backend", "backend_name", required=True, type=click.Choice(backend_names()))
+_CHECKPOINT = click.option("--checkpoint", type=click.Path(dir_okay=False), help="stereonet checkpoint file.")
 
 
 def _rows(manifest, split: str, limit: int | None) -> list[int]:
+    from stereonet.data import select_rows
+
     rows = select_rows(manifest.rows["split"], split)
     if not rows:
         raise click.ClickException(f"{manifest.root}: no frames in split {split!r}")
@@ -80,7 +69,8 @@ def stereonet() -> None:
 @click.option("--init", "init", type=click.Path(dir_okay=False),
               help="Start from this stereonet checkpoint's weights (same max-disparity and downsample).")
 @click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
-@click.option("--crop", "crop", default="320x160", show_default=True, help="Random crop WIDTHxHEIGHT.")
+@click.option("--crop", "crop", type=SizeType(hw=True), default=f"{TrainConfig.crop[1]}x{TrainConfig.crop[0]}",
+              show_default=True, help="Random crop WIDTHxHEIGHT.")
 @click.option("--lr", default=TrainConfig.lr, show_default=True, type=POSITIVE_FLOAT, help="Adam learning rate.")
 @click.option("--supervision", type=click.Choice(["none", "gt", "sgbm"]), default="none", show_default=True,
               help="gt: add a supervised term on frames with GT disparity; sgbm: add SGBM's left-right "
@@ -88,10 +78,10 @@ def stereonet() -> None:
 @click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
 @click.option("--max-disparity", default=StereoNetConfig.max_disparity, show_default=True,
               help="Disparity range of the network, px at full resolution (multiple of 8).")
-@click.option("--seed", default=0, show_default=True)
+@click.option("--seed", default=TrainConfig.seed, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt (its config wins).")
-@click.option("--device", default=None, help="torch device (default: cuda if available, else cpu).")
-@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@device_option()
+@progress_option("No progress bars.")
 @_THREADS
 def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervision, split, max_disparity, seed,
               resume, device, no_progress, threads) -> None:
@@ -104,16 +94,21 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
     Example:
       qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
     """
+    from pipeline.manifest import manifest_or_root
+    from stereonet.data import PairBank, load_frames
+    from stereonet.errors import StereoConfigError
+    from stereonet.sgbm import SgbmConfig
+    from stereonet.train import train
+
     _threads(threads)
     try:
-        resolve_device(device)  # a bad --device fails now, not after loading every frame
-        try:
-            cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=_crop(crop), lr=lr,
-                              supervision=supervision, seed=seed)
-            model_cfg = StereoNetConfig(max_disparity=max_disparity)
-            loss_cfg = loss_config(supervision)
-        except (StereoConfigError, ValueError) as exc:  # an option's own value: say it as the flag
-            raise click.ClickException(with_flag_names(str(exc))) from None
+        cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=crop, lr=lr,
+                          supervision=supervision, seed=seed)
+        model_cfg = StereoNetConfig(max_disparity=max_disparity)
+        loss_cfg = loss_config(supervision)
+    except StereoConfigError as exc:  # an option's own value: say it as the flag
+        raise click.ClickException(with_flag_names(str(exc))) from None
+    with user_errors():
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
@@ -123,21 +118,22 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
             proxy_cfg = SgbmConfig()
             bank = bank.with_proxies(proxy_cfg, not no_progress)
             provenance["proxy_sgbm_config"] = proxy_cfg.to_dict()
-        final = train(bank, Path(out), cfg, model_cfg, loss_cfg, provenance,
-                      resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
-                      warn=lambda m: click.echo(f"warning: {m}", err=True))
-    except _USER_ERRORS as exc:
-        raise click.ClickException(str(exc)) from None
+        with writing(out):
+            final = train(bank, Path(out), cfg, model_cfg, loss_cfg, provenance,
+                          resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
+                          warn=lambda m: click.echo(f"warning: {m}", err=True))
     click.echo(f"checkpoint: {final}")
 
 
-def loss_config(supervision: str) -> LossConfig:
+def loss_config(supervision: str):
     """The objective of each --supervision mode.
 
     With targets (gt, sgbm) the candidate cross-entropy trains the matcher directly and replaces the
     photometric cost-volume bootstrap; sgbm also drops the mirrored left-right pass (it doubles the
     cost of a step, and mirrored samples still come from flip_prob with their own proxies).
     """
+    from stereonet.objective import LossConfig
+
     if supervision == "gt":
         return LossConfig(supervised=1.0, candidate_ce=1.0, cost_volume=0.0)
     if supervision == "sgbm":
@@ -146,6 +142,8 @@ def loss_config(supervision: str) -> LossConfig:
 
 
 def _table(summary: dict) -> str:
+    from stereonet.evaluate import METRICS
+
     head = " ".join(f"{k:>8}" for k in ["frames", *METRICS])
     vals = " ".join(f"{summary['frames']:>8d}" if k == "frames" else f"{summary[k]:>8.4f}" for k in ["frames", *METRICS])
     return f"{head}\n{vals}"
@@ -153,13 +151,13 @@ def _table(summary: dict) -> str:
 
 @stereonet.command("eval")
 @click.argument("manifest", type=click.Path(exists=True))
-@click.option("--backend", "backend_name", required=True, type=click.Choice(sorted(BACKENDS)))
-@click.option("--checkpoint", type=click.Path(dir_okay=False), help="stereonet checkpoint file.")
+@_BACKEND
+@_CHECKPOINT
 @click.option("--split", default="all", show_default=True, help="Manifest split to evaluate (or 'all').")
 @click.option("--limit", type=int, default=None, help="Evaluate only the first N frames of the split.")
-@click.option("--device", default=None, help="torch device for stereonet.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary and per-frame rows as JSON.")
-@click.option("--no-progress", is_flag=True)
+@device_option("torch device for stereonet")
+@json_option("the summary and per-frame rows")
+@progress_option()
 @_THREADS
 def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, no_progress, threads) -> None:
     """Score a depth backend on every frame of MANIFEST that has GT disparity.
@@ -172,15 +170,18 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
       qseg-pipeline stereonet eval runs/stereonet/manifest.csv --backend stereonet \\
           --checkpoint runs/stereonet/stereonet.pt --split test --json
     """
+    from tqdm import tqdm
+
+    from pipeline.manifest import manifest_or_root
+    from stereonet.backends import make_backend
+    from stereonet.evaluate import evaluate_frames, summarize
+
     _threads(threads)
-    try:
-        resolve_device(device)  # checked for every backend, also those that do not use it
+    with user_errors():
         backend = make_backend(backend_name, checkpoint, device)
         man = manifest_or_root(manifest)
         frames = (man.load_frame(i) for i in _rows(man, split, limit))
         rows = evaluate_frames(tqdm(frames, desc=f"eval {backend_name}", unit="frame", disable=no_progress), backend)
-    except _USER_ERRORS as exc:
-        raise click.ClickException(str(exc)) from None
     if not rows:
         raise click.ClickException(f"{manifest}: no frame of split {split!r} has GT disparity")
     summary = summarize(rows)
@@ -196,13 +197,13 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
 
 @stereonet.command("predict")
 @click.argument("manifest", type=click.Path(exists=True))
-@click.option("--backend", "backend_name", required=True, type=click.Choice(sorted(BACKENDS)))
-@click.option("--checkpoint", type=click.Path(dir_okay=False), help="stereonet checkpoint file.")
+@_BACKEND
+@_CHECKPOINT
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Folder for <frame_id>.png.")
 @click.option("--split", default="all", show_default=True)
 @click.option("--limit", type=int, default=8, show_default=True, help="At most N frames (0 = all).")
 @click.option("--max-disp", type=POSITIVE_FLOAT, default=None, help="Disparity (px) at the top of the colour map.")
-@click.option("--device", default=None)
+@device_option()
 @_THREADS
 def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp, device, threads) -> None:
     """Write colourised disparity PNGs (left image above, disparity below; invalid = black).
@@ -211,16 +212,21 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
     Example:
       qseg-pipeline stereonet predict data/synth --backend sgbm --out /tmp/disp --limit 4
     """
+    import numpy as np
+
+    from pipeline.manifest import manifest_or_root
+    from stereonet.backends import make_backend
+    from stereonet.colorize import colorize_disparity, write_disparity_png
+
     _threads(threads)
-    try:
-        resolve_device(device)  # checked for every backend, also those that do not use it
+    with user_errors():
         backend = make_backend(backend_name, checkpoint, device)
         man = manifest_or_root(manifest)
         for i in _rows(man, split, limit or None):
             frame = man.load_frame(i)
             res = backend(frame)
             picture = np.concatenate([frame.left, colorize_disparity(res.disparity, res.valid, max_disp)], 0)
-            write_disparity_png(Path(out) / f"{frame.frame_id}.png", picture)
-            click.echo(f"{Path(out) / (frame.frame_id + '.png')}")
-    except _USER_ERRORS as exc:
-        raise click.ClickException(str(exc)) from None
+            path = Path(out) / f"{frame.frame_id}.png"
+            with writing(path):
+                write_disparity_png(path, picture)
+            click.echo(f"{path}")

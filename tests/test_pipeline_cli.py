@@ -1,0 +1,170 @@
+"""The `qseg-pipeline` shell: lazy imports (no torch for --help or manifest), stage options built
+from the config dataclasses, --set / --config, the backends' registry, and which errors become one line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from labels.config import LabelConfig
+from labels.errors import LabelConfigError
+from pipeline.backend_registry import BACKEND_SPECS
+from pipeline.cli import COMMANDS, main
+from pipeline.commands.cli_errors import OutputError, user_errors, writing
+from pipeline.commands.labels import LABEL_FLAGS, RUN_FLAGS
+from pipeline.labelling import LabelRunConfig
+from pipeline.shards import read_index
+
+from _foundation_helpers import make_root
+
+HEAVY = ("torch", "stereonet.backends", "train")
+
+
+def _imports_after(args: list[str], cwd) -> list[str]:
+    """The heavy modules loaded by running `qseg-pipeline ARGS` in a fresh interpreter."""
+    code = ("import sys\nfrom pipeline.cli import main\n"
+            f"try:\n    main({args!r})\nexcept SystemExit as e:\n    assert e.code in (0, None), e.code\n"
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r} or m in {HEAVY!r}))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return eval(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("args", [["--help"], ["manifest", "--help"], ["labels", "--help"], ["synth", "--help"]],
+                         ids=["help", "manifest-help", "labels-help", "synth-help"])
+def test_help_never_imports_torch(args, tmp_path):
+    assert _imports_after(args, tmp_path) == []
+
+
+def test_a_manifest_run_never_imports_torch(tmp_path):
+    root = make_root(tmp_path / "raw", "raw", frames=3, width=64, height=32)
+    assert _imports_after(["manifest", str(root), "-o", str(tmp_path / "m.csv")], tmp_path) == []
+    assert (tmp_path / "m.csv").exists()
+
+
+def test_help_lists_every_command_in_order():
+    result = CliRunner().invoke(main, ["--help"])
+    listed = [line.split()[0] for line in result.output.split("pipeline's order:\n")[1].splitlines()
+              if line.startswith("  ") and not line.startswith("   ")]
+    assert result.exit_code == 0 and listed == list(COMMANDS)
+    assert all(isinstance(main.get_command(None, name), click.Command) for name in COMMANDS)
+
+
+def test_backend_registry_names_every_backend():
+    from stereonet.backends import BACKENDS
+
+    assert set(BACKEND_SPECS) == set(BACKENDS)
+    labels_cmd = main.get_command(None, "labels")
+    depth = next(p for p in labels_cmd.params if p.name == "depth")
+    assert sorted(depth.type.choices) == sorted(BACKEND_SPECS)
+
+
+# -- options from the config dataclasses ----------------------------------------------------------
+
+def _field(cls, name):
+    return next(f for f in dataclasses.fields(cls) if f.name == name)
+
+
+@pytest.mark.parametrize("section, cls, name", [("labels", LabelConfig, n) for n in LABEL_FLAGS]
+                         + [("run", LabelRunConfig, n) for n in RUN_FLAGS])
+def test_labels_flags_take_default_and_help_from_the_dataclass(section, cls, name):
+    option = next(p for p in main.get_command(None, "labels").params if p.name == f"{section}__{name}")
+    field = _field(cls, name)
+    assert field.metadata["help"] in option.help
+    if option.is_flag:  # --store-depth / --no-sgbm-score: the flag says what differs from the default
+        assert option.default is False and max(option.opts, key=len).startswith("--no-") == field.default
+    else:
+        assert option.default == field.default
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory):
+    return make_root(tmp_path_factory.mktemp("labels") / "raw", "raw", frames=2, width=96, height=64)
+
+
+def _labels(root, out, *args):
+    return CliRunner().invoke(main, ["labels", str(root), "--out", str(out), "--depth", "gt", "--no-progress",
+                                     "--score-frames", "0", *map(str, args)])
+
+
+def _labels_config(out) -> dict:
+    return read_index(out)["config"]["labels"]
+
+
+def test_set_reaches_a_field_without_a_flag_and_the_backend_default_applies(tiny_root, tmp_path):
+    result = _labels(tiny_root, tmp_path / "a", "--set", "labels.fit_iterations=7", "--close-max", "8")
+    assert result.exit_code == 0, result.output
+    config = _labels_config(tmp_path / "a")
+    assert config["fit_iterations"] == 7 and config["close_max"] == 8.0
+    assert config["disparity_tolerance"] == BACKEND_SPECS["gt"].disparity_tolerance  # the registry's default
+
+
+def test_config_file_then_flags_win(tiny_root, tmp_path):
+    toml = tmp_path / "labels.toml"
+    toml.write_text("[labels]\nclose_max = 7.5\nmiddle_max = 30\n[run]\nframes_per_shard = 1\n")
+    result = _labels(tiny_root, tmp_path / "b", "--config", toml, "--middle-max", "25")
+    assert result.exit_code == 0, result.output
+    config = _labels_config(tmp_path / "b")
+    assert (config["close_max"], config["middle_max"]) == (7.5, 25.0)
+    assert len(read_index(tmp_path / "b")["shards"]) == 2  # [run] frames_per_shard = 1
+
+
+def test_default_run_equals_the_dataclass_defaults(tiny_root, tmp_path):
+    assert _labels(tiny_root, tmp_path / "c").exit_code == 0
+    want = dataclasses.replace(LabelConfig(), disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance)
+    assert _labels_config(tmp_path / "c") == want.to_dict()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--close-max", "8", "--set", "labels.close_max=9"], "--close-max and --set labels.close_max both given"),
+    (["--set", "labelz.close_max=9"], "unknown config section(s) ['labelz']"),
+    (["--set", "labels.close_mx=9"], "unknown key(s) ['labels.close_mx']"),
+    (["--set", "labels.fit_iterations=many"], "labels.fit_iterations='many': expected a number"),
+    (["--config", "missing.toml"], "missing.toml: config file not found"),
+    (["--image-gzip", "0"], "--image-gzip 0: "),
+    (["--set", "labels.close_max=30"], "need 0 < --close-max < --middle-max")],
+    ids=["flag-and-set", "unknown-section", "unknown-key", "bad-type", "missing-file", "flag-named", "range"])
+def test_labels_config_errors_are_one_line(tiny_root, tmp_path, args, message):
+    result = _labels(tiny_root, tmp_path / "d", *args)
+    assert result.exit_code == 1 and message in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1 and not (tmp_path / "d").exists()
+
+
+def test_labels_help_names_sections_and_the_backend_defaults():
+    text = CliRunner().invoke(main, ["labels", "--help"]).output
+    assert "--set SECTION.KEY=VALUE" in text and "[labels] [run]" in text
+    assert "gt 0.1" in text  # --disparity-tolerance's default per backend, from the registry
+
+
+# -- which errors become one line -----------------------------------------------------------------
+
+@click.command()
+@click.argument("kind")
+def _raiser(kind):
+    with user_errors():
+        if kind == "package":
+            raise LabelConfigError("close_max must be positive")
+        if kind == "output":
+            with writing("out/x.png"):
+                raise FileNotFoundError(2, "No such file or directory")
+        raise ValueError("a bug")
+
+
+def test_package_errors_are_one_line_and_bugs_keep_their_traceback():
+    package = CliRunner().invoke(_raiser, ["package"])
+    assert package.exit_code == 1 and package.output == "Error: close_max must be positive\n"
+    output = CliRunner().invoke(_raiser, ["output"])
+    assert output.exit_code == 1 and output.output == "Error: out/x.png: cannot write (No such file or directory)\n"
+    bug = CliRunner().invoke(_raiser, ["bug"])
+    assert isinstance(bug.exception, ValueError) and not isinstance(bug.exception, OutputError)
+
+
+def test_json_summary_is_json(tiny_root, tmp_path):
+    result = _labels(tiny_root, tmp_path / "e", "--json")
+    assert result.exit_code == 0 and json.loads(result.output)["frames"] == 2
