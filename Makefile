@@ -160,12 +160,12 @@ $(D)/eval-%.json: $(D)/train-%/summary.json
 		> $(D)/eval-$*-gt.json.tmp && mv $(D)/eval-$*-gt.json.tmp $(D)/eval-$*-gt.json
 
 $(D)/figures/.complete: $(D)/eval-sparse.json $(D)/eval-dense.json
-	$(PYTHON) -m pipeline.demo_report figures $(D)
+	$(PYTHON) -m train.demo_report figures $(D)
 	touch $@
 
 $(D)/REPORT.md: $(D)/stereonet-eval.json $(D)/stats.json $(D)/label-noise.json \
 		$(D)/eval-sparse.json $(D)/eval-dense.json $(D)/figures/.complete
-	$(PYTHON) -m pipeline.demo_report report $(D)
+	$(PYTHON) -m train.demo_report report $(D)
 
 # Written only when the gates pass (or DEMO_GATES=warn), so a failed check runs again next time.
 $(D)/quality-gates.json: $(D)/REPORT.md

@@ -25,13 +25,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+from labels.classes import CLASS_NAMES as CLASSES
 from pipeline.compare import compare_label_dirs
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 FRAMES = {"KITTI 2015 000005": REALDATA / "kitti2015-huyaoyu-Tutorial2020_Stereo",
           "KITTI 2012 000070": REALDATA / "kitti2012-000070-rob501"}
 OUT = Path(__file__).resolve().parent / "out" / "label_quality.json"
-CLASSES = ("ground", "close", "middle", "far")
 
 
 def default_qseg() -> str:

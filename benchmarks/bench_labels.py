@@ -44,14 +44,14 @@ from labels.quadtree import IGNORE, CLASS_NAMES, compile_quadtree
 from labels.segment import segment_depth
 from pipeline import __version__
 from pipeline.commands.labels import DISPARITY_TOLERANCE
+from pipeline.depth_backends import make_backend
 from pipeline.kitti import LAYOUTS, LayoutError, detect_layout
 from pipeline.labelling import LabelRunConfig, run_labelling
 from pipeline.labelling_work import frame_geometry, target_size
 from pipeline.manifest import Manifest, manifest_or_root
-import pipeline.shards
 from pipeline.shards import LabelledFrame, ShardReader, ShardWriter, encode_frame, index_entry, read_index, write_index
+import pipeline.shards
 from pipeline.synth import SynthConfig, load_truth, write_synth
-from stereonet.backends import make_backend
 from train.data import Augment, ShardDataset
 
 OUT = Path(__file__).resolve().parent / "out" / "labels.json"

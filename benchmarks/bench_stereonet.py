@@ -25,13 +25,15 @@ import numpy as np
 import torch
 from click.testing import CliRunner
 
+from labels.calibration import Calibration
 from pipeline import __version__
 from pipeline.cli import main as cli
-from pipeline.frames import Calibration, StereoFrame
+from pipeline.depth_backends import make_backend
+from pipeline.depth_scores import evaluate_frames
+from pipeline.frames import StereoFrame
 from pipeline.io_utils import atomic_write_text
 from pipeline.manifest import manifest_or_root
-from stereonet.backends import make_backend
-from stereonet.evaluate import evaluate_frames, summarize
+from stereonet.evaluate import summarize
 
 REPO = Path(__file__).resolve().parents[1]
 REAL = REPO.parent / "shared" / "realdata"

@@ -36,6 +36,8 @@ from torch.utils.data import DataLoader
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from labels.classes import CLASS_NAMES  # noqa: E402
+from labels.metrics import CLASS_NAMES  # noqa: E402
 from pipeline import __version__  # noqa: E402
 from pipeline import paper_figures as paper  # noqa: E402
 from pipeline.io_utils import atomic_write_text  # noqa: E402
@@ -44,7 +46,6 @@ from train.dense_lite import DenseOutput, dense_lite_loss  # noqa: E402
 from train.evaluate import EvalConfig, evaluate, model_from_checkpoint, predict_maps  # noqa: E402
 from train.fit_config import load_fit_config  # noqa: E402
 from train.loss import quadtree_loss  # noqa: E402
-from train.metrics import CLASS_NAMES  # noqa: E402
 from train.trainer import fit  # noqa: E402
 
 
@@ -123,7 +124,7 @@ def beside_paper(result: dict) -> str:
     ev = result["eval"]
     ours = [(f"{arch} (this run)", ev[arch]) for arch in ARCHS]
     theirs = [("paper dense", "dense18"), ("paper sparse", "sparse18")]
-    cls = paper.CLASSES
+    cls = CLASS_NAMES
     lines = ["| Table I: IoU (%) | " + " | ".join(cls) + " | mIoU |", "|---" * (len(cls) + 2) + "|"]
     lines += [f"| {name} | " + " | ".join(f"{100 * e['table1']['iou'][c]:.1f}" for c in cls)
               + f" | {100 * e['table1']['miou']:.1f} |" for name, e in ours]

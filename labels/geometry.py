@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from labels.calibration import Calibration
 from labels.errors import FrameError
-from pipeline.frames import Calibration
 
 __all__ = ["Geometry", "plan_geometry"]
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labels.calibration import Calibration
 from labels.config import LabelConfig
-from pipeline.frames import Calibration
 
 __all__ = ["GroundFit", "FITTED", "PRIOR", "fit_ground", "prior_plane", "back_project", "rays", "frame_seed", "height_slope"]
 

@@ -15,21 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labels.classes import CLASS_COLORS, CLASS_NAMES, CLOSE, FAR, GROUND, IGNORE, MIDDLE, MIXED, NUM_CLASSES
 from labels.errors import LabelsError
 
+# The class values (re-exported from labels.classes, the table's one home) and the compiler.
 __all__ = [
     "GROUND", "CLOSE", "MIDDLE", "FAR", "MIXED", "IGNORE", "NUM_CLASSES", "CLASS_NAMES", "CLASS_COLORS",
     "QuadtreeError", "QuadtreeLevel", "compile_quadtree", "decode_quadtree", "class_counts", "level_counts",
 ]
-
-GROUND, CLOSE, MIDDLE, FAR = 0, 1, 2, 3
-MIXED = 4
-IGNORE = 255
-NUM_CLASSES = 4
-CLASS_NAMES = ["ground", "close", "middle", "far"]
-# RGB colours for pictures: ground green, close red, middle orange, far blue (mixed grey, ignore black).
-# RGB per class, the paper's colours (figs. 1-2): ground gray, close red, middle yellow, far green.
-CLASS_COLORS = [[128, 128, 128], [255, 0, 0], [255, 255, 0], [0, 200, 0]]
 
 
 class QuadtreeError(LabelsError, ValueError):

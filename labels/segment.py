@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from labels.calibration import Calibration
 from labels.config import LabelConfig
 from labels.errors import LabelsError
 from labels.ground import GroundFit, fit_ground, height_slope, rays
 from labels.quadtree import CLOSE, GROUND, IGNORE
-from pipeline.frames import Calibration
 
 __all__ = ["SegmentError", "segment", "segment_depth"]
 

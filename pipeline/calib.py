@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.frames import Calibration, FrameError
+from labels.calibration import Calibration
+from labels.errors import FrameError
 from pipeline.rig_checks import rig_problem
 
 __all__ = ["read_calib_file", "calib_matrix", "stereo_calibration", "format_calib_line"]

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from labels.metrics import CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou
 from labels.quadtree import decode_quadtree
 from pipeline.errors import PipelineError
 from pipeline.shards import ShardReader, read_index
-from train.metrics import CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou
 
 __all__ = ["ClassAgreement", "Agreement", "CompareError", "compare_label_dirs", "frame_confusions"]
 

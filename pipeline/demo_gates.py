@@ -34,7 +34,7 @@ def _summary(path: Path) -> dict[str, Any] | None:
 
 def checkpoint_budget(path: Path) -> dict[str, Any] | None:
     """The checkpoint's `"budget"` entry, or None (no file, unreadable, or written before the entry)."""
-    from stereonet.checkpoint import read_checkpoint  # torch: only when there is a checkpoint to read
+    from pipeline.stereo_checkpoint import read_checkpoint  # torch: only when there is a checkpoint to read
     from pipeline.errors import CheckpointError
 
     if not path.is_file():

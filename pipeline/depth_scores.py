@@ -12,14 +12,16 @@ leaves invalid are filled KITTI-style first), on the full frame before the label
 
 from __future__ import annotations
 
-from typing import Any
+import time
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
 from pipeline.frames import StereoFrame
 from pipeline.quality_gates import GateResult, depth_gate
+from stereonet.evaluate import frame_metrics
 
-__all__ = ["DepthScorer", "SCORED", "summarize_scores", "labels_gates"]
+__all__ = ["DepthScorer", "SCORED", "summarize_scores", "labels_gates", "evaluate_frames"]
 
 SCORED = ("epe", "d1_all", "density")  # EPE px, D1-all and density fractions
 
@@ -37,13 +39,11 @@ class DepthScorer:
         self.enabled = backend_name != "gt"
         self.sgbm = None
         if self.enabled and with_sgbm and backend_name != "sgbm":
-            from stereonet.backends import SgbmBackend  # the default SGBM, as `stereonet eval --backend sgbm`
+            from pipeline.depth_backends import SgbmBackend  # the default SGBM, as `stereonet eval --backend sgbm`
 
             self.sgbm = SgbmBackend()
 
     def __call__(self, frame: StereoFrame, result: Any) -> dict[str, dict[str, float]] | None:
-        from stereonet.evaluate import frame_metrics
-
         gt = frame.gt_disparity
         if not self.enabled or gt is None or not (gt > 0).any():
             return None
@@ -78,3 +78,22 @@ def labels_gates(summary: dict[str, Any] | None) -> list[GateResult]:
         return []
     backend = {**summary["backend"], "frames": summary["frames"]}
     return [depth_gate(backend, {**summary["sgbm"], "frames": summary["frames"]}, name=summary["backend_name"])]
+
+
+def evaluate_frames(frames: Iterable[StereoFrame], backend: Callable, metric_depth: bool = True) -> list[dict[str, Any]]:
+    """One row per frame with GT: frame_id, METRICS (seconds = the backend's wall time).
+
+    Frames without GT disparity are skipped (there is nothing to score them against).
+    """
+    rows = []
+    for frame in frames:
+        if frame.gt_disparity is None or not (frame.gt_disparity > 0).any():
+            continue
+        t0 = time.perf_counter()
+        result = backend(frame)
+        seconds = time.perf_counter() - t0
+        calib = (frame.calib.fx, frame.calib.baseline) if metric_depth else (None, None)
+        rows.append({"frame_id": frame.frame_id,
+                     **frame_metrics(result.disparity, result.valid, frame.gt_disparity, *calib),
+                     "seconds": seconds})
+    return rows

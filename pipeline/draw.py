@@ -17,8 +17,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
-from labels import quadtree
-from labels.quadtree import CLASS_NAMES, IGNORE, MIXED
+from labels.classes import CLASS_NAMES, CLASSES, IGNORE, IGNORE_COLOR, MIXED, MIXED_COLOR
 from pipeline.io_utils import atomic_path
 
 __all__ = [
@@ -28,12 +27,9 @@ __all__ = [
     "put_text", "titled", "tile", "bar_chart", "save_png", "encode_png",
 ]
 
-# The paper's colours (figs. 1-2): ground gray, close red, middle yellow, far green; mixed white,
-# ignore black.  RGB.  Class ids, names and colours come from labels.quadtree, the stage that defines
-# them (the shards record the same colours in their `class_colors` attribute).
-CLASS_COLORS: dict[int, tuple[int, int, int]] = {i: tuple(rgb) for i, rgb in enumerate(quadtree.CLASS_COLORS)}
-MIXED_COLOR = (255, 255, 255)
-IGNORE_COLOR = (0, 0, 0)
+# Class id -> RGB, read from the class table (labels.classes, where ids, names and colours are
+# written once; the shards record the same colours in their `class_colors` attribute).
+CLASS_COLORS: dict[int, tuple[int, int, int]] = {c.id: c.rgb for c in CLASSES}
 
 # (256, 3) uint8 look-up table from label value to RGB; values outside the scheme are magenta so
 # that a corrupt map is visible rather than silently black.

@@ -29,9 +29,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from labels.calibration import Calibration
+from labels.errors import FrameError
 from pipeline.calib import read_calib_file, stereo_calibration
 from pipeline.errors import PipelineError
-from pipeline.frames import Calibration, FrameError, StereoFrame
+from pipeline.frames import StereoFrame
 from pipeline.kitti_odometry import ODOMETRY_KEYS, is_sequence_folder, odometry_candidates, sequences_prefix
 from pipeline.pngio import png_size, read_rgb, read_uint16_scaled
 

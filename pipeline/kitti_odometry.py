@@ -18,8 +18,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from labels.errors import FrameError
 from pipeline.calib import read_calib_file, stereo_calibration
-from pipeline.frames import FrameError
 from pipeline.pngio import png_size
 
 __all__ = ["ODOMETRY_KEYS", "SEQUENCE", "sequences_prefix", "is_sequence_folder", "odometry_candidates"]

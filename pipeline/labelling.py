@@ -31,7 +31,7 @@ from tqdm import tqdm
 from labels.config import LabelConfig
 from pipeline import __version__
 from pipeline.depth_scores import DepthScorer, labels_gates, summarize_scores
-from pipeline.frames import FrameError
+from labels.errors import FrameError
 from pipeline.io_utils import atomic_path, config_hash
 from pipeline.labelling_output import (
     LabellingError, check_writable, missing_dirs, part_index_name, prepare_output, remove_if_empty, user_path,

@@ -14,11 +14,12 @@ from typing import Any, Callable
 import numpy as np
 
 from labels.config import LabelConfig
+from labels.errors import FrameError
 from labels.geometry import Geometry, plan_geometry
 from labels.ground import frame_seed
 from labels.quadtree import compile_quadtree
 from labels.segment import segment_depth
-from pipeline.frames import FrameError, StereoFrame
+from pipeline.frames import StereoFrame
 from pipeline.shards import IMAGE_GZIP_LEVEL, LabelledFrame, encode_frame
 
 __all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry"]

@@ -27,9 +27,10 @@ from typing import Any
 
 import pandas as pd
 
+from labels.errors import FrameError
 from pipeline import __version__
 from pipeline.errors import PipelineError
-from pipeline.frames import FrameError, StereoFrame
+from pipeline.frames import StereoFrame
 from pipeline.io_utils import atomic_write_text, canonical_json
 from pipeline.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan
 from pipeline.rig_checks import BASELINE_M, FOCAL_PX, IMAGE_PX

@@ -17,12 +17,11 @@ percent (0..100), as printed in the paper.
 
 from __future__ import annotations
 
-__all__ = ["CITATION", "CLASSES", "METHODS", "TABLE1_IOU", "TABLE2_DIAGONAL", "TABLE3_LEVEL_PERCENT",
+__all__ = ["CITATION", "METHODS", "TABLE1_IOU", "TABLE2_DIAGONAL", "TABLE3_LEVEL_PERCENT",
            "TABLE4_COST", "FLOPS_NOTE", "method_key", "table3_leaf_area"]
 
 CITATION = ("Braun, Morel, Vasseur, Demonceaux: Quadtree Segmentation Network for Obstacle Avoidance "
             "in Monocular Navigation")
-CLASSES = ("ground", "close", "middle", "far")
 METHODS = ("dense18", "sparse18", "dense50", "sparse50")
 
 # Table I: IoU per class and mIoU (%), test split.

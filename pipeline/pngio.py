@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.frames import FrameError
+from labels.errors import FrameError
 from pipeline.io_utils import atomic_path
 
 __all__ = [

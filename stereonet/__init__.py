@@ -1,7 +1,11 @@
-"""qseg stereonet: self-supervised stereo depth compute on arrays (a StereoNet-style network, losses,
-warping, the SGBM baseline, depth metrics).
+"""qseg stereonet: stereo depth compute on arrays and tensors (floor 1; imports only `labels`).
 
-Imports nothing on import (so that `stereonet.errors` is cheap for the CLI's `--help`); the public
-modules are `stereonet.config`, `stereonet.model`, `stereonet.sgbm`, `stereonet.evaluate` and
-`stereonet.errors` (CONTRACTS section 4).
+The StereoNet-style network (`stereonet.config`, `stereonet.model`), its losses and objective
+(`stereonet.losses`, `stereonet.warp`, `stereonet.objective`), the SGBM baseline and its proxy
+targets (`stereonet.sgbm`, `stereonet.proxy`), depth metrics (`stereonet.evaluate`), disparity
+pictures (`stereonet.colorize`) and the errors (`stereonet.errors`).  Nothing here reads or writes
+files: the stereo training run, its checkpoints and the named depth backends are in `pipeline`
+(`pipeline.stereo_training`, `pipeline.stereo_checkpoint`, `pipeline.depth_backends`).
+
+Imports nothing on import, so that `stereonet.errors` stays cheap for the CLI's `--help`.
 """

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import os
-
 import cv2
 import numpy as np
 
-from pipeline.io_utils import atomic_path
-
-__all__ = ["colorize_disparity", "write_disparity_png"]
+__all__ = ["colorize_disparity"]
 
 
 def colorize_disparity(disp: np.ndarray, valid: np.ndarray | None = None, max_disp: float | None = None) -> np.ndarray:
@@ -25,12 +21,3 @@ def colorize_disparity(disp: np.ndarray, valid: np.ndarray | None = None, max_di
     bgr = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
     bgr[~valid] = 0
     return bgr[..., ::-1].copy()
-
-
-def write_disparity_png(path: str | os.PathLike, rgb: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 RGB picture as PNG, atomically."""
-    with atomic_path(path) as tmp:
-        ok, buf = cv2.imencode(".png", rgb[..., ::-1])
-        if not ok:
-            raise OSError(f"{path}: PNG encoding failed")
-        tmp.write_bytes(buf.tobytes())

@@ -7,14 +7,11 @@ look better by refusing hard pixels; `density` reports how much it actually retu
 
 from __future__ import annotations
 
-import time
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 
-from pipeline.frames import StereoFrame
-
-__all__ = ["fill_invalid", "disparity_metrics", "depth_metrics", "frame_metrics", "evaluate_frames",
+__all__ = ["fill_invalid", "disparity_metrics", "depth_metrics", "frame_metrics",
            "summarize", "METRICS", "MAX_DEPTH"]
 
 MAX_DEPTH = 80.0  # m: the usual cap of KITTI depth evaluation
@@ -82,25 +79,6 @@ def frame_metrics(disp: np.ndarray, valid: np.ndarray, gt: np.ndarray, fx: float
     else:
         out.update(depth_metrics(filled, gt, fx, baseline))
     return out
-
-
-def evaluate_frames(frames: Iterable[StereoFrame], backend: Callable, metric_depth: bool = True) -> list[dict[str, Any]]:
-    """One row per frame with GT: frame_id, METRICS (seconds = the backend's wall time).
-
-    Frames without GT disparity are skipped (there is nothing to score them against).
-    """
-    rows = []
-    for frame in frames:
-        if frame.gt_disparity is None or not (frame.gt_disparity > 0).any():
-            continue
-        t0 = time.perf_counter()
-        result = backend(frame)
-        seconds = time.perf_counter() - t0
-        calib = (frame.calib.fx, frame.calib.baseline) if metric_depth else (None, None)
-        rows.append({"frame_id": frame.frame_id,
-                     **frame_metrics(result.disparity, result.valid, frame.gt_disparity, *calib),
-                     "seconds": seconds})
-    return rows
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, float]:

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from stereonet.errors import StereoConfigError
-from stereonet.data import mirror_swap
+from stereonet.warp import mirror_swap
 from stereonet.losses import (
     candidate_cross_entropy, candidate_errors, cost_volume_loss, lr_consistency_loss, masked_mean,
     photometric_loss, smoothness_loss,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["sample_horizontal", "warp_right_to_left", "warp_left_to_right"]
+__all__ = ["sample_horizontal", "warp_right_to_left", "warp_left_to_right", "mirror_swap"]
 
 
 def sample_horizontal(src: torch.Tensor, offset: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -41,3 +41,13 @@ def warp_right_to_left(right: torch.Tensor, disp_left: torch.Tensor) -> tuple[to
 def warp_left_to_right(left: torch.Tensor, disp_right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Reconstruct the right view: left image sampled at x + d_right."""
     return sample_horizontal(left, disp_right)
+
+
+def mirror_swap(left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mirrored pair: (flip(right), flip(left)) along W.
+
+    Mirroring a rectified pair turns the right view into a valid left view with positive disparity,
+    so this is the only horizontal flip that keeps the stereo geometry.  Its disparity is the
+    mirrored disparity of the *right* view, which is why GT is dropped for mirrored samples.
+    """
+    return right.flip(-1), left.flip(-1)

@@ -32,7 +32,9 @@ import hashlib  # noqa: E402
 
 import pandas as pd  # noqa: E402
 
-from pipeline.frames import Calibration, FrameError, StereoFrame  # noqa: E402
+from labels.calibration import Calibration  # noqa: E402
+from labels.errors import FrameError  # noqa: E402
+from pipeline.frames import StereoFrame  # noqa: E402
 
 FX, BASELINE, CAMERA_HEIGHT = 721.5377, 0.5327, 1.65
 

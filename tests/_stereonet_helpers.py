@@ -5,7 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pipeline.frames import Calibration, StereoFrame
+from labels.calibration import Calibration
+from pipeline.frames import StereoFrame
 
 
 def texture(h: int, w: int, rng: np.random.Generator, blur: float = 1.2) -> np.ndarray:

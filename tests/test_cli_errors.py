@@ -16,9 +16,9 @@ from click.testing import CliRunner
 
 from pipeline.cli import main as pipeline_main
 from pipeline.devices import DeviceError, resolve_device
-from pipeline.io_utils import atomic_path, write_error
-from stereonet.checkpoint import load_model, read_checkpoint, save_checkpoint as save_stereonet
 from pipeline.errors import CheckpointError
+from pipeline.io_utils import atomic_path, write_error
+from pipeline.stereo_checkpoint import load_model, read_checkpoint, save_checkpoint as save_stereonet
 from stereonet.model import build_model as build_stereonet
 from tests._faults_helpers import flip_tensor_byte, one_line_error
 from tests._train_helpers import fast_overrides, make_train_shards

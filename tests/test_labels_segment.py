@@ -8,13 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
+from labels.calibration import Calibration
 from labels.config import LabelConfig
 from labels.errors import LabelConfigError
 from labels.geometry import plan_geometry
 from labels.ground import FITTED, PRIOR, fit_ground
 from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
 from labels.segment import SegmentError, segment, segment_depth
-from pipeline.frames import Calibration
 from tests._labels_helpers import CAMERA_HEIGHT, road_scene
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti2015-huyaoyu-Tutorial2020_Stereo"

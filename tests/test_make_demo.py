@@ -19,8 +19,8 @@ import cv2
 import pytest
 
 from pipeline.shards import read_index
+from pipeline.stereo_checkpoint import load_model
 from pipeline.verify import verify_paths
-from stereonet.checkpoint import load_model
 from train.checkpoint import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from pipeline import paper_figures as paper
-from pipeline.demo_report import render_report
+from train.demo_report import render_report
 from tests._train_helpers import make_train_shards
 
 

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.frames import FrameError
+from labels.errors import FrameError
 from pipeline.kitti import load_frame, scan
 
 from _foundation_helpers import copy_root, make_root, run_cli

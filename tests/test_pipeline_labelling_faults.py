@@ -71,8 +71,8 @@ def labels_cli(root: Path, out: Path, *extra: str):
 RUN_SCRIPT = """
 import sys
 from labels.config import LabelConfig
+from pipeline.depth_backends import make_backend
 from pipeline.labelling import LabellingError, LabelRunConfig, run_labelling
-from stereonet.backends import make_backend
 from tests._labels_helpers import FakeManifest
 try:
     run_labelling(FakeManifest(int(sys.argv[2]), delay=float(sys.argv[3])), sys.argv[1], make_backend("gt"),

@@ -13,17 +13,19 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from labels.calibration import Calibration
 from labels.config import LabelConfig
+from labels.errors import FrameError
 from pipeline.calib import stereo_calibration
 from pipeline.cli import main
-from pipeline.frames import Calibration, FrameError, StereoFrame
+from pipeline.depth_backends import make_backend
+from pipeline.frames import StereoFrame
 from pipeline.labelling import LabelRunConfig, run_labelling
 from pipeline.labelling_work import target_size
 from pipeline.manifest import build_manifest, write_manifest
 from pipeline.shards import ShardReader, read_index
 from pipeline.synth import SynthConfig, write_synth
 from pipeline.synth.writer import calib_text
-from stereonet.backends import make_backend
 from tests._labels_helpers import FakeManifest
 
 CONFIG = LabelConfig(disparity_tolerance=0.1)

@@ -16,8 +16,8 @@ from pipeline.quality_gates import (
     QualityThresholds, budget_gate, depth_gate, failed, label_noise_gate, warning_block,
 )
 from pipeline.shards import read_index
+from pipeline.stereo_checkpoint import save_checkpoint
 from pipeline.synth import SynthConfig, write_synth
-from stereonet.checkpoint import save_checkpoint
 from stereonet.model import build_model
 
 from _stereonet_helpers import small_config

@@ -146,7 +146,7 @@ def test_synth_refuses_a_folder_that_is_not_empty_unless_overwrite(tmp_path):
 
 
 def test_load_truth_names_the_missing_file(raw_root):
-    from pipeline.frames import FrameError
+    from labels.errors import FrameError
 
     with pytest.raises(FrameError, match=r"gt/depth/no_such_frame\.npy"):
         load_truth(raw_root, "no_such_frame")

@@ -7,9 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.frames import FrameError, StereoFrame
-from stereonet.backends import BACKENDS, BackendError, DepthResult, depth_from_disparity, make_backend
-from stereonet.checkpoint import save_checkpoint
+from labels.errors import FrameError
+from pipeline.depth_backends import BACKENDS, DepthResult, depth_from_disparity, make_backend
+from pipeline.frames import StereoFrame
+from pipeline.stereo_checkpoint import save_checkpoint
+from stereonet.errors import BackendError
 from stereonet.model import build_model
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_disparity
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from stereonet.backends import make_backend
-from stereonet.checkpoint import save_checkpoint
-from stereonet.data import PairBank
+from pipeline.depth_backends import make_backend
+from pipeline.stereo_checkpoint import save_checkpoint
+from pipeline.stereo_data import PairBank
 from stereonet.model import build_model
 from stereonet.objective import LossConfig, compute_loss
 from stereonet.proxy import proxy_disparities

@@ -11,14 +11,15 @@ from click.testing import CliRunner
 
 from pipeline.cli import main
 from pipeline.errors import CheckpointError, TrainingDiverged
+from pipeline.stereo_checkpoint import load_model, read_checkpoint, save_checkpoint
+from pipeline.stereo_data import PairBank
+from pipeline.stereo_training import TrainConfig, train
+import pipeline.stereo_training as train_module
 from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
-from stereonet.checkpoint import load_model, read_checkpoint, save_checkpoint
-from stereonet.data import PairBank, mirror_swap
 from stereonet.losses import photometric_loss
 from stereonet.model import build_model
 from stereonet.objective import LossConfig, compute_loss
-from stereonet.train import TrainConfig, train
-import stereonet.train as train_module
+from stereonet.warp import mirror_swap
 
 from _stereonet_helpers import make_frame, small_config
 

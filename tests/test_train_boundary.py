@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from labels.metrics import iou_per_class, mean_iou
 from train.boundary import boundary_band, boundary_confusion
-from train.metrics import iou_per_class, mean_iou
 
 
 def test_band_of_a_step_edge_by_hand():

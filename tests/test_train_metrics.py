@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from labels.metrics import IGNORE, confusion_matrix, confusion_percent_by_row, iou_per_class, level_distribution, mean_iou, pixel_accuracy
 from train.evaluate import leaf_area
-from train.metrics import (IGNORE, confusion_matrix, confusion_percent_by_row, iou_per_class, level_distribution,
-                           mean_iou, pixel_accuracy)
 from train.model import LevelOutput, QuadtreeOutput
 from train.paint import paint
 

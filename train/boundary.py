@@ -9,7 +9,7 @@ IoU hides edges behind large uniform areas, so `eval` also scores the boundary b
 i.e. a strip of w pixels on each side of every class boundary (2w wide in all).  Ignore pixels
 (255) are neither in the band nor a boundary: a class next to missing depth is not an edge the
 network could see.  The default width is BOUNDARY_WIDTH_PX = 3 pixels at the evaluated resolution.
-On the band, the usual confusion matrix gives per-class IoU and their mean (train.metrics).
+On the band, the usual confusion matrix gives per-class IoU and their mean (labels.metrics).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from train.metrics import IGNORE, NUM_CLASSES, confusion_matrix
+from labels.metrics import IGNORE, NUM_CLASSES, confusion_matrix
 
 __all__ = ["BOUNDARY_WIDTH_PX", "boundary_band", "boundary_confusion"]
 
@@ -45,7 +45,7 @@ def boundary_band(ref: np.ndarray, width: int = BOUNDARY_WIDTH_PX) -> np.ndarray
 
 
 def boundary_confusion(pred: np.ndarray, ref: np.ndarray, width: int = BOUNDARY_WIDTH_PX) -> np.ndarray:
-    """(NUM_CLASSES + 1, NUM_CLASSES) int64 confusion (train.metrics layout) over the boundary band.
+    """(NUM_CLASSES + 1, NUM_CLASSES) int64 confusion (labels.metrics layout) over the boundary band.
 
     pred, ref: (H, W) or (B, H, W) integer maps of the same shape; each frame gets its own band.
     """

@@ -23,13 +23,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from labels.classes import IGNORE
 from train.resnet import ENCODER_BUILDERS, SKIP_CHANNELS
 
 __all__ = ["DenseLiteNet", "DenseOutput", "dense_lite_loss", "LITE_CHANNELS", "LITE_HEAD_CHANNELS", "IGNORE"]
 
 LITE_CHANNELS = 128
 LITE_HEAD_CHANNELS = 64
-IGNORE = 255
 STRIDES = (32, 16, 8, 4)  # coarse to fine, the encoder maps the head reads
 
 

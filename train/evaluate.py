@@ -24,14 +24,14 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from labels.classes import MIXED
+from labels.metrics import CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, level_distribution, mean_iou, pixel_accuracy
 from pipeline.devices import resolve_device
 from train.boundary import BOUNDARY_WIDTH_PX, boundary_confusion
 from train.checkpoint import Checkpoint, load_checkpoint, load_model_weights
 from train.cost import inference_cost
 from train.data import ShardDataError, ShardDataset, collate
 from train.dense_lite import DenseOutput
-from train.metrics import (CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, mean_iou,
-                           level_distribution, pixel_accuracy)
 from train.model import build_model
 from train.paint import paint
 from train.shard_check import check_levels, check_shards_against_index
@@ -40,7 +40,6 @@ __all__ = ["EvalConfig", "evaluate", "predict_maps", "model_from_checkpoint", "l
            "resolve_device"]
 
 STRUCTURES = ("predicted", "oracle")
-MIXED = 4
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from labels.classes import IGNORE
 from train.errors import TrainError
 
 __all__ = ["quadtree_loss", "IGNORE", "LossInputError"]
 
-IGNORE = 255
 
 
 class LossInputError(TrainError, ValueError):

@@ -20,10 +20,11 @@ import cv2
 import numpy as np
 import torch
 
+from labels.classes import MIXED
+from labels.errors import FrameError
 from labels.geometry import plan_geometry
 from labels.quadtree import QuadtreeLevel, compile_quadtree
 from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
-from pipeline.frames import FrameError
 from pipeline.io_utils import atomic_path
 from train.data import image_to_tensor
 from train.dense_lite import DenseOutput
@@ -32,7 +33,6 @@ from train.evaluate import model_from_checkpoint, predict_maps, resolve_device
 __all__ = ["IMAGE_SUFFIXES", "list_images", "output_stems", "output_levels", "predict_image", "predict_paths"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
-MIXED = 4
 
 
 def list_images(path: Path) -> list[Path]:

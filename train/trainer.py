@@ -41,12 +41,12 @@ from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
 from train.dense_lite import DenseOutput, dense_lite_loss
 from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
                                gather_floats, setup_distributed, wrap_model)
+from labels.metrics import CLASS_NAMES, confusion_matrix, iou_per_class, mean_iou
 from train.errors import TrainError
 from train.evaluate import predict_maps
 from train.fit_config import FitConfig, OptimConfig
 from train.logs import RunLogger
 from train.loss import quadtree_loss
-from train.metrics import confusion_matrix, iou_per_class, mean_iou
 from train.model import build_model
 from train.resnet import load_encoder_weights
 from train.shard_check import check_levels, check_shards_against_index
@@ -282,7 +282,7 @@ class _Run:
         iou = iou_per_class(conf)
         row = {"step": self.state.step, "epoch": self.state.epoch, "val_loss": loss_sum / max(n, 1),
                "val_miou": mean_iou(conf)}
-        row.update({f"iou_{c}": float(v) for c, v in zip(("ground", "close", "middle", "far"), iou)})
+        row.update({f"iou_{c}": float(v) for c, v in zip(CLASS_NAMES, iou)})
         return row
 
     def run_epoch(self) -> bool:

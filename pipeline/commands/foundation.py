@@ -7,7 +7,7 @@ import time
 
 import click
 
-from pipeline.frames import FrameError
+from labels.errors import FrameError
 from pipeline.io_utils import write_error
 from pipeline.kitti import LayoutError
 from pipeline.manifest import (ManifestConfig, ManifestError, build_manifest, sidecar_path, split_name_for,

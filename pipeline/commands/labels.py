@@ -8,10 +8,10 @@ from pathlib import Path
 import click
 
 from labels.config import LabelConfig
+from labels.errors import FrameError
 from labels.errors import LabelConfigError
 from pipeline.commands.params import with_flag_names
 from pipeline.devices import DeviceError, resolve_device
-from pipeline.frames import FrameError
 from pipeline.labelling import LabellingError, LabelRunConfig, check_writable, merge_index, run_labelling
 from pipeline.run_interrupt import interrupt_guard
 from pipeline.shards import ShardError
@@ -101,7 +101,8 @@ def labels(source, out, depth, checkpoint, device, frames_per_shard, workers, nu
     # Imported here: torch and the scanners are not needed for --help.
     from pipeline.kitti import LayoutError
     from pipeline.manifest import ManifestError, manifest_or_root
-    from stereonet.backends import BackendError, make_backend
+    from pipeline.depth_backends import make_backend
+    from stereonet.errors import BackendError
 
     try:
         resolve_device(device)  # a bad --device fails now, also with a backend that does not use it

@@ -12,21 +12,23 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from labels.errors import FrameError
 from pipeline import __version__
 from pipeline.commands.params import POSITIVE_FLOAT, FiniteFloat, with_flag_names
+from pipeline.depth_backends import BACKENDS, make_backend
+from pipeline.depth_scores import evaluate_frames
 from pipeline.devices import resolve_device
+from pipeline.draw import save_png
 from pipeline.errors import TrainingDiverged
-from pipeline.frames import FrameError
 from pipeline.manifest import ManifestError, manifest_or_root
-from stereonet.backends import BACKENDS, make_backend
-from stereonet.colorize import colorize_disparity, write_disparity_png
+from pipeline.stereo_data import PairBank, load_frames, select_rows
+from pipeline.stereo_training import TrainConfig, train
+from stereonet.colorize import colorize_disparity
 from stereonet.config import StereoNetConfig
-from stereonet.data import PairBank, load_frames, select_rows
 from stereonet.errors import BackendError, StereoConfigError
-from stereonet.evaluate import METRICS, evaluate_frames, summarize
+from stereonet.evaluate import METRICS, summarize
 from stereonet.objective import LossConfig
 from stereonet.sgbm import SgbmConfig
-from stereonet.train import TrainConfig, train
 
 _USER_ERRORS = (ManifestError, FrameError, BackendError, StereoConfigError, TrainingDiverged, ValueError, OSError)
 
@@ -220,7 +222,7 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
             frame = man.load_frame(i)
             res = backend(frame)
             picture = np.concatenate([frame.left, colorize_disparity(res.disparity, res.valid, max_disp)], 0)
-            write_disparity_png(Path(out) / f"{frame.frame_id}.png", picture)
+            save_png(Path(out) / f"{frame.frame_id}.png", picture)
             click.echo(f"{Path(out) / (frame.frame_id + '.png')}")
     except _USER_ERRORS as exc:
         raise click.ClickException(str(exc)) from None

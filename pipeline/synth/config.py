@@ -6,8 +6,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from labels.calibration import Calibration
 from pipeline.errors import PipelineError
-from pipeline.frames import Calibration
 
 __all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG"]
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.frames import Calibration
+from labels.calibration import Calibration
 from pipeline.synth.scene import Box, Pole, Scene
 
 __all__ = ["View", "Hits", "make_views", "cast", "SKY", "GROUND"]

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.frames import Calibration
+from labels.calibration import Calibration
 from pipeline.synth.raycast import GROUND, SKY, cast, make_views
 from pipeline.synth.scene import Scene
 from pipeline.synth.shading import shade

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.frames import FrameError
+from labels.errors import FrameError
 
 __all__ = ["load_truth"]
 

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from labels.calibration import Calibration
 from pipeline import __version__
 from pipeline.calib import format_calib_line
-from pipeline.frames import Calibration
 from pipeline.io_utils import atomic_path, atomic_write_text, config_hash
 from pipeline.pngio import write_gray, write_rgb, write_uint16_scaled
 from pipeline.synth.config import SynthConfig, SynthError

@@ -1,7 +1,7 @@
 """The last two steps of `make demo`: figures, then `REPORT.md`, from the artifacts of the run.
 
-    python -m pipeline.demo_report figures DEMO_OUT   # pictures of a few test frames
-    python -m pipeline.demo_report report DEMO_OUT    # DEMO_OUT/REPORT.md
+    python -m train.demo_report figures DEMO_OUT   # pictures of a few test frames
+    python -m train.demo_report report DEMO_OUT    # DEMO_OUT/REPORT.md
 
 Everything here reads what the earlier steps wrote (JSON from `--json` outputs, shards,
 checkpoints); no number in the report is typed in, except the paper's own, which are labelled so.
@@ -18,10 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from labels.classes import CLASS_NAMES
+from pipeline import paper_figures as paper
 from pipeline.demo_gates import demo_gate_results
 from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
 from pipeline.inspect_shard import render_frame
-from pipeline import paper_figures as paper
 from pipeline.io_utils import atomic_write_text
 from pipeline.quality_gates import warning_block
 from pipeline.shards import ShardReader, read_index
@@ -31,7 +32,6 @@ from train.predict import predict_image
 __all__ = ["pick_frames", "write_figures", "render_report"]
 
 ARCHS = ("sparse", "dense")
-CLASSES = ("ground", "close", "middle", "far")
 # The paper's rows beside ours (pipeline.paper_figures, Braun et al. Tables I-IV): label and key.
 PAPER_ROWS = (("paper dense ResNet-18", "dense18"), ("paper sparse ResNet-18", "sparse18"),
               ("paper dense ResNet-50", "dense50"), ("paper sparse ResNet-50", "sparse50"))
@@ -125,8 +125,8 @@ def _labels_section(out: Path) -> list[str]:
         overall = stats.get("overall", stats)
         lines += [f"{overall['frames']} frames. Class distribution (% of valid pixels), "
                   f"ignore {_pct(overall['ignore_fraction'])} % of all pixels:", "",
-                  "| " + " | ".join(CLASSES) + " |", "|" + "---|" * len(CLASSES),
-                  "| " + " | ".join(_pct(overall["class_fraction"][c]) for c in CLASSES) + " |", "",
+                  "| " + " | ".join(CLASS_NAMES) + " |", "|" + "---|" * len(CLASS_NAMES),
+                  "| " + " | ".join(_pct(overall["class_fraction"][c]) for c in CLASS_NAMES) + " |", "",
                   "Image area decided per quadtree level (%), reference maps (the paper's predicted "
                   f"Q5 decides {paper.TABLE3_LEVEL_PERCENT['sparse18'][0]} % (ResNet-18) and "
                   f"{paper.TABLE3_LEVEL_PERCENT['sparse50'][0]} % (ResNet-50), section 5):", "",
@@ -138,15 +138,15 @@ def _labels_section(out: Path) -> list[str]:
         lines += ["**Label noise**: the stereonet labels scored against labels made from the scenes' exact "
                   f"disparity ({noise['frames']} frames; coverage of the exact labels' valid pixels "
                   f"{_pct(noise['coverage'])} %):", "",
-                  "| " + " | ".join(CLASSES) + " | mIoU |", "|" + "---|" * (len(CLASSES) + 1),
-                  "| " + " | ".join(_pct(noise["iou"][c]) for c in CLASSES) + f" | {_pct(noise['miou'])} |", ""]
+                  "| " + " | ".join(CLASS_NAMES) + " | mIoU |", "|" + "---|" * (len(CLASS_NAMES) + 1),
+                  "| " + " | ".join(_pct(noise["iou"][c]) for c in CLASS_NAMES) + f" | {_pct(noise['miou'])} |", ""]
     return lines
 
 
 def _table1(out: Path) -> list[str]:
     lines = ["## 3. Table I: IoU (%) on the test split", "",
-             "| model | structure | reference | " + " | ".join(CLASSES) + " | mIoU |",
-             "|---|---|---|" + "---|" * (len(CLASSES) + 1)]
+             "| model | structure | reference | " + " | ".join(CLASS_NAMES) + " | mIoU |",
+             "|---|---|---|" + "---|" * (len(CLASS_NAMES) + 1)]
     for arch in ARCHS:
         for suffix, structure, reference in (("", "predicted", "stereonet labels"),
                                              ("-oracle", "oracle", "stereonet labels"),
@@ -155,9 +155,9 @@ def _table1(out: Path) -> list[str]:
             if data:
                 t1 = data["table1"]
                 lines.append(f"| {arch} ResNet-18 | {structure} | {reference} | "
-                             + " | ".join(_pct(t1["iou"][c]) for c in CLASSES) + f" | {_pct(t1['miou'])} |")
+                             + " | ".join(_pct(t1["iou"][c]) for c in CLASS_NAMES) + f" | {_pct(t1['miou'])} |")
     lines += [f"| {name} | predicted | its stereo labels | "
-              + " | ".join(f"{paper.TABLE1_IOU[key][c]:.1f}" for c in CLASSES) + f" | {paper.TABLE1_IOU[key]['miou']:.1f} |"
+              + " | ".join(f"{paper.TABLE1_IOU[key][c]:.1f}" for c in CLASS_NAMES) + f" | {paper.TABLE1_IOU[key]['miou']:.1f} |"
               for name, key in PAPER_ROWS]
     lines += ["", "The paper's rows are its Table I on KITTI (real images, its own stereo network and class "
               "thresholds); ours are synthetic scenes, a short CPU run: the rows sit side by side for scale, "
@@ -192,7 +192,7 @@ def _table2_diagonal(out: Path) -> list[str]:
     heads = [name for name, _ in ours] + [name for name, _ in PAPER_ROWS]
     lines = ["Diagonal of Table II beside the paper's:", "", "| class | " + " | ".join(heads) + " |",
              "|---|" + "---|" * len(heads)]
-    for c in CLASSES:
+    for c in CLASS_NAMES:
         cells = [_num(data["table2"]["percent"][data["table2"]["rows"].index(c)][data["table2"]["cols"].index(c)], 1)
                  for _, data in ours]
         cells += [f"{paper.TABLE2_DIAGONAL[key][c]:.2f}" for _, key in PAPER_ROWS]
@@ -261,7 +261,7 @@ def render_report(out: Path) -> str:
 
 def main(argv: list[str]) -> int:
     if len(argv) != 2 or argv[0] not in ("figures", "report"):
-        print("usage: python -m pipeline.demo_report figures|report DEMO_OUT", file=sys.stderr)
+        print("usage: python -m train.demo_report figures|report DEMO_OUT", file=sys.stderr)
         return 2
     out = Path(argv[1])
     if argv[0] == "figures":

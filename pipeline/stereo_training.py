@@ -25,10 +25,10 @@ from tqdm import tqdm
 from pipeline import __version__
 from pipeline.devices import resolve_device
 from pipeline.errors import TrainingDiverged
-from stereonet.checkpoint import load_init, read_checkpoint, save_checkpoint
+from pipeline.stereo_checkpoint import load_init, read_checkpoint, save_checkpoint
+from pipeline.stereo_data import PairBank
 from stereonet.config import StereoNetConfig
 from stereonet.errors import StereoConfigError
-from stereonet.data import PairBank
 from stereonet.model import StereoNet, build_model
 from stereonet.objective import LossConfig, compute_loss
 

@@ -20,7 +20,7 @@ import torch
 from pipeline.devices import resolve_device
 from pipeline.frames import StereoFrame
 from pipeline.io_utils import sha256_file
-from stereonet.checkpoint import load_model
+from pipeline.stereo_checkpoint import load_model
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
 from stereonet.sgbm import SgbmConfig, sgbm_disparity

@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from labels.classes import CLASS_NAMES, IGNORE, NUM_CLASSES
+
 __all__ = ["CLASS_NAMES", "NUM_CLASSES", "IGNORE", "confusion_matrix", "iou_per_class", "mean_iou",
            "confusion_percent_by_row", "pixel_accuracy", "level_distribution"]
 
-CLASS_NAMES = ("ground", "close", "middle", "far")
-NUM_CLASSES = 4
-IGNORE = 255
 
 
 def confusion_matrix(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -18,18 +18,9 @@ from tqdm import tqdm
 from pipeline.frames import StereoFrame
 from stereonet.proxy import proxy_stack
 from stereonet.sgbm import SgbmConfig
+from stereonet.warp import mirror_swap
 
-__all__ = ["PairBank", "mirror_swap", "select_rows", "load_frames"]
-
-
-def mirror_swap(left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The mirrored pair: (flip(right), flip(left)) along W.
-
-    Mirroring a rectified pair turns the right view into a valid left view with positive disparity,
-    so this is the only horizontal flip that keeps the stereo geometry.  Its disparity is the
-    mirrored disparity of the *right* view, which is why GT is dropped for mirrored samples.
-    """
-    return right.flip(-1), left.flip(-1)
+__all__ = ["PairBank", "select_rows", "load_frames"]
 
 
 @dataclass

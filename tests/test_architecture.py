@@ -1,0 +1,198 @@
+"""The floors of docs/ARCHITECTURE.md, checked on the source: every import points down, and each
+contract (class table, crop rule, shard layout, size parser, device resolver, errors, RunConfig,
+checkpoint header) is defined in one module only.
+
+The scan reads each module's AST (imports inside functions count too), so it needs no imports of
+the code under test and fails with the offending file, line and import.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Package floors, bottom to top: a package imports only packages on a lower floor (and itself).
+FLOORS = {"labels": 0, "stereonet": 1, "pipeline": 2, "train": 3}
+
+# Third-party imports a compute floor must not make (labels: pure numpy/cv2; stereonet: torch on arrays).
+FORBIDDEN_THIRD_PARTY = {
+    "labels": {"torch", "h5py", "click", "pandas", "tqdm"},
+    "stereonet": {"h5py", "click", "pandas"},
+}
+
+# Inside `pipeline`, modules sit on sub-floors: base < formats < stages < commands.  A module not
+# named here is a stage; `pipeline.synth.*` are formats (they write the KITTI layout).
+PIPELINE_BASE = {"pipeline", "pipeline.errors", "pipeline.io_utils", "pipeline.frames", "pipeline.devices",
+                 "pipeline.sizes", "pipeline.checkpoint_header", "pipeline.tensor_checksum", "pipeline.run_lock",
+                 "pipeline.run_interrupt", "pipeline.pngio"}
+PIPELINE_FORMATS = {"pipeline.calib", "pipeline.kitti", "pipeline.kitti_odometry", "pipeline.rig_checks",
+                    "pipeline.splits", "pipeline.manifest", "pipeline.shard_layout", "pipeline.shards",
+                    "pipeline.shard_codec", "pipeline.draw", "pipeline.stereo_checkpoint"}
+PIPELINE_SUBFLOORS = ("base", "formats", "stages", "commands")
+
+
+def pipeline_subfloor(module: str) -> int:
+    """0 base, 1 formats, 2 stages, 3 commands (the CLI)."""
+    if module in PIPELINE_BASE:
+        return 0
+    if module in PIPELINE_FORMATS or module.startswith("pipeline.synth"):
+        return 1
+    if module == "pipeline.cli" or module.startswith("pipeline.commands"):
+        return 3
+    return 2
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def package_modules() -> dict[str, Path]:
+    """Every module of the four packages, by dotted name."""
+    return {module_name(p): p for pkg in FLOORS for p in sorted((ROOT / pkg).rglob("*.py"))}
+
+
+def imports_of(path: Path) -> list[tuple[int, str]]:
+    """(line, imported module) for every absolute import in the file, `from a.b import c` as
+    `a.b.c` when `a.b.c` is a module (it is then the module that is imported), else `a.b`."""
+    modules = package_modules()
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                found.append((node.lineno, sub if sub in modules else node.module))
+    return found
+
+
+def _shown(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else path.name
+
+
+def upward_imports(modules: dict[str, Path]) -> list[str]:
+    """Each import that points to a higher package floor or, inside pipeline, a higher sub-floor."""
+    bad = []
+    for name, path in modules.items():
+        pkg = name.split(".")[0]
+        for line, target in imports_of(path):
+            top = target.split(".")[0]
+            where = f"{_shown(path)}:{line} imports {target}"
+            if top in FLOORS and FLOORS[top] > FLOORS[pkg]:
+                bad.append(f"{where} (package {top} is above {pkg})")
+            elif top in FORBIDDEN_THIRD_PARTY.get(pkg, ()):
+                bad.append(f"{where} ({pkg} is a compute floor: no {top})")
+            elif pkg == top == "pipeline" and pipeline_subfloor(target) > pipeline_subfloor(name):
+                have, want = PIPELINE_SUBFLOORS[pipeline_subfloor(name)], PIPELINE_SUBFLOORS[pipeline_subfloor(target)]
+                bad.append(f"{where} (pipeline {want} module from a {have} module)")
+    return bad
+
+
+def test_every_import_points_down():
+    assert upward_imports(package_modules()) == []
+
+
+def test_the_scan_sees_an_upward_import(tmp_path):
+    """The check itself can fail: a labels module importing pipeline, and a pipeline format
+    importing a stage, are both reported."""
+    modules = package_modules()
+    fake_labels = tmp_path / "labels_fake.py"
+    fake_labels.write_text("def f():\n    from pipeline.frames import StereoFrame\n")
+    fake_format = tmp_path / "format_fake.py"
+    fake_format.write_text("import pipeline.labelling\n")
+    found = upward_imports({**modules, "labels.fake": fake_labels, "pipeline.shard_codec": fake_format})
+    assert sorted(found) == ["format_fake.py:1 imports pipeline.labelling (pipeline stages module from a formats module)",
+                             "labels_fake.py:2 imports pipeline.frames (package pipeline is above labels)"]
+
+
+def _definitions() -> dict[str, list[str]]:
+    """Top-level class, function and constant names -> the modules (and benchmark scripts) that
+    define them."""
+    files = {**package_modules(), **{f"benchmarks.{p.stem}": p for p in sorted((ROOT / "benchmarks").glob("*.py"))}}
+    out: dict[str, list[str]] = defaultdict(list)
+    for name, path in files.items():
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.ClassDef, ast.FunctionDef)):
+                out[node.name].append(name)
+            elif isinstance(node, ast.Assign):
+                for target in node.targets:
+                    if isinstance(target, ast.Name):
+                        out[target.id].append(name)
+            elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                out[node.target.id].append(name)
+    return out
+
+
+def test_every_error_class_is_defined_once_and_derives_from_its_package_base():
+    """One base per package (labels.errors.LabelsError, ...); every exception class defined in a
+    package derives from that package's base (directly or through another of its errors)."""
+    bases = {"labels": "LabelsError", "stereonet": "StereonetError", "pipeline": "PipelineError", "train": "TrainError"}
+    classes: dict[str, tuple[str, list[str]]] = {}  # name -> (module, base names)
+    defined: dict[str, list[str]] = defaultdict(list)
+    for name, path in package_modules().items():
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ClassDef):
+                classes[node.name] = (name, [b.id if isinstance(b, ast.Name) else b.attr for b in node.bases])
+                defined[node.name].append(name)
+
+    def ancestors(cls: str) -> set[str]:
+        seen, todo = set(), [cls]
+        while todo:
+            for b in classes.get(todo.pop(), ("", []))[1]:
+                if b not in seen:
+                    seen.add(b)
+                    todo.append(b)
+        return seen
+
+    builtin_errors = {"Exception", "ValueError", "RuntimeError", "OSError", "KeyError", "TypeError"}
+    errors = {c for c in classes if ancestors(c) & builtin_errors}
+    assert {bases[p] for p in bases} <= errors
+    assert {c: defined[c] for c in errors if len(defined[c]) > 1} == {}
+    wrong = [f"{c} ({classes[c][0]})" for c in sorted(errors)
+             if c not in bases.values() and bases[classes[c][0].split(".")[0]] not in ancestors(c)]
+    assert wrong == []
+
+
+# Each contract: the name and the one module that defines it.
+CONTRACTS = {
+    "CLASSES": "labels.classes",              # the class table: id, name, colour
+    "CLASS_NAMES": "labels.classes",
+    "plan_geometry": "labels.geometry",       # the crop rule
+    "parse_size": "pipeline.sizes",           # WIDTHxHEIGHT
+    "resolve_device": "pipeline.devices",     # --device / run.device
+    "RunConfig": "train.fit_config",
+    "LabelRunConfig": "pipeline.labelling",
+}
+
+
+@pytest.mark.parametrize("name, module", CONTRACTS.items(), ids=list(CONTRACTS))
+def test_each_contract_is_defined_in_one_module(name, module):
+    assert _definitions()[name] == [module]
+
+
+def test_the_class_table_is_written_once():
+    """The class names in order, and each class colour, appear as literals in labels.classes only
+    (everything else reads them from there: a second copy is how colours came to disagree)."""
+    from labels.classes import CLASS_NAMES, CLASSES
+
+    colours = {c.rgb for c in CLASSES}
+    files = {**package_modules(), **{f"benchmarks.{p.stem}": p for p in sorted((ROOT / "benchmarks").glob("*.py"))}}
+    found = defaultdict(set)
+    for name, path in files.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.Tuple, ast.List)) and all(isinstance(e, ast.Constant) for e in node.elts):
+                values = [e.value for e in node.elts]
+                if values == list(CLASS_NAMES):
+                    found["names"].add(name)
+                elif len(values) == 3 and tuple(values) in colours:
+                    found[tuple(values)].add(name)
+    assert {rgb: found[rgb] for rgb in colours} == {rgb: {"labels.classes"} for rgb in colours}
+    assert found["names"] <= {"labels.classes"}  # the names there are in the LabelClass records
