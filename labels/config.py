@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from labels.errors import LabelConfigError
+from labels.quadtree import quadtree_cell
 
 __all__ = ["LabelConfig", "LabelConfigError"]
 
@@ -73,7 +74,7 @@ class LabelConfig:
             raise LabelConfigError(f"max_tilt_deg must be in (0, 90) and max_height_error > 0, got "
                               f"{self.max_tilt_deg}, {self.max_height_error}")
         if self.resize is not None:
-            cell = 1 << (self.num_levels - 1)
+            cell = quadtree_cell(self.num_levels)
             w, h = self.resize
             if w <= 0 or h <= 0 or w % cell or h % cell:
                 raise LabelConfigError(f"resize {w}x{h} must be positive multiples of 2**(num_levels-1) = {cell}")

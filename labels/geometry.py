@@ -15,8 +15,9 @@ import numpy as np
 
 from labels.calibration import Calibration
 from labels.errors import FrameError
+from labels.quadtree import quadtree_cell
 
-__all__ = ["Geometry", "plan_geometry"]
+__all__ = ["Geometry", "plan_geometry", "floor_to_cell", "crop_to"]
 
 
 @dataclass(frozen=True)
@@ -56,13 +57,26 @@ class Geometry:
         return calib.crop(*self.crop)
 
 
+def floor_to_cell(width: int, height: int, num_levels: int) -> tuple[int, int]:
+    """(W, H) floored to multiples of the top quadtree cell (0 where the image holds no cell)."""
+    cell = quadtree_cell(num_levels)
+    return width - width % cell, height - height % cell
+
+
+def crop_to(width: int, height: int, target: tuple[int, int]) -> Geometry:
+    """The crop rule: keep the bottom `th` rows (the road, where the obstacles that matter are) and
+    the `tw` columns centred horizontally (the odd column, if any, is dropped on the left)."""
+    tw, th = target
+    return Geometry(width, height, ((width - tw) // 2, height - th, tw, th), tw, th, False)
+
+
 def plan_geometry(width: int, height: int, num_levels: int, resize: tuple[int, int] | None = None) -> Geometry:
     """Plan the crop (or resize) of a width x height image for a quadtree of num_levels levels."""
-    cell = 1 << (num_levels - 1)
+    cell = quadtree_cell(num_levels)
     if resize is not None:
         rw, rh = resize
         return Geometry(width, height, (0, 0, width, height), rw, rh, True)
-    w, h = width - width % cell, height - height % cell
+    w, h = floor_to_cell(width, height, num_levels)
     if w == 0 or h == 0:
         raise FrameError(f"image {width}x{height} is smaller than one {cell}x{cell} quadtree cell")
-    return Geometry(width, height, ((width - w) // 2, height - h, w, h), w, h, False)
+    return crop_to(width, height, (w, h))

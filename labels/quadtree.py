@@ -21,7 +21,7 @@ from labels.errors import LabelsError
 # The class values (re-exported from labels.classes, the table's one home) and the compiler.
 __all__ = [
     "GROUND", "CLOSE", "MIDDLE", "FAR", "MIXED", "IGNORE", "NUM_CLASSES", "CLASS_NAMES", "CLASS_COLORS",
-    "QuadtreeError", "QuadtreeLevel", "compile_quadtree", "decode_quadtree", "class_counts", "level_counts",
+    "QuadtreeError", "QuadtreeLevel", "quadtree_cell", "compile_quadtree", "decode_quadtree", "class_counts", "level_counts",
 ]
 
 
@@ -49,12 +49,17 @@ class QuadtreeLevel:
         return int(self.value.shape[0])
 
 
+def quadtree_cell(num_levels: int) -> int:
+    """Side in px of a top-level (Q(L-1)) cell, 2**(L-1): a label map's sides must be multiples of it."""
+    return 1 << (num_levels - 1)
+
+
 def _check_label(label: np.ndarray, num_levels: int) -> None:
     if num_levels < 1:
         raise QuadtreeError(f"num_levels must be >= 1, got {num_levels}")
     if label.ndim != 2 or label.dtype != np.uint8:
         raise QuadtreeError(f"label map must be (H, W) uint8, got {label.shape} {label.dtype}")
-    cell = 1 << (num_levels - 1)
+    cell = quadtree_cell(num_levels)
     h, w = label.shape
     if h == 0 or w == 0 or h % cell or w % cell:
         raise QuadtreeError(f"label map {w}x{h} is not a multiple of 2**(num_levels-1) = {cell} in both sides")

@@ -21,6 +21,7 @@ import numpy as np
 from labels.quadtree import MIXED
 from pipeline.draw import TITLE_HEIGHT, colourise, draw_quadtree_borders, enlarge, level_panel, tile, titled
 from pipeline.errors import PipelineError
+from pipeline.shard_layout import META_DATASETS
 from pipeline.shards import ShardReader
 
 __all__ = ["InspectError", "describe", "format_description", "describe_frame", "format_frame",
@@ -123,8 +124,7 @@ def describe_frame(path: str | os.PathLike, frame: str | int) -> dict[str, Any]:
 def format_frame(info: dict[str, Any]) -> str:
     """The readable form of `describe_frame`'s result."""
     lines = [f"frame {info['index']}: {info['frame_id']}"]
-    lines += [f"  {k}: {info[k]}" for k in ("drive", "split", "calib", "crop", "orig_size", "ground_plane",
-                                            "ground_source") if k in info]
+    lines += [f"  {k}: {info[k]}" for k in META_DATASETS if k != "frame_id" and k in info]
     lines.append("  level  nodes  leaves  area %")
     lines += [f"  {lv['level']:<5} {lv['nodes']:>6} {lv['leaves']:>7} {100 * lv['area_fraction']:>7.2f}"
               for lv in info["levels"]]

@@ -15,9 +15,9 @@ import numpy as np
 
 from labels.config import LabelConfig
 from labels.errors import FrameError
-from labels.geometry import Geometry, plan_geometry
+from labels.geometry import Geometry, crop_to, floor_to_cell, plan_geometry
 from labels.ground import frame_seed
-from labels.quadtree import compile_quadtree
+from labels.quadtree import compile_quadtree, quadtree_cell
 from labels.segment import segment_depth
 from pipeline.frames import StereoFrame
 from pipeline.shards import IMAGE_GZIP_LEVEL, LabelledFrame, encode_frame
@@ -38,8 +38,8 @@ def target_size(sizes: list[tuple[int, int]], config: LabelConfig) -> tuple[int,
     """
     if config.resize is not None:
         return config.resize
-    cell = 1 << (config.num_levels - 1)
-    floored = [(w // cell * cell, h // cell * cell) for w, h in sizes]
+    cell = quadtree_cell(config.num_levels)
+    floored = [floor_to_cell(w, h, config.num_levels) for w, h in sizes]
     votes = collections.Counter(s for s in floored if s[0] > 0 and s[1] > 0)
     if not votes:
         return cell, cell
@@ -55,14 +55,14 @@ def frame_geometry(width: int, height: int, target: tuple[int, int], config: Lab
     """
     if config.resize is not None:
         return plan_geometry(width, height, config.num_levels, config.resize)
-    cell = 1 << (config.num_levels - 1)
+    cell = quadtree_cell(config.num_levels)
     if width < cell or height < cell:
         raise FrameError(f"frame {width}x{height} is smaller than one {cell}x{cell} quadtree cell")
     tw, th = target
     if width < tw or height < th:
         raise FrameError(f"frame {width}x{height} is smaller than the run's crop {tw}x{th} "
                          "(the size most frames give; use --resize to scale every frame instead)")
-    return Geometry(width, height, ((width - tw) // 2, height - th, tw, th), tw, th, False)
+    return crop_to(width, height, target)
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,8 @@ from pipeline import __version__
 from pipeline.errors import PipelineError
 from pipeline.io_utils import atomic_path, canonical_json, sha256_file
 from pipeline.shard_codec import encode_chunk
+from pipeline.shard_layout import (DEPTH_DATASET, IMAGE_DATASETS, JSON_ATTRS, META_DATASETS, ROW_DATASETS,
+                                   SCHEMA_VERSION, STRING_DTYPE, frame_shape, level_group)
 
 __all__ = [
     "SCHEMA_VERSION", "INDEX_NAME", "IMAGE_GZIP_LEVEL", "ShardError", "LabelledFrame", "ShardWriter", "ShardReader",
@@ -34,9 +36,7 @@ __all__ = [
     "shard_name", "shard_status", "index_entry", "read_index", "write_index",
 ]
 
-SCHEMA_VERSION = 1
 INDEX_NAME = "index.json"
-STRING_DTYPE = "S64"
 # Fixed gzip levels (fixed for determinism).  The image is the one big, noisy array and is stored
 # without deflate by default: on real KITTI frames deflate (even level 1) costs ~35 ms per frame,
 # more than the rest of the label stage, and saves only ~25% of 1.28 MB (benchmarks/bench_labels.py;
@@ -48,7 +48,6 @@ MAP_GZIP_LEVEL = 3
 GZIP_LEVEL = 6
 SMALL_CHUNK = 4096     # frames per chunk of the small per-frame datasets
 NODE_CHUNK = 1 << 16   # nodes per chunk of the quadtree datasets
-JSON_ATTRS = ("class_names", "class_colors", "config", "failures", "depth_scores")
 
 
 class ShardError(PipelineError, ValueError):
@@ -104,7 +103,7 @@ def encode_frame(frame: LabelledFrame, store_depth: bool, image_gzip: int | None
     if store_depth:
         if frame.depth is None:
             raise ShardError(f"{frame.frame_id}: --store-depth is on but the frame has no depth")
-        chunks["depth"] = encode_chunk(frame.depth.astype(np.float16), MAP_GZIP_LEVEL)
+        chunks["depth"] = encode_chunk(frame.depth.astype(DEPTH_DATASET[1][0]), MAP_GZIP_LEVEL)
     return dataclasses.replace(frame, chunks=chunks, image_gzip=image_gzip)
 
 
@@ -161,12 +160,13 @@ class ShardWriter:
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
         self._file = h5py.File(tmp, "w", track_order=False)
-        h, w = self.height, self.width
-        self._big = {"image": (h, w, 3), "label": (h, w)}
+        big = dict(IMAGE_DATASETS)
         if self.store_depth:
-            self._big["depth"] = (h, w)
+            big[DEPTH_DATASET[0]] = DEPTH_DATASET[1]
+        self._big = {name: frame_shape(shape, self.height, self.width, self.num_levels)
+                     for name, (_dtype, shape) in big.items()}
         for name, shape in self._big.items():
-            dtype = np.float16 if name == "depth" else np.uint8
+            dtype = big[name][0]
             level = self.image_gzip if name == "image" else MAP_GZIP_LEVEL
             self._file.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
                                       **_filters((1, *shape), level))
@@ -213,14 +213,8 @@ class ShardWriter:
 
     def _write_small(self) -> None:
         n, L = self._count, self.num_levels
-        specs = {  # name: (dtype, trailing shape)
-            "frame_id": (STRING_DTYPE, ()), "drive": (STRING_DTYPE, ()), "split": (STRING_DTYPE, ()),
-            "calib": (np.float64, (5,)), "crop": (np.int32, (4,)), "orig_size": (np.int32, (2,)),
-            "ground_plane": (np.float64, (4,)), "ground_source": (np.uint8, ()),
-            "class_count": (np.int64, (5,)), "level_nodes": (np.int32, (L,)),
-            "level_leaves": (np.int32, (L,)), "level_leaf_area": (np.int64, (L,)),
-        }
-        for name, (dtype, tail) in specs.items():
+        for name, (dtype, shape) in ROW_DATASETS.items():
+            tail = frame_shape(shape, self.height, self.width, L)
             rows = self._columns.rows.get(name, [])
             data = np.array(rows, dtype=dtype).reshape(n, *tail)
             self._file.create_dataset(name, data=data, maxshape=(None, *tail),
@@ -382,7 +376,7 @@ class ShardReader:
         i, f = self._index(i), self._h5()
         levels = []
         for level in range(self.num_levels - 1, -1, -1):
-            group = f[f"quadtree/q{level}"]
+            group = f[level_group(level)]
             if level not in self._offsets:
                 self._offsets[level] = group["offsets"][:]
             a, b = self._offsets[level][i:i + 2]
@@ -393,10 +387,11 @@ class ShardReader:
         """Frame i's metadata: frame_id, drive, split (str), calib (5,), crop (4,), orig_size (2,),
         ground_plane (4,) arrays, ground_source (int)."""
         i, f = self._index(i), self._h5()
-        meta: dict[str, Any] = {k: f[k][i].decode() for k in ("frame_id", "drive", "split")}
-        for k in ("calib", "crop", "orig_size", "ground_plane"):
-            meta[k] = f[k][i]
-        meta["ground_source"] = int(f["ground_source"][i])
+        meta: dict[str, Any] = {}
+        for k in META_DATASETS:
+            dtype, shape = ROW_DATASETS[k]
+            value = f[k][i]
+            meta[k] = value.decode() if dtype == STRING_DTYPE else value if shape else int(value)
         return meta
 
     def frame_table(self) -> pd.DataFrame:

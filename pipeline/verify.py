@@ -31,26 +31,18 @@ import numpy as np
 
 from labels.quadtree import QuadtreeLevel
 from pipeline.io_utils import sha256_file
+from pipeline.shard_layout import (DEPTH_DATASET, FILTERS, FRAME_DATASETS, LEVEL_DATASETS, REQUIRED_ATTRS,
+                                   SCHEMA_VERSION, frame_shape, level_group)
 from pipeline.shards import INDEX_NAME, ShardError, read_index
+from pipeline.splits import SPLITS
 from pipeline.verify_tree import check_counts, check_decode, check_node_values, check_structure, check_tiling
 
 __all__ = ["KNOWN_SCHEMAS", "Problem", "VerifyReport", "verify_shard", "verify_index", "verify_paths"]
 
-KNOWN_SCHEMAS = (1,)
+KNOWN_SCHEMAS = (SCHEMA_VERSION,)
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-ALLOWED_FILTERS = {"gzip", "shuffle", "fletcher32"}
-SPLITS = {"train", "val", "test"}
+ALLOWED_FILTERS = set(FILTERS)
 READ_BLOCK_BYTES = 64 << 20  # read big datasets in pieces of about this size, whole chunks each
-# name: (dtype, shape after the frame axis; "HW" = image size, "L" = level count)
-FRAME_DATASETS = {
-    "image": ("uint8", ("H", "W", 3)), "label": ("uint8", ("H", "W")), "frame_id": ("S64", ()),
-    "drive": ("S64", ()), "split": ("S64", ()), "calib": ("float64", (5,)), "crop": ("int32", (4,)),
-    "orig_size": ("int32", (2,)), "ground_plane": ("float64", (4,)), "ground_source": ("uint8", ()),
-    "class_count": ("int64", (5,)), "level_nodes": ("int32", ("L",)), "level_leaves": ("int32", ("L",)),
-    "level_leaf_area": ("int64", ("L",)),
-}
-REQUIRED_ATTRS = ("schema_version", "num_frames", "num_levels", "image_height", "image_width", "config",
-                  "config_hash", "manifest_hash", "qseg_version", "class_names", "class_colors")
 
 
 @dataclass(frozen=True)
@@ -132,13 +124,11 @@ class _ShardCheck:
 
     def layout(self) -> None:
         """The datasets of the layout exist with their dtype and shape."""
-        size = {"H": self.H, "W": self.W, "L": self.L}
-        expected = {k: (d, (self.n, *(size.get(s, s) for s in tail))) for k, (d, tail) in FRAME_DATASETS.items()}
+        expected = {k: (d, (self.n, *frame_shape(tail, self.H, self.W, self.L)))
+                    for k, (d, tail) in FRAME_DATASETS.items()}
         for level in range(self.L):
-            g = f"quadtree/q{level}"
-            expected[f"{g}/offsets"] = ("int64", (self.n + 1,))
-            expected[f"{g}/yx"] = ("int16", None)
-            expected[f"{g}/value"] = ("uint8", None)
+            for name, (dtype, _row) in LEVEL_DATASETS.items():  # node counts are checked by offsets()
+                expected[f"{level_group(level)}/{name}"] = (dtype, (self.n + 1,) if name == "offsets" else None)
         for name, (dtype, shape) in expected.items():
             ds = self.f.get(name)
             if not isinstance(ds, h5py.Dataset):
@@ -147,8 +137,9 @@ class _ShardCheck:
             elif ds.dtype != np.dtype(dtype) or (shape is not None and ds.shape != shape):
                 self.add(name, f"{ds.dtype} {ds.shape}, the layout says {dtype} {shape or '(M, ...)'}")
                 self.unreadable.add(name)
-        if "depth" in self.f and self.f["depth"].shape != (self.n, self.H, self.W):
-            self.add("depth", f"shape {self.f['depth'].shape}, the layout says {(self.n, self.H, self.W)}")
+        depth, (_dtype, shape) = DEPTH_DATASET
+        if depth in self.f and self.f[depth].shape != (self.n, *frame_shape(shape, self.H, self.W, self.L)):
+            self.add(depth, f"shape {self.f[depth].shape}, the layout says {(self.n, self.H, self.W)}")
 
     def read_all(self) -> None:
         """Read every dataset in the file completely, chunk-aligned pieces at a time."""
@@ -190,7 +181,7 @@ class _ShardCheck:
             except (OSError, KeyError):
                 return ""
             first, last = np.searchsorted(off, a, "right") - 1, np.searchsorted(off, b - 1, "right") - 1
-        elif name.split("/")[0] in FRAME_DATASETS or name == "depth":
+        elif name.split("/")[0] in FRAME_DATASETS or name == DEPTH_DATASET[0]:
             first, last = a, b - 1
         else:
             return ""
@@ -210,7 +201,7 @@ class _ShardCheck:
         Levels whose offsets or nodes are unusable are left out (already reported)."""
         good: dict[int, np.ndarray] = {}
         for level in range(self.L):
-            g = f"quadtree/q{level}"
+            g = level_group(level)
             if {f"{g}/offsets", f"{g}/yx", f"{g}/value"} & self.unreadable:
                 continue
             off = self.f[f"{g}/offsets"][:]
@@ -235,7 +226,7 @@ class _ShardCheck:
                                       "level_leaf_area"} & self.unreadable or "label" not in self.f:
             return  # already reported: a broken level or dataset would only repeat itself per frame
         f = self.f
-        nodes = {lv: (f[f"quadtree/q{lv}/yx"][:].astype(np.int32), f[f"quadtree/q{lv}/value"][:])
+        nodes = {lv: (f[f"{level_group(lv)}/yx"][:].astype(np.int32), f[f"{level_group(lv)}/value"][:])
                  for lv in offsets}
         small = {k: f[k][:] for k in ("class_count", "level_nodes", "level_leaves", "level_leaf_area")}
         splits = f["split"][:] if "split" not in self.unreadable else None

@@ -9,17 +9,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from labels.classes import CLASSES
 from labels.quadtree import IGNORE, MIXED, QuadtreeLevel, class_counts, decode_quadtree, level_counts
+from pipeline.shard_layout import level_group
 
 __all__ = ["check_node_values", "check_structure", "check_tiling", "check_decode", "check_counts"]
 
 Found = list[tuple[str, str]]
 LABEL_VALUES = np.array([0, 1, 2, 3, IGNORE])
-NODE_VALUES = np.array([0, 1, 2, 3, MIXED, IGNORE])
+NODE_VALUES = np.array([*(c.id for c in CLASSES), MIXED, IGNORE])
 
 
 def _ds(level: int, name: str) -> str:
-    return f"quadtree/q{level}/{name}"
+    return f"{level_group(level)}/{name}"
 
 
 def check_node_values(levels: list[QuadtreeLevel], height: int, width: int) -> Found:

@@ -166,6 +166,16 @@ CONTRACTS = {
     "CLASSES": "labels.classes",              # the class table: id, name, colour
     "CLASS_NAMES": "labels.classes",
     "plan_geometry": "labels.geometry",       # the crop rule
+    "crop_to": "labels.geometry",
+    "floor_to_cell": "labels.geometry",
+    "quadtree_cell": "labels.quadtree",
+    "FRAME_DATASETS": "pipeline.shard_layout",  # the shard layout table (writer, verify, inspect)
+    "ROW_DATASETS": "pipeline.shard_layout",
+    "LEVEL_DATASETS": "pipeline.shard_layout",
+    "SCHEMA_VERSION": "pipeline.shard_layout",
+    "JSON_ATTRS": "pipeline.shard_layout",
+    "REQUIRED_ATTRS": "pipeline.shard_layout",
+    "SPLITS": "pipeline.splits",
     "parse_size": "pipeline.sizes",           # WIDTHxHEIGHT
     "resolve_device": "pipeline.devices",     # --device / run.device
     "RunConfig": "train.fit_config",

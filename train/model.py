@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from labels.quadtree import quadtree_cell
 from train.config import ModelConfig
 from train.decoder import LevelOutput, SparseDecoder
 from train.dense import DenseDecoder
@@ -75,7 +76,7 @@ class QuadtreeNet(nn.Module):
         return QuadtreeOutput(levels, int(images.shape[0]), (int(images.shape[2]), int(images.shape[3])))
 
     def _check(self, images: Tensor, targets: list | None) -> None:
-        cell = 1 << (self.cfg.num_levels - 1)
+        cell = quadtree_cell(self.cfg.num_levels)
         if images.dim() != 4 or images.shape[1] != 3 or not images.is_floating_point():
             raise ModelInputError(f"images must be float (B, 3, H, W), got {images.dtype} {tuple(images.shape)}")
         if images.shape[2] % cell or images.shape[3] % cell:
