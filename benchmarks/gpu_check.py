@@ -43,6 +43,7 @@ from model_scenes import road_scene_labels, tree_targets  # noqa: E402
 from pipeline import __version__  # noqa: E402
 from pipeline.cli import main as pipeline_cli  # noqa: E402
 from pipeline.depth_backends import StereoNetBackend  # noqa: E402
+from pipeline.devices import DeviceError, resolve_device  # noqa: E402
 from pipeline.io_utils import atomic_write_text  # noqa: E402
 from pipeline.stereo_checkpoint import save_checkpoint  # noqa: E402
 from stereonet.config import StereoNetConfig  # noqa: E402
@@ -246,10 +247,10 @@ def main(argv: list[str] | None = None) -> dict:
     mode.add_argument("--tiny", action="store_true", help="tiny sizes: a smoke test that finishes in seconds")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "gpu_check.json")
     args = p.parse_args(argv)
-    device = torch.device(args.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise SystemExit(f"--device {args.device}: no CUDA device here (torch {torch.__version__}); "
-                         "pass --device cpu --tiny for the smoke test")
+    try:
+        device = resolve_device(args.device, "--device")
+    except DeviceError as exc:
+        raise SystemExit(f"{exc} (no CUDA device here? pass --device cpu --tiny for the smoke test)") from None
     cfg = TINY if args.tiny else QUICK if args.quick else FULL
     with tempfile.TemporaryDirectory(prefix="qseg-gpu-check-") as work:
         report = run_check(cfg, device, Path(work))

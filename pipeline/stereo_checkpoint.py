@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from pipeline import __version__
+from pipeline.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
 from pipeline.errors import StereoCheckpointError
 from pipeline.io_utils import atomic_path, first_sentence
 from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, tensor_checksum
@@ -33,11 +33,9 @@ def save_checkpoint(path: str | os.PathLike, model: StereoNet, **extra: Any) -> 
     """Write `model` (weights + config) and `extra` entries (step, optimizer, train config, ...)
     to `path` atomically: a killed run leaves the previous checkpoint intact."""
     payload = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "qseg_version": __version__,
+        **checkpoint_header(FORMAT, FORMAT_VERSION),
         "model_config": model.cfg.to_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        WEIGHTS_KEY: {k: v.detach().cpu() for k, v in model.state_dict().items()},
         **extra,
     }
     payload[CHECKSUM_KEY] = tensor_checksum(payload)
@@ -57,15 +55,9 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for damaged files; all mean the same here
         raise StereoCheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {first_sentence(exc)}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise StereoCheckpointError(f"{path}: not a {FORMAT} checkpoint (format: {found!r})")
-    if payload.get("format_version") != FORMAT_VERSION:
-        raise StereoCheckpointError(
-            f"{path}: checkpoint format_version {payload.get('format_version')!r}, this code reads {FORMAT_VERSION}"
-        )
+    read_header(payload, path, FORMAT, FORMAT_VERSION, FORMAT, StereoCheckpointError)
     check_checkpoint_tensors(payload, path, StereoCheckpointError)
-    return payload
+    return upgrade_keys(payload)
 
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[StereoNet, dict[str, Any]]:
@@ -81,7 +73,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
         raise StereoCheckpointError(f"{path}: bad model_config: {exc}") from exc
     model = build_model(cfg)
     try:
-        model.load_state_dict(payload["state_dict"], strict=True)
+        model.load_state_dict(payload[WEIGHTS_KEY], strict=True)
     except (KeyError, RuntimeError) as exc:
         first = str(exc).strip().splitlines()[:3]
         raise StereoCheckpointError(f"{path}: weights do not match the stored architecture: {' '.join(first)}") from exc

@@ -176,6 +176,9 @@ CONTRACTS = {
     "JSON_ATTRS": "pipeline.shard_layout",
     "REQUIRED_ATTRS": "pipeline.shard_layout",
     "SPLITS": "pipeline.splits",
+    "checkpoint_header": "pipeline.checkpoint_header",  # the header both trainers' checkpoints start with
+    "read_header": "pipeline.checkpoint_header",
+    "HEADER_KEYS": "pipeline.checkpoint_header",
     "parse_size": "pipeline.sizes",           # WIDTHxHEIGHT
     "resolve_device": "pipeline.devices",     # --device / run.device
     "RunConfig": "train.fit_config",

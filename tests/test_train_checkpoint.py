@@ -66,3 +66,33 @@ def test_mismatched_model(saved):
                                                "model.stem_channels=4"]).model)
     with pytest.raises(CheckpointError, match="weights do not fit the model.*shape"):
         load_model_weights(other, load_checkpoint(path))
+
+
+def test_both_trainers_write_the_shared_header(saved, tmp_path):
+    from _stereonet_helpers import small_config
+    from pipeline.checkpoint_header import HEADER_KEYS, WEIGHTS_KEY
+    from pipeline.stereo_checkpoint import save_checkpoint as save_stereonet
+    from stereonet.model import build_model as build_stereonet
+
+    save_stereonet(tmp_path / "s.pt", build_stereonet(small_config()))
+    for path in (saved[0], tmp_path / "s.pt"):
+        raw = torch.load(path, weights_only=True)
+        assert set(HEADER_KEYS) | {WEIGHTS_KEY, "tensor_sha256"} <= set(raw), path.name
+
+
+def test_a_checkpoint_with_the_old_key_names_still_loads(saved, tmp_path):
+    """Before the header was shared, qseg-train wrote `version` and `model` (now `format_version`
+    and `state_dict`); such a file, checksum and all, loads as before."""
+    from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
+
+    path, cfg, model = saved
+    raw = torch.load(path, weights_only=True)
+    old = {("version" if k == "format_version" else "model" if k == "state_dict" else k): v
+           for k, v in raw.items() if k != CHECKSUM_KEY}
+    old[CHECKSUM_KEY] = tensor_checksum(old)
+    torch.save(old, tmp_path / "old.pt")
+    ckpt = load_checkpoint(tmp_path / "old.pt")
+    rebuilt = build_model(ckpt.fit_config().model)
+    load_model_weights(rebuilt, ckpt)
+    assert ckpt.step == 7 and all(torch.equal(a, b) for a, b in zip(model.state_dict().values(),
+                                                                     rebuilt.state_dict().values()))

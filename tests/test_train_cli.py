@@ -11,9 +11,9 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import train.trainer as trainer
 from labels.quadtree import QuadtreeLevel, decode_quadtree
 from pipeline.shards import ShardReader
+import train.trainer as trainer
 from tests._train_helpers import fast_overrides, make_train_shards, set_args
 from train.checkpoint import load_checkpoint
 from train.cli import main
@@ -68,8 +68,8 @@ def test_resume_continues_exactly(shards, tmp_path):
     assert _fit(b, fast_overrides(shards, run__max_steps=20, **common)).exit_code == 0
     wa, wb = load_checkpoint(a / "last.pt").raw, load_checkpoint(b / "last.pt").raw
     assert wa["step"] == wb["step"] == 20
-    for k in wb["model"]:
-        assert torch.equal(wa["model"][k], wb["model"][k]), k
+    for k in wb["state_dict"]:
+        assert torch.equal(wa["state_dict"][k], wb["state_dict"][k]), k
     la, lb = pd.read_csv(a / "train.csv"), pd.read_csv(b / "train.csv")
     np.testing.assert_array_equal(la["loss"].to_numpy(), lb["loss"].to_numpy())
 
@@ -97,7 +97,7 @@ def test_encoder_weights_start_the_encoder(shards, tmp_path):
     overrides = fast_overrides(shards, run__max_steps=1, optim__lr=1e-12,
                                run__encoder_weights=f'"{tmp_path / "resnet18.pth"}"')
     assert _fit(tmp_path / "run", overrides).exit_code == 0
-    model = load_checkpoint(tmp_path / "run" / "last.pt").raw["model"]
+    model = load_checkpoint(tmp_path / "run" / "last.pt").raw["state_dict"]
     torch.testing.assert_close(model["encoder.conv1.weight"], reference["conv1.weight"], atol=1e-8, rtol=0)
     result = _fit(tmp_path / "bad", fast_overrides(shards, run__encoder_weights="nowhere.pth"))
     assert result.exit_code != 0 and "nowhere.pth: encoder weights file not found" in result.output

@@ -15,10 +15,10 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import train.checkpoint as checkpoint_module
-import train.trainer as trainer
 from pipeline.shards import ShardReader, index_entry, read_index, write_index
 from pipeline.tensor_checksum import CHECKSUM_KEY
+import train.checkpoint as checkpoint_module
+import train.trainer as trainer
 from tests._faults_helpers import flip_tensor_byte, one_line_error
 from tests._train_helpers import fast_overrides, make_train_shards, set_args
 from train.checkpoint import CheckpointError, NonFiniteCheckpoint, load_checkpoint, save_checkpoint
@@ -56,7 +56,7 @@ def _fit(out, overrides, *extra):
 
 def _all_finite(path) -> bool:
     raw = load_checkpoint(path).raw
-    tensors = list(raw["model"].values())
+    tensors = list(raw["state_dict"].values())
     tensors += [t for s in raw["optimizer"].get("state", {}).values() for t in s.values() if torch.is_tensor(t)]
     return all(bool(torch.isfinite(t).all()) for t in tensors if t.is_floating_point())
 
@@ -270,7 +270,7 @@ def test_temp_files_of_a_killed_save_are_removed_at_the_next_start(shards, tmp_p
 def test_a_flipped_byte_in_a_checkpoint_is_refused(checkpoint, shards, tmp_path):
     bad = tmp_path / "flipped.pt"
     shutil.copyfile(checkpoint, bad)
-    weights = load_checkpoint(checkpoint).raw["model"]
+    weights = load_checkpoint(checkpoint).raw["state_dict"]
     flip_tensor_byte(bad, max(weights.values(), key=lambda t: t.numel()))
     torch.load(bad, weights_only=True)  # torch itself notices nothing
     with pytest.raises(CheckpointError, match="flipped.pt: checkpoint tensors do not match their stored checksum"):

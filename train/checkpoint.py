@@ -1,10 +1,10 @@
 """Trainer checkpoints: atomic writes, `torch.load(weights_only=True)` reads, clear errors.
 
 A checkpoint is a plain dict of tensors and JSON-able values (so the safe loader accepts it):
-    format         "qseg-train-checkpoint"        version   1
+    format         "qseg-train-checkpoint"        format_version  1
     qseg_version   pipeline.__version__           config    FitConfig.to_dict() as canonical JSON
     config_hash    sha256 of that JSON
-    model          model state_dict (unwrapped from DDP)
+    state_dict     model state_dict (unwrapped from DDP)
     optimizer      optimizer state_dict           scaler    GradScaler state_dict ({} without AMP)
     step           optimizer steps done           epoch     current epoch (0-based)
     batch_in_epoch batches of `epoch` already consumed (resume skips them)
@@ -12,7 +12,9 @@ A checkpoint is a plain dict of tensors and JSON-able values (so the safe loader
     metrics        last logged values (floats), e.g. {"loss": ..., "val_miou": ...}
     tensor_sha256  pipeline.tensor_checksum over every tensor above, verified by load_checkpoint
 No checkpoint holding a nan/inf weight or optimizer moment is ever written (NonFiniteCheckpoint).
-Checkpoints written before tensor_sha256 existed still load, unverified, with a warning on stderr.
+The header (format, format_version, qseg_version, state_dict, tensor_sha256) is the one both trainers
+share (pipeline.checkpoint_header); checkpoints written before it was shared (keys `version`, `model`)
+still load.  Checkpoints written before tensor_sha256 existed load too, unverified, with a warning.
 The config alone rebuilds the model: `build_model(load_checkpoint(p).fit_config().model)`.
 """
 
@@ -27,7 +29,7 @@ from typing import Any
 
 import torch
 
-from pipeline import __version__
+from pipeline.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
 from pipeline.errors import CheckpointError
 from pipeline.io_utils import atomic_path, canonical_json, config_hash, first_sentence
 from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
@@ -38,7 +40,7 @@ __all__ = ["CheckpointError", "NonFiniteCheckpoint", "Checkpoint", "save_checkpo
 
 FORMAT = "qseg-train-checkpoint"
 VERSION = 1
-_REQUIRED = ("format", "version", "config", "model", "step", "epoch", "batch_in_epoch")
+_REQUIRED = ("config", WEIGHTS_KEY, "step", "epoch", "batch_in_epoch")  # besides the header
 
 
 class NonFiniteCheckpoint(CheckpointError, TrainError):
@@ -78,15 +80,15 @@ def save_checkpoint(path: str | Path, *, config: dict, model: torch.nn.Module, o
     if torch.cuda.is_available():
         rng["cuda"] = torch.cuda.get_rng_state_all()
     raw = {
-        "format": FORMAT, "version": VERSION, "qseg_version": __version__,
+        **checkpoint_header(FORMAT, VERSION),
         "config": text, "config_hash": config_hash(config),
-        "model": _unwrap(model).state_dict(),
+        WEIGHTS_KEY: _unwrap(model).state_dict(),
         "optimizer": optimizer.state_dict() if optimizer is not None else {},
         "scaler": scaler.state_dict() if scaler is not None else {},
         "step": int(step), "epoch": int(epoch), "batch_in_epoch": int(batch_in_epoch),
         "rng": rng, "metrics": {k: float(v) for k, v in (metrics or {}).items()},
     }
-    bad = non_finite_tensors({"model": raw["model"], "optimizer": raw["optimizer"]})
+    bad = non_finite_tensors({"model": raw[WEIGHTS_KEY], "optimizer": raw["optimizer"]})
     if bad:
         raise NonFiniteCheckpoint(path, bad)
     raw[CHECKSUM_KEY] = tensor_checksum(raw)
@@ -123,14 +125,12 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
         raise CheckpointError(f"{path}: unreadable checkpoint, truncated or not a torch file "
                               f"({first_sentence(exc)})") from None
-    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a qseg-train checkpoint (no format={FORMAT!r} entry)")
-    if raw.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {raw.get('version')!r}, this code reads {VERSION}")
+    read_header(raw, path, FORMAT, VERSION, "qseg-train", CheckpointError)
+    check_checkpoint_tensors(raw, path, CheckpointError)  # over the keys as stored
+    raw = upgrade_keys(raw)
     missing = [k for k in _REQUIRED if k not in raw]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {missing}")
-    check_checkpoint_tensors(raw, path, CheckpointError)
     return Checkpoint(path, raw)
 
 
@@ -138,7 +138,7 @@ def load_model_weights(model: torch.nn.Module, ckpt: Checkpoint) -> None:
     """Load the weights strictly; a mismatch names the first missing/unexpected/mis-shaped keys."""
     target = _unwrap(model)
     own = target.state_dict()
-    state = ckpt.raw["model"]
+    state = ckpt.raw[WEIGHTS_KEY]
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
     shapes = [f"{k} {tuple(state[k].shape)} vs model {tuple(v.shape)}"
