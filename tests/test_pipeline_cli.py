@@ -23,7 +23,7 @@ from pipeline.shards import read_index
 
 from _foundation_helpers import make_root
 
-HEAVY = ("torch", "stereonet.backends", "train")
+HEAVY = ("torch", "pipeline.depth_backends", "train")
 
 
 def _imports_after(args: list[str], cwd) -> list[str]:
@@ -57,7 +57,7 @@ def test_help_lists_every_command_in_order():
 
 
 def test_backend_registry_names_every_backend():
-    from stereonet.backends import BACKENDS
+    from pipeline.depth_backends import BACKENDS
 
     assert set(BACKEND_SPECS) == set(BACKENDS)
     labels_cmd = main.get_command(None, "labels")

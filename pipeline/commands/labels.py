@@ -74,7 +74,7 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     from pipeline.labelling import check_writable, run_labelling
     from pipeline.manifest import manifest_or_root
     from pipeline.run_interrupt import interrupt_guard
-    from stereonet.backends import make_backend
+    from pipeline.depth_backends import make_backend
     from stereonet.errors import BackendError
 
     label_config: LabelConfig = config.build("labels", disparity_tolerance=BACKEND_SPECS[depth].disparity_tolerance)

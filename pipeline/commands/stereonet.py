@@ -14,7 +14,7 @@ from pipeline.commands.cli_errors import user_errors, writing
 from pipeline.commands.options import (POSITIVE_FLOAT, FiniteFloat, SizeType, device_option, json_option,
                                        progress_option, with_flag_names)
 from stereonet.config import StereoNetConfig
-from stereonet.train import TrainConfig
+from pipeline.stereo_training import TrainConfig
 
 # torch, cv2 and the stage's library are imported by each command when it runs (or via TrainConfig
 # for `stereonet --help`), never by `qseg-pipeline --help`.
@@ -40,7 +40,7 @@ _CHECKPOINT = click.option("--checkpoint", type=click.Path(dir_okay=False), help
 
 
 def _rows(manifest, split: str, limit: int | None) -> list[int]:
-    from stereonet.data import select_rows
+    from pipeline.stereo_data import select_rows
 
     rows = select_rows(manifest.rows["split"], split)
     if not rows:
@@ -95,10 +95,10 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
       qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
     """
     from pipeline.manifest import manifest_or_root
-    from stereonet.data import PairBank, load_frames
+    from pipeline.stereo_data import PairBank, load_frames
     from stereonet.errors import StereoConfigError
     from stereonet.sgbm import SgbmConfig
-    from stereonet.train import train
+    from pipeline.stereo_training import train
 
     _threads(threads)
     try:
@@ -172,9 +172,10 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
     """
     from tqdm import tqdm
 
+    from pipeline.depth_backends import make_backend
+    from pipeline.depth_scores import evaluate_frames
     from pipeline.manifest import manifest_or_root
-    from stereonet.backends import make_backend
-    from stereonet.evaluate import evaluate_frames, summarize
+    from stereonet.evaluate import summarize
 
     _threads(threads)
     with user_errors():
@@ -214,9 +215,10 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
     """
     import numpy as np
 
+    from pipeline.depth_backends import make_backend
+    from pipeline.draw import save_png
     from pipeline.manifest import manifest_or_root
-    from stereonet.backends import make_backend
-    from stereonet.colorize import colorize_disparity, write_disparity_png
+    from stereonet.colorize import colorize_disparity
 
     _threads(threads)
     with user_errors():
@@ -228,5 +230,5 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
             picture = np.concatenate([frame.left, colorize_disparity(res.disparity, res.valid, max_disp)], 0)
             path = Path(out) / f"{frame.frame_id}.png"
             with writing(path):
-                write_disparity_png(path, picture)
+                save_png(path, picture)
             click.echo(f"{path}")
