@@ -13,20 +13,21 @@ from pipeline.synth import SEM_OBSTACLE, SEM_ROAD, SEM_SKY, SynthConfig, load_tr
 from _foundation_helpers import file_bytes, run_cli
 
 
-@pytest.fixture(scope="module")
-def raw_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("synth") / "raw"
-    result = run_cli("synth", root, "--frames", 4, "--layout", "raw", "--size", "480x144", "--seed", 3)
+def _render(tmp_path_factory, layout: str, frames: int, seed: int):
+    root = tmp_path_factory.mktemp("synth") / layout
+    result = run_cli("synth", root, "--frames", frames, "--layout", layout, "--size", "480x144", "--seed", seed)
     assert result.exit_code == 0, result.output
     return root
+
+
+@pytest.fixture(scope="module")
+def raw_root(tmp_path_factory):
+    return _render(tmp_path_factory, "raw", frames=4, seed=3)
 
 
 @pytest.fixture(scope="module")
 def root2015(tmp_path_factory):
-    root = tmp_path_factory.mktemp("synth") / "s2015"
-    result = run_cli("synth", root, "--frames", 3, "--layout", "stereo2015", "--size", "480x144", "--seed", 5)
-    assert result.exit_code == 0, result.output
-    return root
+    return _render(tmp_path_factory, "stereo2015", frames=3, seed=5)
 
 
 def _warp_error(frame, disparity: np.ndarray, valid: np.ndarray) -> float:
