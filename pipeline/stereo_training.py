@@ -15,7 +15,7 @@ import csv
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -49,15 +49,21 @@ class TrainConfig:
     supervision: "none" (self-supervised), "gt" (add the supervised term where frames have GT) or
     "sgbm" (add trusted SGBM disparities as proxy targets, computed once per pair: no labels needed)."""
 
-    steps: int = 3000
-    minutes: float | None = None
-    batch_size: int = 4
-    crop: tuple[int, int] = (160, 320)
-    lr: float = 1e-3
+    steps: int = field(default=3000, metadata={
+        "help": "Step budget: every schedule follows the step, so a run is reproducible on any machine."})
+    minutes: float | None = field(default=None, metadata={
+        "help": "Optional wall-clock cap (0: none); a run it stops "
+                "early warns and is marked stopped_early in the checkpoint."})
+    batch_size: int = field(default=4, metadata={"help": "Pairs per step."})
+    crop: tuple[int, int] = field(default=(160, 320), metadata={"help": "Random crop WIDTHxHEIGHT."})
+    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate."})
     lr_drop_at: float = 0.8
     flip_prob: float = 0.5
-    supervision: str = "none"
-    seed: int = 0
+    supervision: str = field(default="none", metadata={
+        "help": "gt: add a supervised term on frames with GT disparity; sgbm: add SGBM's left-right "
+                "consistent disparities as proxy targets (no labels needed); none: self-supervised only."})
+    seed: int = field(default=0, metadata={
+        "help": "Seed of the weights, crops and flips: the same command gives bit-identical weights."})
     checkpoint_every: int = 50
     log_every: int = 10
 

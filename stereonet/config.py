@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from stereonet.errors import StereoConfigError
@@ -28,7 +28,8 @@ class StereoNetConfig:
         that lets the residual fix sub-candidate errors, not only align edges.
     """
 
-    max_disparity: int = 192
+    max_disparity: int = field(default=192, metadata={
+        "help": "Disparity range of the network, px at full resolution (multiple of 8)."})
     downsample: int = 3
     feature_channels: int = 32
     tower_blocks: int = 3

@@ -1,5 +1,6 @@
 """The `qseg-pipeline` shell: lazy imports (no torch for --help or manifest), stage options built
-from the config dataclasses, --set / --config, the backends' registry, and which errors become one line."""
+from the config dataclasses (labels, stereonet train), --set / --config, the backends' registry, and
+which errors become one line."""
 
 from __future__ import annotations
 
@@ -18,8 +19,11 @@ from pipeline.backend_registry import BACKEND_SPECS
 from pipeline.cli import COMMANDS, main
 from pipeline.commands.cli_errors import OutputError, user_errors, writing
 from pipeline.commands.labels import LABEL_FLAGS, RUN_FLAGS
+from pipeline.commands.stereonet import TRAIN_FLAGS
 from pipeline.labelling import LabelRunConfig
 from pipeline.shards import read_index
+from pipeline.stereo_training import TrainConfig
+from stereonet.config import StereoNetConfig
 
 from _foundation_helpers import make_root
 
@@ -71,16 +75,27 @@ def _field(cls, name):
     return next(f for f in dataclasses.fields(cls) if f.name == name)
 
 
-@pytest.mark.parametrize("section, cls, name", [("labels", LabelConfig, n) for n in LABEL_FLAGS]
-                         + [("run", LabelRunConfig, n) for n in RUN_FLAGS])
-def test_labels_flags_take_default_and_help_from_the_dataclass(section, cls, name):
-    option = next(p for p in main.get_command(None, "labels").params if p.name == f"{section}__{name}")
+def _stereonet_train():
+    return main.get_command(None, "stereonet").get_command(None, "train")
+
+
+FLAGGED = ([("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
+           + [("labels", "run", LabelRunConfig, n) for n in RUN_FLAGS]
+           + [("stereonet train", "train", TrainConfig, n) for n in TRAIN_FLAGS]
+           + [("stereonet train", "model", StereoNetConfig, "max_disparity")])
+
+
+@pytest.mark.parametrize("command, section, cls, name", FLAGGED, ids=[f"{c}-{n}" for c, _, _, n in FLAGGED])
+def test_flags_take_default_and_help_from_the_dataclass(command, section, cls, name):
+    cmd = main.get_command(None, "labels") if command == "labels" else _stereonet_train()
+    option = next(p for p in cmd.params if p.name == f"{section}__{name}")
     field = _field(cls, name)
     assert field.metadata["help"] in option.help
     if option.is_flag:  # --store-depth / --no-sgbm-score: the flag says what differs from the default
         assert option.default is False and max(option.opts, key=len).startswith("--no-") == field.default
-    else:
-        assert option.default == field.default
+    else:  # a size is shown and parsed as WIDTHxHEIGHT text
+        default = option.type.convert(option.default, option, None) if option.default is not None else None
+        assert default == field.default
 
 
 @pytest.fixture(scope="module")
@@ -163,6 +178,20 @@ def test_package_errors_are_one_line_and_bugs_keep_their_traceback():
     assert output.exit_code == 1 and output.output == "Error: out/x.png: cannot write (No such file or directory)\n"
     bug = CliRunner().invoke(_raiser, ["bug"])
     assert isinstance(bug.exception, ValueError) and not isinstance(bug.exception, OutputError)
+
+
+def test_stereonet_train_set_and_config_reach_the_checkpoint(tiny_root, tmp_path):
+    from pipeline.stereo_checkpoint import read_checkpoint
+
+    toml = tmp_path / "s.toml"
+    toml.write_text("[train]\nlr_drop_at = 0.5\nsteps = 5\n")
+    result = CliRunner().invoke(main, ["stereonet", "train", str(tiny_root), "--out", str(tmp_path / "run"),
+                                       "--split", "all", "--crop", "64x32", "--batch-size", "1", "--no-progress",
+                                       "--config", str(toml), "--steps", "1", "--set", "train.checkpoint_every=1"])
+    assert result.exit_code == 0, result.output
+    train_config = read_checkpoint(tmp_path / "run" / "stereonet.pt")["train_config"]
+    assert (train_config["steps"], train_config["lr_drop_at"], train_config["checkpoint_every"]) == (1, 0.5, 1)
+    assert train_config["crop"] == [32, 64]  # WIDTHxHEIGHT on the command line, (height, width) in the config
 
 
 def test_json_summary_is_json(tiny_root, tmp_path):

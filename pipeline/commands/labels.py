@@ -49,6 +49,7 @@ def _report_depth(index: dict, as_json: bool) -> None:
 @json_option()
 @progress_option()
 @config_options({"labels": LabelConfig, "run": LabelRunConfig}, {"run": RUN_FLAGS, "labels": LABEL_FLAGS},
+                example="labels.fit_iterations=200",
                 rename={"run.score_per_shard": "--score-frames", "run.score_sgbm": "--no-sgbm-score"},
                 shown={"labels.disparity_tolerance": f"per --depth: {disparity_tolerance_help()}"})
 def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_progress, config: ConfigValues) -> None:

@@ -51,10 +51,10 @@ def config_file_option(tables: str) -> Callable:
                         help=f"TOML file with {tables} tables of config fields.")
 
 
-def set_option(example: str) -> Callable:
-    """`--set SECTION.KEY=VALUE` (parameter `overrides`, repeatable), e.g. `example`."""
+def set_option(example: str, scope: str = "one config value") -> Callable:
+    """`--set SECTION.KEY=VALUE` (parameter `overrides`, repeatable) for `scope`, e.g. `example`."""
     return click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
-                        help=f"Override one config value (repeatable), e.g. --set {example}.")
+                        help=f"Set {scope} (repeatable), e.g. --set {example}.")
 
 
 def _check_device(ctx: click.Context, param: click.Parameter, value: str) -> str:
@@ -157,9 +157,9 @@ def _default_text(value: Any) -> str | None:
 
 
 def _field_option(cls: type, field: dataclasses.Field, hint: Any, flag: str | None, param: str,
-                  shown: str | None) -> tuple[list[str], dict[str, Any]]:
+                  shown: str | None, kind_type: click.ParamType | None) -> tuple[list[str], dict[str, Any]]:
     """The click.option arguments for `field` of `cls`: default, help and type from the dataclass
-    (`shown` replaces the default in the help, for a default the command decides)."""
+    (`shown` replaces the default in the help, `kind_type` the type the annotation gives)."""
     default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
     kind = typing.get_args(hint)[0] if type(None) in typing.get_args(hint) else hint  # X | None -> X
     text = _help(field, cls)
@@ -169,8 +169,12 @@ def _field_option(cls: type, field: dataclasses.Field, hint: Any, flag: str | No
         return [flag, param], dict(is_flag=True, default=False, help=f"Turn off: {text}" if default else text)
     flag = flag or "--" + field.name.replace("_", "-")
     types = {float: FiniteFloat(), int: click.INT, str: click.STRING}
-    kind_type = SizeType() if typing.get_origin(kind) is tuple else types.get(kind, click.STRING)
-    show = shown or _default_text(default) or (default is not None)
+    if kind_type is None:
+        kind_type = SizeType() if typing.get_origin(kind) is tuple else types.get(kind, click.STRING)
+    if isinstance(kind_type, SizeType) and default is not None:  # shown and parsed as WIDTHxHEIGHT text
+        default = shown or _default_text(default)
+        shown = None
+    show = shown or (default is not None)
     return [flag, param], dict(type=kind_type, default=default, show_default=show, help=text)
 
 
@@ -221,15 +225,18 @@ class ConfigValues:
         return flag_words(message, {f.field: f.flag for f in self.flags if not f.negated})
 
 
-def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[str]],
-                   rename: Mapping[str, str] | None = None, shown: Mapping[str, str] | None = None) -> Callable:
+def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[str]], example: str,
+                   rename: Mapping[str, str] | None = None, shown: Mapping[str, str] | None = None,
+                   types: Mapping[str, click.ParamType] | None = None) -> Callable:
     """Decorator: for each `flags[section]` field of `sections[section]` one flag, plus `--config`
-    and `--set` for every field.  `rename` maps "section.field" to another flag spelling, `shown`
-    to the default the help names (for a default the command decides, see `ConfigValues.build`).
+    and `--set` for every field (`example`: one --set item for --help).  Keyed "section.field":
+    `rename` gives another flag spelling, `shown` the default the help names (for a default the
+    command decides, see `ConfigValues.build`), `types` a click type narrower than the
+    annotation's (a choice, > 0).
 
     Put it right above the function (the first decorator applied, so its flags come last in
     --help); the command receives `config: ConfigValues` instead of one argument per flag."""
-    rename, shown = dict(rename or {}), dict(shown or {})
+    rename, shown, types = dict(rename or {}), dict(shown or {}), dict(types or {})
 
     def decorate(command: Callable) -> Callable:
         specs: list[_Flag] = []
@@ -240,12 +247,12 @@ def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[st
             hints = typing.get_type_hints(cls)
             for name in names:
                 key, param = f"{section}.{name}", f"{section}__{name}"
-                decls, attrs = _field_option(cls, fields[name], hints[name], rename.get(key), param, shown.get(key))
+                decls, attrs = _field_option(cls, fields[name], hints[name], rename.get(key), param, shown.get(key),
+                                             types.get(key))
                 negated = attrs.get("is_flag", False) and decls[0].startswith("--no-")
                 specs.append(_Flag(section, name, decls[0], param, negated))
                 options.append((decls, attrs))
         tables = " ".join(f"[{s}]" for s in sections)
-        example = f"{next(iter(sections))}.KEY=VALUE, also for a field without a flag"
 
         @functools.wraps(command)
         def wrapper(*args, config_file, overrides, **kwargs):
@@ -263,7 +270,9 @@ def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[st
                 raise click.ClickException(str(err)) from None
             return command(*args, config=ConfigValues(raw, specs, given, sections), **kwargs)
 
-        wrapper = set_option(example)(config_file_option(tables)(wrapper))  # bottom-up: listed last
+        # Decorators apply bottom-up and click lists the last applied first: the fields, --config, --set.
+        wrapper = set_option(example, f"any field of {tables}, also one without a flag")(wrapper)
+        wrapper = config_file_option(tables)(wrapper)
         for decls, attrs in reversed(options):
             wrapper = click.option(*decls, **attrs)(wrapper)
         return wrapper

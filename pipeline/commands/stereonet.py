@@ -11,8 +11,8 @@ import click
 from pipeline import __version__
 from pipeline.backend_registry import backend_names
 from pipeline.commands.cli_errors import user_errors, writing
-from pipeline.commands.options import (POSITIVE_FLOAT, FiniteFloat, SizeType, device_option, json_option,
-                                       progress_option, with_flag_names)
+from pipeline.commands.options import (POSITIVE_FLOAT, ConfigValues, SizeType, config_options, device_option,
+                                       json_option, progress_option)
 from stereonet.config import StereoNetConfig
 from pipeline.stereo_training import TrainConfig
 
@@ -59,36 +59,31 @@ def stereonet() -> None:
     """
 
 
+TRAIN_FLAGS = ("steps", "minutes", "batch_size", "crop", "lr", "supervision", "seed")
+
+
 @stereonet.command("train")
 @click.argument("manifest", type=click.Path(exists=True))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory (checkpoints, loss.csv).")
-@click.option("--steps", default=TrainConfig.steps, show_default=True,
-              help="Step budget: every schedule follows the step, so a run is reproducible on any machine.")
-@click.option("--minutes", default=None, type=FiniteFloat(),
-              help="Optional wall-clock cap (0: none); a run it stops early warns and is marked stopped_early in the checkpoint.")
 @click.option("--init", "init", type=click.Path(dir_okay=False),
               help="Start from this stereonet checkpoint's weights (same max-disparity and downsample).")
-@click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
-@click.option("--crop", "crop", type=SizeType(hw=True), default=f"{TrainConfig.crop[1]}x{TrainConfig.crop[0]}",
-              show_default=True, help="Random crop WIDTHxHEIGHT.")
-@click.option("--lr", default=TrainConfig.lr, show_default=True, type=POSITIVE_FLOAT, help="Adam learning rate.")
-@click.option("--supervision", type=click.Choice(["none", "gt", "sgbm"]), default="none", show_default=True,
-              help="gt: add a supervised term on frames with GT disparity; sgbm: add SGBM's left-right "
-                   "consistent disparities as proxy targets (no labels needed); none: self-supervised only.")
 @click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
-@click.option("--max-disparity", default=StereoNetConfig.max_disparity, show_default=True,
-              help="Disparity range of the network, px at full resolution (multiple of 8).")
-@click.option("--seed", default=TrainConfig.seed, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt (its config wins).")
 @device_option()
 @progress_option("No progress bars.")
 @_THREADS
-def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervision, split, max_disparity, seed,
-              resume, device, no_progress, threads) -> None:
+@config_options({"train": TrainConfig, "model": StereoNetConfig}, {"train": TRAIN_FLAGS, "model": ("max_disparity",)},
+                example="train.checkpoint_every=100",
+                shown={"train.crop": f"{TrainConfig.crop[1]}x{TrainConfig.crop[0]}"},
+                types={"train.crop": SizeType(hw=True), "train.lr": POSITIVE_FLOAT,
+                       "train.supervision": click.Choice(["none", "gt", "sgbm"])})
+def train_cmd(manifest, out, init, split, resume, device, no_progress, threads, config: ConfigValues) -> None:
     """Train the stereo network on MANIFEST (a manifest CSV or a KITTI root) without labels.
 
     Photometric reconstruction (SSIM + L1), edge-aware smoothness and left-right consistency on
     random crops; OUT/last.pt is written every 50 steps, OUT/stereonet.pt when the budget is spent.
+    Every field of TrainConfig ([train]) and StereoNetConfig ([model]) can be set with --set or
+    --config, also those without a flag (e.g. --set train.checkpoint_every=100).
 
     \b
     Example:
@@ -96,25 +91,22 @@ def train_cmd(manifest, out, steps, minutes, init, batch_size, crop, lr, supervi
     """
     from pipeline.manifest import manifest_or_root
     from pipeline.stereo_data import PairBank, load_frames
-    from stereonet.errors import StereoConfigError
-    from stereonet.sgbm import SgbmConfig
     from pipeline.stereo_training import train
+    from stereonet.sgbm import SgbmConfig
 
     _threads(threads)
-    try:
-        cfg = TrainConfig(steps=steps, minutes=minutes or None, batch_size=batch_size, crop=crop, lr=lr,
-                          supervision=supervision, seed=seed)
-        model_cfg = StereoNetConfig(max_disparity=max_disparity)
-        loss_cfg = loss_config(supervision)
-    except StereoConfigError as exc:  # an option's own value: say it as the flag
-        raise click.ClickException(with_flag_names(str(exc))) from None
+    if config.raw.get("train", {}).get("minutes") == 0:  # --minutes 0: no cap, as the help says
+        config.raw["train"]["minutes"] = None
+    cfg: TrainConfig = config.build("train")
+    model_cfg: StereoNetConfig = config.build("model")
+    loss_cfg = loss_config(cfg.supervision)
     with user_errors():
         man = manifest_or_root(manifest)
         frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
                       "frames": len(frames), "qseg_version": __version__}
         bank = PairBank.from_frames(frames)
-        if supervision == "sgbm":
+        if cfg.supervision == "sgbm":
             proxy_cfg = SgbmConfig()
             bank = bank.with_proxies(proxy_cfg, not no_progress)
             provenance["proxy_sgbm_config"] = proxy_cfg.to_dict()
