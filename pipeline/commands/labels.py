@@ -72,10 +72,10 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     """
     # Imported here: the scanners, the labelling run and torch (the backends) are not needed for --help.
     from labels.errors import FrameError
+    from pipeline.depth_backends import make_backend
     from pipeline.labelling import check_writable, run_labelling
     from pipeline.manifest import manifest_or_root
     from pipeline.run_interrupt import interrupt_guard
-    from pipeline.depth_backends import make_backend
     from stereonet.errors import BackendError
 
     label_config: LabelConfig = config.build("labels", disparity_tolerance=BACKEND_SPECS[depth].disparity_tolerance)
