@@ -10,7 +10,8 @@ import click
 from labels.config import LabelConfig
 from pipeline.backend_registry import BACKEND_SPECS, backend_names, disparity_tolerance_help
 from pipeline.commands.cli_errors import user_errors
-from pipeline.commands.options import ConfigValues, config_options, device_option, json_option, progress_option
+from pipeline.commands.config_flags import ConfigValues, config_options
+from pipeline.commands.options import device_option, json_option, progress_option
 from pipeline.labelling import LabelRunConfig
 
 # The fields with a flag of their own (every field is reachable with --set / --config).

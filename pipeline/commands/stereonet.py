@@ -11,8 +11,8 @@ import click
 from pipeline import __version__
 from pipeline.backend_registry import backend_names
 from pipeline.commands.cli_errors import user_errors, writing
-from pipeline.commands.options import (POSITIVE_FLOAT, ConfigValues, SizeType, config_options, device_option,
-                                       json_option, progress_option)
+from pipeline.commands.config_flags import ConfigValues, config_options
+from pipeline.commands.options import POSITIVE_FLOAT, SizeType, device_option, json_option, progress_option
 from stereonet.config import StereoNetConfig
 from pipeline.stereo_training import TrainConfig
 
