@@ -197,3 +197,33 @@ def test_stereonet_train_set_and_config_reach_the_checkpoint(tiny_root, tmp_path
 def test_json_summary_is_json(tiny_root, tmp_path):
     result = _labels(tiny_root, tmp_path / "e", "--json")
     assert result.exit_code == 0 and json.loads(result.output)["frames"] == 2
+
+
+def _caught_names(path) -> list[tuple[int, str]]:
+    """(line, name) of every exception class an `except` clause in the file names."""
+    import ast
+
+    caught = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ExceptHandler) and node.type is not None:
+            types = node.type.elts if isinstance(node.type, ast.Tuple) else [node.type]
+            caught += [(node.lineno, ast.unparse(t)) for t in types]
+    return caught
+
+
+def test_the_clis_catch_no_builtin_error():
+    """Only package errors become one line; a bare ValueError / OSError / Exception is a bug with a
+    traceback.  The one OSError catch is `writing`, which wraps it into OutputError with the path."""
+    from pathlib import Path
+
+    import pipeline
+
+    root = Path(pipeline.__file__).parent.parent
+    files = [root / "pipeline" / "cli.py", root / "train" / "cli.py",
+             *sorted((root / "pipeline" / "commands").glob("*.py"))]
+    builtin = {"Exception", "BaseException", "ValueError", "OSError", "RuntimeError", "TypeError", "IOError",
+               "FileNotFoundError", "KeyError"}
+    found = [(f.name, line, name) for f in files for line, name in _caught_names(f) if name in builtin]
+    # writing() wraps the OSError of the user's output; FiniteFloat's float(text) is a parameter's parse.
+    allowed = [("cli_errors.py", "OSError"), ("options.py", "TypeError"), ("options.py", "ValueError")]
+    assert [(f, n) for f, _, n in found] == allowed, found
