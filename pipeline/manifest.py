@@ -21,7 +21,7 @@ import io
 import json
 import logging
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -65,12 +65,13 @@ class ManifestConfig:
     decode: fully decode every frame while scanning (slow; catches corrupt data in intact PNGs).
     """
 
-    val_ratio: float = 0.1
-    test_ratio: float = 0.1
-    seed: int = 0
-    strict: bool = False
+    val_ratio: float = field(default=0.1, metadata={"help": "Fraction of frames (whole drives) for val."})
+    test_ratio: float = field(default=0.1, metadata={"help": "Fraction of frames (whole drives) for test."})
+    seed: int = field(default=0, metadata={"help": "Seed of the drive shuffle."})
+    strict: bool = field(default=False, metadata={"help": "Fail if any frame is skipped."})
     split_files: tuple[tuple[str, str], ...] = ()
-    decode: bool = False
+    decode: bool = field(default=False, metadata={
+        "help": "Decode every image while scanning (slow; catches corrupt PNG data)."})
 
     def __post_init__(self) -> None:
         for name in ("val_ratio", "test_ratio"):

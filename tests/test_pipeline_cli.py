@@ -21,6 +21,7 @@ from pipeline.commands.cli_errors import OutputError, user_errors, writing
 from pipeline.commands.labels import LABEL_FLAGS, RUN_FLAGS
 from pipeline.commands.stereonet import TRAIN_FLAGS
 from pipeline.labelling import LabelRunConfig
+from pipeline.manifest import ManifestConfig
 from pipeline.shards import read_index
 from pipeline.stereo_training import TrainConfig
 from stereonet.config import StereoNetConfig
@@ -79,7 +80,8 @@ def _stereonet_train():
     return main.get_command(None, "stereonet").get_command(None, "train")
 
 
-FLAGGED = ([("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
+FLAGGED = ([("manifest", "manifest", ManifestConfig, n) for n in ("val_ratio", "test_ratio", "seed", "strict", "decode")]
+           + [("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
            + [("labels", "run", LabelRunConfig, n) for n in RUN_FLAGS]
            + [("stereonet train", "train", TrainConfig, n) for n in TRAIN_FLAGS]
            + [("stereonet train", "model", StereoNetConfig, "max_disparity")])
@@ -87,7 +89,7 @@ FLAGGED = ([("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
 
 @pytest.mark.parametrize("command, section, cls, name", FLAGGED, ids=[f"{c}-{n}" for c, _, _, n in FLAGGED])
 def test_flags_take_default_and_help_from_the_dataclass(command, section, cls, name):
-    cmd = main.get_command(None, "labels") if command == "labels" else _stereonet_train()
+    cmd = _stereonet_train() if command == "stereonet train" else main.get_command(None, command)
     option = next(p for p in cmd.params if p.name == f"{section}__{name}")
     field = _field(cls, name)
     assert field.metadata["help"] in option.help

@@ -8,6 +8,7 @@ import time
 import click
 
 from pipeline.commands.cli_errors import user_errors, writing
+from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import json_option
 from pipeline.manifest import ManifestConfig, build_manifest, sidecar_path, split_name_for, write_manifest
 from pipeline.sizes import parse_size
@@ -20,18 +21,13 @@ __all__ = ["manifest", "synth"]
 @click.argument("kitti_root", type=click.Path(file_okay=False, path_type=str))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Manifest CSV to write (and its <name>.json sidecar).")
-@click.option("--val-ratio", default=ManifestConfig.val_ratio, show_default=True,
-              help="Fraction of frames (whole drives) for val.")
-@click.option("--test-ratio", default=ManifestConfig.test_ratio, show_default=True,
-              help="Fraction of frames (whole drives) for test.")
-@click.option("--seed", default=ManifestConfig.seed, show_default=True, help="Seed of the drive shuffle.")
 @click.option("--split-file", "split_files", multiple=True, metavar="[SPLIT=]PATH",
               help="monodepth2 split file (repeatable); replaces the ratio split. The split comes from "
                    "SPLIT= or the file name (train_files.txt).")
-@click.option("--strict", is_flag=True, help="Fail if any frame is skipped.")
-@click.option("--decode", is_flag=True, help="Decode every image while scanning (slow; catches corrupt PNG data).")
 @json_option("the summary (and every skip)")
-def manifest(kitti_root, output, val_ratio, test_ratio, seed, split_files, strict, decode, as_json) -> None:
+@config_options({"manifest": ManifestConfig}, {"manifest": ("val_ratio", "test_ratio", "seed", "strict", "decode")},
+                example="manifest.seed=3")
+def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> None:
     """List the stereo frames of KITTI_ROOT (raw, stereo 2015, stereo 2012, object or odometry layout,
     detected automatically) as a CSV manifest, split train/val/test by drive (odometry: by sequence).
 
@@ -44,9 +40,9 @@ def manifest(kitti_root, output, val_ratio, test_ratio, seed, split_files, stric
     Every skipped frame is listed with its reason; --strict makes any skip fatal.
     """
     with user_errors():
-        config = ManifestConfig(val_ratio=val_ratio, test_ratio=test_ratio, seed=seed, strict=strict, decode=decode,
-                                split_files=tuple(split_name_for(a) for a in split_files))
-        result = build_manifest(kitti_root, config)
+        named = tuple(split_name_for(a) for a in split_files)
+        settings: ManifestConfig = config.build("manifest", **({"split_files": named} if named else {}))
+        result = build_manifest(kitti_root, settings)
         with writing(output):
             write_manifest(result, output)
     meta = result.meta

@@ -33,7 +33,7 @@ def progress_option(what: str = "No progress bar.") -> Callable:
 def config_file_option(tables: str) -> Callable:
     """`--config FILE.toml` (parameter `config_file`) holding the `tables` of a command's config."""
     return click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path),
-                        help=f"TOML file with {tables} tables of config fields.")
+                        help=f"TOML file with config fields under {tables}.")
 
 
 def set_option(example: str, scope: str = "one config value") -> Callable:
