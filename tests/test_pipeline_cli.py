@@ -80,7 +80,8 @@ def _stereonet_train():
     return main.get_command(None, "stereonet").get_command(None, "train")
 
 
-FLAGGED = ([("manifest", "manifest", ManifestConfig, n) for n in ("val_ratio", "test_ratio", "seed", "strict", "decode")]
+MANIFEST_FLAGS = ("val_ratio", "test_ratio", "seed", "strict", "decode")
+FLAGGED = ([("manifest", "manifest", ManifestConfig, n) for n in MANIFEST_FLAGS]
            + [("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
            + [("labels", "run", LabelRunConfig, n) for n in RUN_FLAGS]
            + [("stereonet train", "train", TrainConfig, n) for n in TRAIN_FLAGS]
