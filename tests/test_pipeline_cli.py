@@ -24,6 +24,7 @@ from pipeline.labelling import LabelRunConfig
 from pipeline.manifest import ManifestConfig
 from pipeline.shards import read_index
 from pipeline.stereo_training import TrainConfig
+from pipeline.synth import SynthConfig
 from stereonet.config import StereoNetConfig
 
 from _foundation_helpers import make_root
@@ -82,6 +83,7 @@ def _stereonet_train():
 
 MANIFEST_FLAGS = ("val_ratio", "test_ratio", "seed", "strict", "decode")
 FLAGGED = ([("manifest", "manifest", ManifestConfig, n) for n in MANIFEST_FLAGS]
+           + [("synth", "synth", SynthConfig, n) for n in ("frames", "layout", "seed", "drives")]
            + [("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
            + [("labels", "run", LabelRunConfig, n) for n in RUN_FLAGS]
            + [("stereonet train", "train", TrainConfig, n) for n in TRAIN_FLAGS]

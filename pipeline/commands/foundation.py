@@ -60,17 +60,13 @@ def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> 
 
 @click.command("synth")
 @click.argument("out", type=click.Path(file_okay=False))
-@click.option("--frames", default=SynthConfig.frames, show_default=True, help="Number of stereo frames.")
-@click.option("--layout", type=click.Choice(SYNTH_LAYOUTS), default=SynthConfig.layout, show_default=True,
-              help="KITTI layout to write.")
 @click.option("--size", default=f"{SynthConfig.width}x{SynthConfig.height}", show_default=True,
               help="WIDTHxHEIGHT; intrinsics scale with it.")
-@click.option("--seed", default=SynthConfig.seed, show_default=True, help="Same seed, same bytes.")
-@click.option("--drives", default=SynthConfig.drives, show_default=True,
-              help="raw: number of drives the frames are spread over (0 = max(3, frames/10)).")
 @click.option("--overwrite", is_flag=True, help="Replace OUT if it exists and is not empty.")
 @json_option()
-def synth(out, frames, layout, size, seed, drives, overwrite, as_json) -> None:
+@config_options({"synth": SynthConfig}, {"synth": ("frames", "layout", "seed", "drives")},
+                example="synth.pitch_std_deg=0", types={"synth.layout": click.Choice(SYNTH_LAYOUTS)})
+def synth(out, size, overwrite, as_json, config: ConfigValues) -> None:
     """Render synthetic road scenes from a KITTI-like stereo rig into OUT, a KITTI root (raw or
     stereo 2015 layout) with exact GT disparity, plus gt/depth/<id>.npy and gt/semantic/<id>.png.
 
@@ -81,13 +77,13 @@ def synth(out, frames, layout, size, seed, drives, overwrite, as_json) -> None:
     """
     with user_errors():
         width, height = parse_size(size, "--size")
-        config = SynthConfig(frames=frames, layout=layout, width=width, height=height, seed=seed, drives=drives)
+        settings: SynthConfig = config.build("synth", width=width, height=height)
         start = time.perf_counter()
         with writing(out):
-            summary = write_synth(out, config, overwrite=overwrite, progress=not as_json)
+            summary = write_synth(out, settings, overwrite=overwrite, progress=not as_json)
     summary = dict(out=out, seconds=time.perf_counter() - start, **summary)
     if as_json:
         click.echo(json.dumps(summary, indent=1))
         return
-    click.echo(f"wrote {summary['frames']} {layout} frames to {out} "
+    click.echo(f"wrote {summary['frames']} {settings.layout} frames to {out} "
                f"({summary['render_seconds_per_frame']:.3f} s/frame rendering, {summary['seconds']:.1f} s total)")

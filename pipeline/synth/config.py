@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from labels.calibration import Calibration
@@ -31,12 +31,13 @@ class SynthConfig:
     attitude jitter (degrees, clipped at 3 sigma); camera_height (m) above the road; baseline (m).
     """
 
-    frames: int = 8
-    layout: str = "raw"
+    frames: int = field(default=8, metadata={"help": "Number of stereo frames."})
+    layout: str = field(default="raw", metadata={"help": "KITTI layout to write."})
     width: int = 1242
     height: int = 375
-    seed: int = 0
-    drives: int = 0
+    seed: int = field(default=0, metadata={"help": "Same seed, same bytes."})
+    drives: int = field(default=0, metadata={
+        "help": "raw: number of drives the frames are spread over (0 = max(3, frames/10))."})
     pitch_std_deg: float = 0.6
     roll_std_deg: float = 0.4
     yaw_std_deg: float = 1.0
