@@ -43,7 +43,7 @@ from labels.ground import frame_seed
 from labels.quadtree import IGNORE, CLASS_NAMES, compile_quadtree
 from labels.segment import segment_depth
 from pipeline import __version__
-from pipeline.commands.labels import DISPARITY_TOLERANCE
+from pipeline.backend_registry import BACKEND_SPECS
 from pipeline.depth_backends import make_backend
 from pipeline.kitti import LAYOUTS, LayoutError, detect_layout
 from pipeline.labelling import LabelRunConfig, run_labelling
@@ -279,7 +279,7 @@ def gt_truth_iou(root: Path, tmp: Path) -> dict[str, float]:
     """IoU per class of `--depth gt` labels against the renderer's truth (road mask; exact depth Z
     binned at the close/middle limits elsewhere), over the labelled pixels of every frame.  The
     config is the one `labels --depth gt` uses (its disparity tolerance on the road)."""
-    config = LabelConfig(disparity_tolerance=DISPARITY_TOLERANCE["gt"])
+    config = LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance)
     out = tmp / "run-gt"
     run_labelling(manifest_or_root(root), out, make_backend("gt"), config, LabelRunConfig(progress=False))
     inter, union = np.zeros(4), np.zeros(4)
