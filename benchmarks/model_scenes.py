@@ -4,18 +4,13 @@ trees with a prescribed per-level leaf-area distribution (the paper's Table III,
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
 from labels.quadtree import IGNORE, MIXED, compile_quadtree
-
-
-class LevelTarget(NamedTuple):
-    level: int
-    coords: torch.Tensor  # (N, 3) int64 [b, row, col]
-    value: torch.Tensor  # (N,) int64
+from train.data import LevelTarget  # the model's target type, as train.data.collate builds it
 
 
 def road_scene_labels(height: int, width: int, seed: int) -> np.ndarray:
