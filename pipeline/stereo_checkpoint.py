@@ -1,4 +1,5 @@
-"""StereoNet checkpoints: one file holding the weights and the config that rebuilds the model.
+"""StereoNet checkpoints: one file holding the weights and the config that rebuilds the model (the
+header shared with qseg-train's checkpoints: pipeline.checkpoint_header).
 
 Loaded with `torch.load(weights_only=True)`, so a checkpoint can hold only tensors and plain
 Python containers/scalars, never arbitrary pickled objects.  Every tensor of the payload is covered

@@ -1,4 +1,5 @@
-"""Training pairs held in memory and random crops / mirror-swaps of them.
+"""The stereo training run's pairs: StereoFrames from a manifest, held in memory as tensors, and random
+crops / mirror-swaps of them (the swap itself is stereonet.warp.mirror_swap).
 
 A batch is a dict of float tensors: `left`, `right` `(B, 3, h, w)` in [0, 1], `gt` `(B, 1, h, w)`
 disparity px of the left view (0 = unknown; all zero for frames without GT and for mirrored samples)

@@ -1,4 +1,6 @@
-"""The training loop: random crops of in-memory pairs, Adam, a step budget (and an optional wall-clock cap).
+"""The stereo network's training loop: random crops of in-memory pairs, Adam, a step budget (and an
+optional wall-clock cap).  In `pipeline`, not `stereonet`, because it writes files (the network,
+losses and objective it drives are stereonet's compute on tensors).
 
 Writes into `out/`: `last.pt` (atomic, every `checkpoint_every` steps: resumable), `stereonet.pt`
 (only when the run ends: the finished model), `loss.csv` (one row per `log_every` steps).
