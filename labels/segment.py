@@ -11,6 +11,7 @@ import numpy as np
 from labels.config import LabelConfig
 from labels.ground import GroundFit, fit_ground, height_slope, rays
 from labels.quadtree import CLOSE, GROUND, IGNORE
+from labels.uncertain import ambiguous
 from pipeline.frames import Calibration
 
 __all__ = ["SegmentError", "segment", "segment_depth"]
@@ -30,11 +31,13 @@ def _check(depth: np.ndarray, valid: np.ndarray, calib: Calibration) -> None:
 
 
 def segment(depth: np.ndarray, valid: np.ndarray, calib: Calibration, plane: np.ndarray,
-            config: LabelConfig) -> np.ndarray:
+            config: LabelConfig, uncertainty: np.ndarray | None = None) -> np.ndarray:
     """Label every pixel given the road plane.
 
     depth: (H, W) float Z in metres (inf allowed: too far to resolve); valid: (H, W) bool;
-    plane: (4,) n_x, n_y, n_z, d.  Returns (H, W) uint8 in {0, 1, 2, 3, 255}.
+    plane: (4,) n_x, n_y, n_z, d; uncertainty: None, or (H, W) float disparity sigma [px] of a
+    backend that reports one: a pixel whose label changes within d +- sigma becomes ignore
+    (labels.uncertain).  Returns (H, W) uint8 in {0, 1, 2, 3, 255}.
     """
     _check(depth, valid, calib)
     # A pixel that is valid but has no finite depth (inf, nan) is too far to resolve: far, never ground.
@@ -50,6 +53,8 @@ def segment(depth: np.ndarray, valid: np.ndarray, calib: Calibration, plane: np.
     label += (dist > np.float32(config.middle_max)).view(np.uint8)
     label[_ground_mask(z, finite, calib, plane, config)] = GROUND
     label[~valid] = IGNORE
+    if uncertainty is not None:
+        label[ambiguous(z, finite, uncertainty, calib, plane, config)] = IGNORE
     return label
 
 
@@ -103,9 +108,16 @@ def _rising(height: np.ndarray, z: np.ndarray, finite: np.ndarray, calib: Calibr
 
 
 def segment_depth(depth: np.ndarray, valid: np.ndarray, calib: Calibration, config: LabelConfig,
-                  seed: int = 0) -> tuple[np.ndarray, GroundFit]:
-    """Fit the road plane, then label: returns ((H, W) uint8 map, GroundFit)."""
+                  seed: int = 0, uncertainty: np.ndarray | None = None) -> tuple[np.ndarray, GroundFit]:
+    """Fit the road plane, then label: returns ((H, W) uint8 map, GroundFit).
+
+    uncertainty: as in `segment`; the plane is then fitted only on the pixels whose sigma is within
+    the config's disparity_tolerance, the precision its RANSAC threshold is set for (a dense
+    backend's fills and guesses would otherwise pull the plane: KITTI 2012 000070's fused plane put
+    the camera 1.711 m above the road against 1.654 m from SGBM's pixels alone, 1.643 m from GT).
+    """
     _check(depth, valid, calib)
     finite = valid & np.isfinite(depth)
-    fit = fit_ground(depth, finite, calib, config, seed)
-    return segment(depth, valid, calib, fit.plane, config), fit
+    fit_on = finite if uncertainty is None else finite & (uncertainty <= config.disparity_tolerance)
+    fit = fit_ground(depth, fit_on, calib, config, seed)
+    return segment(depth, valid, calib, fit.plane, config, uncertainty), fit

@@ -163,7 +163,9 @@ class FrameWork:
             raise FrameError(f"{frame.frame_id}: the depth ({getattr(self.backend, 'name', 'backend')}) has no "
                              "valid pixel in the crop; not stored as an all-ignore frame")
         calib = geom.calib(frame.calib)
-        label, fit = segment_depth(depth, valid, calib, self.config, frame_seed(frame.frame_id))
+        sigma = getattr(result, "uncertainty", None)  # per-pixel disparity sigma, px, if the backend has one
+        sigma = None if sigma is None else geom.per_pixel(np.asarray(sigma, dtype=np.float32))
+        label, fit = segment_depth(depth, valid, calib, self.config, frame_seed(frame.frame_id), sigma)
         seconds["segment"] = time.perf_counter() - start
         levels = self._timed(seconds, "quadtree", compile_quadtree, label, self.config.num_levels)
         labelled = LabelledFrame(

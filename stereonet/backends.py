@@ -10,7 +10,7 @@ metric depth Z = fx * baseline / d (0 where invalid), whatever the image size.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,7 +23,8 @@ from pipeline.io_utils import sha256_file
 from stereonet.checkpoint import load_model
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
-from stereonet.sgbm import SgbmConfig, sgbm_disparity
+from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
+from stereonet.uncertainty import UncertaintyConfig, disparity_sigma, frame_sigma_model, lr_inconsistency
 
 __all__ = [
     "DepthResult", "BackendError", "BACKENDS", "make_backend", "depth_from_disparity",
@@ -34,11 +35,14 @@ __all__ = [
 @dataclass(frozen=True)
 class DepthResult:
     """disparity: (H, W) float32 px of the left view (0 where invalid); valid: (H, W) bool;
-    depth: (H, W) float32 metres along the optical axis, 0 where invalid."""
+    depth: (H, W) float32 metres along the optical axis, 0 where invalid; uncertainty: None (the
+    backend does not know), or (H, W) float32 disparity sigma px, 0 where the backend is as precise
+    as stereo is assumed to be, inf where its value is a fill (see labels.uncertain)."""
 
     disparity: np.ndarray
     valid: np.ndarray
     depth: np.ndarray
+    uncertainty: np.ndarray | None = None
 
 
 def depth_from_disparity(disparity: np.ndarray, valid: np.ndarray, fx: float, baseline: float) -> DepthResult:
@@ -139,25 +143,55 @@ class FusedBackend:
     Measured on the two real GT frames, that fill beats the network's own guess there (KITTI 2012
     000070 EPE 1.95 px against 2.09 px with the network's border values), so the border is filled,
     not predicted; an image row has no answered pixel only if both methods failed on all of it.
+
+    It also reports a per-pixel disparity uncertainty (`stereonet.uncertainty`, config `uncertainty`):
+    SGBM's trusted pixels get `sgbm_sigma`, the network's a sigma grown from its own left-right
+    inconsistency (a second, mirrored network pass), the filled border inf.  The labels stage leaves
+    the pixels whose class that uncertainty cannot decide as ignore; the disparity is unchanged.
     """
 
     name = "fused"
 
     def __init__(self, checkpoint: str | os.PathLike, device: str | None = None,
-                 sgbm: SgbmConfig | None = None) -> None:
+                 sgbm: SgbmConfig | None = None, uncertainty: UncertaintyConfig | None = None) -> None:
         self.net = StereoNetBackend(checkpoint, device)
         self.sgbm = SgbmBackend(sgbm)
+        self.uncertainty = uncertainty or UncertaintyConfig()
 
     def config(self) -> dict[str, Any]:
-        return {"backend": self.name, "stereonet": self.net.config(), "sgbm": self.sgbm.config()}
+        return {"backend": self.name, "stereonet": self.net.config(), "sgbm": self.sgbm.config(),
+                "uncertainty": self.uncertainty.to_dict()}
 
     def __call__(self, frame: StereoFrame) -> DepthResult:
         _check_frame(frame)
-        classic = self.sgbm(frame)
+        d_l, d_r = sgbm_both_views(frame.left, frame.right, self.sgbm.cfg)
+        trusted = lr_check(d_l, d_r, self.sgbm.cfg.lr_tolerance)
+        classic = depth_from_disparity(np.where(trusted, d_l, 0), trusted, frame.calib.fx, frame.calib.baseline)
         net = self.net(frame)
         answered = classic.valid | net.valid
         disp = fill_invalid(np.where(classic.valid, classic.disparity, net.disparity), answered)
-        return depth_from_disparity(disp, np.ones(disp.shape, bool), frame.calib.fx, frame.calib.baseline)
+        result = depth_from_disparity(disp, np.ones(disp.shape, bool), frame.calib.fx, frame.calib.baseline)
+        if not self.uncertainty.enabled:
+            return result
+        return replace(result, uncertainty=self._sigma(frame, classic, net, d_l))
+
+    def _sigma(self, frame: StereoFrame, classic: DepthResult, net: DepthResult, unchecked: np.ndarray) -> np.ndarray:
+        """(H, W) float32 disparity sigma px: sgbm_sigma where SGBM is trusted, the network's own
+        estimate (fitted on this frame's trusted pixels) where it answered, inf on the filled border."""
+        mirror = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
+        # The right view's disparity: the mirrored pair (right, left) is an ordinary left-right pair.
+        right = mirror(self.net.disparity(mirror(frame.right), mirror(frame.left)))
+        lr = lr_inconsistency(net.disparity, right)
+        trusted = classic.valid & net.valid
+        model = frame_sigma_model(net.disparity, classic.disparity, trusted, lr, self.uncertainty)
+        sigma = disparity_sigma(lr, model)
+        if self.uncertainty.disagreement > 0:
+            # Where SGBM matched but failed its own check, two estimates disagree: one is off by at least half.
+            other = unchecked > 0
+            gap = np.abs(net.disparity - unchecked) * np.float32(self.uncertainty.disagreement)
+            sigma = np.where(other, np.maximum(sigma, gap), sigma)
+        sigma = np.where(net.valid, sigma, np.float32(np.inf))
+        return np.where(classic.valid, np.float32(self.uncertainty.sgbm_sigma), sigma).astype(np.float32)
 
 
 def _make_stereonet(checkpoint: str | os.PathLike | None, device: str | None) -> StereoNetBackend:

@@ -9,7 +9,7 @@ import numpy as np
 
 from stereonet.errors import BackendError
 
-__all__ = ["SgbmConfig", "sgbm_disparity", "lr_check", "num_disparities_for"]
+__all__ = ["SgbmConfig", "sgbm_disparity", "sgbm_both_views", "lr_check", "num_disparities_for"]
 
 
 @dataclass(frozen=True)
@@ -82,6 +82,14 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tupl
     colour cost).  The right view's disparity comes from matching the mirrored pair, which OpenCV's
     matcher requires since it only searches in one direction.
     """
+    d_l, d_r = sgbm_both_views(left, right, cfg)
+    valid = lr_check(d_l, d_r, cfg.lr_tolerance)
+    return np.where(valid, d_l, 0).astype(np.float32), valid
+
+
+def sgbm_both_views(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) uint8 RGB pair -> the unchecked disparities of the left and of the right view,
+    (H, W) float32 px each, negative where the matcher found no match (before the LR check)."""
     if left.shape != right.shape or left.ndim != 3 or left.dtype != np.uint8:
         raise BackendError(f"sgbm needs two (H, W, 3) uint8 images of one size, got {left.shape} {right.shape}")
     gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
@@ -91,6 +99,4 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tupl
     # OpenCV returns fixed point with 4 fractional bits; negative = no match.
     d_l = matcher.compute(gl, gr).astype(np.float32) / 16.0
     d_r = matcher.compute(np.ascontiguousarray(gr[:, ::-1]), np.ascontiguousarray(gl[:, ::-1]))
-    d_r = np.ascontiguousarray(d_r[:, ::-1]).astype(np.float32) / 16.0
-    valid = lr_check(d_l, d_r, cfg.lr_tolerance)
-    return np.where(valid, d_l, 0).astype(np.float32), valid
+    return d_l, np.ascontiguousarray(d_r[:, ::-1]).astype(np.float32) / 16.0

@@ -1,0 +1,129 @@
+"""Per-pixel disparity uncertainty of the network, from its own left-right consistency.
+
+The fused backend (`--depth fused`) keeps SGBM where SGBM's left-right check trusts it and takes the
+network elsewhere.  The network's error there is not uniform: where it also disagrees with itself
+(its left view's disparity against its right view's at the matched pixel) it is far more often
+wrong.  This module turns that self-disagreement into a 1-sigma error bound, in pixels, that the
+labels stage uses to leave pixels whose class the depth cannot decide as ignore
+(`labels.uncertain`).  The model is linear,
+
+    sigma(x) = sigma_base + sigma_per_lr * |d_L(x) - d_R(x - d_L(x))|,
+
+and its two numbers are fitted without any ground truth, on every frame anew: SGBM's left-right
+trusted matches of that frame stand in for the truth, and the fit is the chosen quantile (68 %: one
+sigma of a normal) of |d_net - d_sgbm| per band of self-disagreement (`fit_sigma_model`).  Fitting
+per frame follows the network into a domain it was not trained on: with the numbers fitted once on
+the odometry pairs it trained on, only 55 % of KITTI 2015 000005's trusted pixels were within one
+sigma (net against SGBM, no GT needed), against 68 % on those pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from stereonet.errors import BackendError
+
+__all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigma_model", "frame_sigma_model"]
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """How the fused backend bounds the error of its disparity, per pixel (px, one sigma).
+
+    enabled: False gives no uncertainty (labels exactly as without it; one network pass, not two).
+    quantile: the share of a frame's SGBM-trusted pixels whose |d_net - d_sgbm| the fitted sigma
+        covers (0.68: one standard deviation of a normal error).
+    bands: the number of equally populated bands of left-right inconsistency the fit uses.
+    min_trusted: a frame with fewer SGBM-trusted pixels than this (10 per band at least) uses the
+        fixed model below instead of its own fit.
+    sigma_base, sigma_per_lr: that fixed model, sigma = sigma_base + sigma_per_lr * the network's
+        left-right inconsistency [px]: the same fit pooled over the 20 unlabelled odometry pairs of
+        ../shared/realdata with the `make stereonet-real` checkpoint (0.905, 0.781).
+    sgbm_sigma: the sigma given to SGBM's left-right trusted pixels: 0 means "no worse than the
+        labels stage assumes of stereo" (its disparity_tolerance, 1 px), so those pixels are
+        labelled exactly as an SGBM run labels them.
+    Pixels neither method answered (the left border, filled from a row neighbour) get an infinite
+    sigma: the fill is a guess, not a measurement.
+    """
+
+    enabled: bool = True
+    quantile: float = 0.68
+    bands: int = 20
+    min_trusted: int = 2000
+    sigma_base: float = 0.90
+    sigma_per_lr: float = 0.78
+    sgbm_sigma: float = 0.0
+    disagreement: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_base", "sigma_per_lr", "sgbm_sigma", "disagreement"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise BackendError(f"uncertainty {name} must be a finite number >= 0, got {value}")
+        if not 0 < self.quantile < 1:
+            raise BackendError(f"uncertainty quantile must be in (0, 1), got {self.quantile}")
+        if self.bands < 2 or self.min_trusted < 10 * self.bands:
+            raise BackendError(f"uncertainty needs bands >= 2 and min_trusted >= 10 * bands, got "
+                               f"{self.bands}, {self.min_trusted}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def lr_inconsistency(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
+    """(H, W) float32 |d_L(x) - d_R(round(x - d_L(x)))| px; inf where the match falls off the image.
+
+    disp_left / disp_right: (H, W) float px, the left view's and the right view's disparity.
+    """
+    if disp_left.shape != disp_right.shape or disp_left.ndim != 2:
+        raise BackendError(f"left/right disparities must be two (H, W) maps, got {disp_left.shape}, {disp_right.shape}")
+    h, w = disp_left.shape
+    xs = np.arange(w)[None, :] - np.round(disp_left).astype(np.int64)
+    inside = (xs >= 0) & (xs < w)
+    matched = disp_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)]
+    return np.where(inside, np.abs(disp_left - matched), np.inf).astype(np.float32)
+
+
+def disparity_sigma(lr: np.ndarray, model: tuple[float, float]) -> np.ndarray:
+    """(H, W) float32 sigma [px] = base + per_lr * lr for model (base, per_lr); inf stays inf."""
+    base, per_lr = model
+    return (np.float32(base) + np.float32(per_lr) * lr.astype(np.float32)).astype(np.float32)
+
+
+def frame_sigma_model(net: np.ndarray, sgbm: np.ndarray, trusted: np.ndarray, lr: np.ndarray,
+                      cfg: UncertaintyConfig) -> tuple[float, float]:
+    """(base, per_lr) for one frame: `fit_sigma_model` of |net - sgbm| against lr on the trusted
+    pixels with a finite lr, or (sigma_base, sigma_per_lr) when fewer than min_trusted remain.
+
+    net, sgbm, lr: (H, W) float px; trusted: (H, W) bool, SGBM's left-right consistent pixels.
+    """
+    use = trusted & np.isfinite(lr)
+    if use.sum() < cfg.min_trusted:
+        return cfg.sigma_base, cfg.sigma_per_lr
+    return fit_sigma_model(net[use] - sgbm[use], lr[use], cfg.quantile, cfg.bands)
+
+
+def fit_sigma_model(error: np.ndarray, lr: np.ndarray, quantile: float = 0.68,
+                    bands: int = 20) -> tuple[float, float]:
+    """(sigma_base, sigma_per_lr) from samples of |error| [px] and left-right inconsistency [px].
+
+    The samples are cut into `bands` equally populated bands of lr; in each band the `quantile` of
+    the error is taken, and a line through those points (weighted by band size, clipped to >= 0) is
+    the model.  Finite samples only; raises BackendError with fewer than 10 per band.
+    """
+    keep = np.isfinite(error) & np.isfinite(lr)
+    error, lr = np.abs(error[keep]).astype(np.float64), lr[keep].astype(np.float64)
+    if len(error) < 10 * bands:
+        raise BackendError(f"fit_sigma_model needs at least {10 * bands} finite samples, got {len(error)}")
+    if not 0 < quantile < 1:
+        raise BackendError(f"quantile must be in (0, 1), got {quantile}")
+    order = np.argsort(lr, kind="stable")
+    parts = np.array_split(order, bands)
+    x = np.array([np.median(lr[p]) for p in parts])
+    y = np.array([np.quantile(error[p], quantile) for p in parts])
+    weight = np.array([len(p) for p in parts], dtype=np.float64)
+    slope, base = np.polyfit(x, y, 1, w=np.sqrt(weight))
+    return max(0.0, float(base)), max(0.0, float(slope))
