@@ -1,0 +1,113 @@
+"""The fused backend's disparity sigma, checked without ground truth on a root's unlabelled pairs.
+
+For every pair of ROOT (default: the 20 KITTI odometry pairs in ../shared/realdata) it runs SGBM
+(both views, left-right check) and the network (both views), then, on SGBM's trusted pixels, where
+SGBM stands in for the truth:
+
+- fits sigma = base + per_lr * (the network's left-right inconsistency) pooled over all pairs
+  (`stereonet.uncertainty.fit_sigma_model`, the quantile of UncertaintyConfig): these are the fixed
+  numbers `UncertaintyConfig.sigma_base / sigma_per_lr` fall back to, and per pair (what the backend
+  fits on every frame);
+- reports the share of trusted pixels within the pooled and the per-pair sigma (target: the quantile);
+- fits the road plane three ways (SGBM's pixels, all fused pixels, fused pixels with sigma within the
+  labels' disparity tolerance) and reports the spread of camera height and normal over the pairs: on
+  consecutive frames of one drive the rig barely moves, so a smaller spread is a more precise fit.
+
+Prints a summary and writes benchmarks/out/uncertainty.json.  Usage:
+
+    python benchmarks/calibrate_uncertainty.py --checkpoint stereonet-real.pt [ROOT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from labels.config import LabelConfig
+from labels.ground import fit_ground, frame_seed
+from pipeline.manifest import manifest_or_root
+from stereonet.backends import FusedBackend
+from stereonet.sgbm import lr_check, sgbm_both_views
+from stereonet.uncertainty import disparity_sigma, fit_sigma_model, lr_inconsistency
+
+ODOMETRY = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
+OUT = Path(__file__).resolve().parent / "out" / "uncertainty.json"
+
+
+def pair_samples(backend: FusedBackend, frame) -> tuple[np.ndarray, np.ndarray]:
+    """(net - sgbm, lr) on the pixels both SGBM (checked) and the network answer, 1-D float32 each."""
+    d_l, d_r = sgbm_both_views(frame.left, frame.right, backend.sgbm.cfg)
+    trusted = lr_check(d_l, d_r, backend.sgbm.cfg.lr_tolerance)
+    net = backend.net(frame)
+    mirror = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
+    right = mirror(backend.net.disparity(mirror(frame.right), mirror(frame.left)))
+    lr = lr_inconsistency(net.disparity, right)
+    use = trusted & net.valid & np.isfinite(lr)
+    return (net.disparity - d_l)[use], lr[use]
+
+
+def plane_rows(backend: FusedBackend, frame, config: LabelConfig) -> dict[str, list[float]]:
+    """Camera height and normal of the road plane fitted three ways, for one frame."""
+    fused = backend(frame)
+    sgbm = backend.sgbm(frame)
+    seed = frame_seed(frame.frame_id)
+    ways = {"sgbm pixels": (sgbm.depth, sgbm.valid), "fused, all pixels": (fused.depth, fused.valid),
+            "fused, sigma <= tolerance": (fused.depth, fused.valid & (fused.uncertainty <= config.disparity_tolerance))}
+    rows = {}
+    for name, (depth, valid) in ways.items():
+        fit = fit_ground(depth, valid, frame.calib, config, seed)
+        rows[name] = [fit.camera_height, *map(float, fit.plane[:3])]
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", nargs="?", default=str(ODOMETRY), help="KITTI root or manifest of unlabelled pairs")
+    parser.add_argument("--checkpoint", required=True, help="the stereonet checkpoint of the fused backend")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    manifest = manifest_or_root(args.root)
+    backend = FusedBackend(args.checkpoint, "cpu")
+    cfg, labels = backend.uncertainty, LabelConfig(disparity_tolerance=1.0)
+    errors, lrs, per_pair, planes = [], [], [], {}
+    for i in range(len(manifest.rows)):
+        frame = manifest.load_frame(i)
+        err, lr = pair_samples(backend, frame)
+        errors.append(err)
+        lrs.append(lr)
+        model = fit_sigma_model(err, lr, cfg.quantile, cfg.bands)
+        per_pair.append({"frame": frame.frame_id, "model": model,
+                         "covered": float(np.mean(np.abs(err) <= disparity_sigma(lr, model)))})
+        for name, row in plane_rows(backend, frame, labels).items():
+            planes.setdefault(name, []).append(row)
+    err, lr = np.concatenate(errors), np.concatenate(lrs)
+    pooled = fit_sigma_model(err, lr, cfg.quantile, cfg.bands)
+    pooled_cover = [float(np.mean(np.abs(e) <= disparity_sigma(r, pooled))) for e, r in zip(errors, lrs)]
+    spread = {name: {"height_mean": float(np.mean(v, axis=0)[0]), "height_std": float(np.std(v, axis=0)[0]),
+                     "normal_std": np.std(v, axis=0)[1:].tolist()} for name, v in planes.items()}
+    print(f"{len(per_pair)} pairs, {len(err)} trusted pixels, quantile {cfg.quantile}")
+    print(f"pooled model: sigma = {pooled[0]:.3f} + {pooled[1]:.3f} * lr px "
+          f"(covers {np.mean(pooled_cover):.3f} of the trusted pixels per pair, min {min(pooled_cover):.3f})")
+    bases, slopes = np.array([p["model"] for p in per_pair]).T
+    print(f"per-pair models: base {bases.min():.3f}..{bases.max():.3f}, per_lr {slopes.min():.3f}..{slopes.max():.3f}, "
+          f"covering {min(p['covered'] for p in per_pair):.3f}..{max(p['covered'] for p in per_pair):.3f}")
+    for name, s in spread.items():
+        print(f"road plane from {name:27s}: camera height {s['height_mean']:.3f} m, std {s['height_std']:.4f} m; "
+              f"normal std x {s['normal_std'][0]:.4f} z {s['normal_std'][2]:.4f}")
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    tmp = OUT.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"root": args.root, "checkpoint": args.checkpoint, "config": cfg.to_dict(),
+                               "pooled": pooled, "pooled_covered": pooled_cover, "per_pair": per_pair,
+                               "planes": spread}, indent=1))
+    os.replace(tmp, OUT)
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

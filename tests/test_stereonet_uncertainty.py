@@ -1,0 +1,72 @@
+"""The network's disparity sigma: left-right inconsistency, the quantile fit, the fused backend's map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stereonet.backends import FusedBackend, make_backend
+from stereonet.checkpoint import save_checkpoint
+from stereonet.errors import BackendError
+from stereonet.model import build_model
+from stereonet.uncertainty import (UncertaintyConfig, disparity_sigma, fit_sigma_model, frame_sigma_model,
+                                   lr_inconsistency)
+
+from _stereonet_helpers import make_frame, small_config
+
+
+def test_lr_inconsistency_of_a_consistent_pair_is_zero_and_off_image_is_inf():
+    left = np.full((2, 10), 3.0, np.float32)
+    right = np.full((2, 10), 3.0, np.float32)
+    right[0, 5] = 7.0  # the match of left pixel 8 (8 - 3 = 5) disagrees by 4 px
+    lr = lr_inconsistency(left, right)
+    assert np.isinf(lr[:, :3]).all()  # x - d < 0: the right camera never saw these
+    assert lr[0, 8] == pytest.approx(4.0)
+    assert lr[1, 3:].max() == 0 and lr[0, 3:8].max() == 0
+    with pytest.raises(BackendError, match="disparities"):
+        lr_inconsistency(left, right[:, :5])
+
+
+def test_fit_recovers_a_known_linear_sigma():
+    rng = np.random.default_rng(0)
+    lr = rng.exponential(1.0, 200_000)
+    sigma = 0.8 + 0.5 * lr
+    error = rng.normal(0, 1, lr.shape) * sigma  # |N(0, s)| has its 68.3th percentile at s
+    base, per_lr = fit_sigma_model(error, lr, quantile=0.6827)
+    assert base == pytest.approx(0.8, abs=0.08) and per_lr == pytest.approx(0.5, abs=0.05)
+    model = disparity_sigma(lr, (base, per_lr))
+    assert np.mean(np.abs(error) <= model) == pytest.approx(0.683, abs=0.02)
+    with pytest.raises(BackendError, match="samples"):
+        fit_sigma_model(error[:50], lr[:50])
+
+
+def test_frame_model_falls_back_to_the_fixed_one_with_few_trusted_pixels():
+    cfg = UncertaintyConfig(sigma_base=1.5, sigma_per_lr=0.25)
+    shape = (40, 60)
+    net, sgbm, lr = np.ones(shape), np.ones(shape), np.zeros(shape)
+    few = np.zeros(shape, bool)
+    few[0, :10] = True
+    assert frame_sigma_model(net, sgbm, few, lr, cfg) == (1.5, 0.25)
+
+
+@pytest.mark.parametrize("bad", [dict(sigma_base=-1.0), dict(sgbm_sigma=float("nan")), dict(quantile=1.0),
+                                 dict(bands=1), dict(min_trusted=5), dict(disagreement=float("inf"))])
+def test_bad_uncertainty_config_is_refused(bad):
+    with pytest.raises(BackendError, match="uncertainty"):
+        UncertaintyConfig(**bad)
+
+
+def test_fused_backend_reports_sigma_without_changing_its_disparity(tmp_path):
+    frame = make_frame(64, 128, seed=4)
+    ckpt = tmp_path / "net.pt"
+    save_checkpoint(ckpt, build_model(small_config()))
+    with_sigma = make_backend("fused", ckpt)(frame)
+    without = FusedBackend(ckpt, uncertainty=UncertaintyConfig(enabled=False))(frame)
+    sgbm = make_backend("sgbm")(frame)
+    assert without.uncertainty is None and sgbm.uncertainty is None
+    np.testing.assert_array_equal(with_sigma.disparity, without.disparity)
+    sigma = with_sigma.uncertainty
+    assert sigma.shape == frame.left.shape[:2] and sigma.dtype == np.float32
+    assert (sigma[sgbm.valid] == 0).all()  # SGBM's trusted pixels: as precise as stereo is assumed
+    assert (sigma[~sgbm.valid] > 0).all()  # the network's pixels and the filled border: not
+    assert "uncertainty" in make_backend("fused", ckpt).config()
