@@ -9,6 +9,11 @@ SGBM stands in for the truth:
   numbers `UncertaintyConfig.sigma_base / sigma_per_lr` fall back to, and per pair (what the backend
   fits on every frame);
 - reports the share of trusted pixels within the pooled and the per-pair sigma (target: the quantile);
+- estimates `UncertaintyConfig.hole_factor`: the fused backend uses the network only in SGBM's holes,
+  where it errs more than on the trusted pixels its sigma is fitted on.  A second SGBM with a wider
+  window and a looser uniqueness test (--check-block-size, --check-uniqueness) matches, left-right
+  consistently, some of the default SGBM's holes; there the quantile of |d_net - d_check| / sigma is
+  the factor (pooled over the pairs; the check matcher's own errors make it err on the high side);
 - fits the road plane three ways (SGBM's pixels, all fused pixels, fused pixels with sigma within the
   labels' disparity tolerance) and reports the spread of camera height and normal over the pairs: on
   consecutive frames of one drive the rig barely moves, so a smaller spread is a more precise fit.
@@ -32,15 +37,16 @@ from labels.config import LabelConfig
 from labels.ground import fit_ground, frame_seed
 from pipeline.manifest import manifest_or_root
 from stereonet.backends import FusedBackend
-from stereonet.sgbm import lr_check, sgbm_both_views
+from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
 from stereonet.uncertainty import disparity_sigma, fit_sigma_model, lr_inconsistency
 
 ODOMETRY = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 OUT = Path(__file__).resolve().parent / "out" / "uncertainty.json"
 
 
-def pair_samples(backend: FusedBackend, frame) -> tuple[np.ndarray, np.ndarray]:
-    """(net - sgbm, lr) on the pixels both SGBM (checked) and the network answer, 1-D float32 each."""
+def pair_samples(backend: FusedBackend, frame, check: SgbmConfig) -> dict[str, np.ndarray]:
+    """1-D samples of one pair: `err` = net - sgbm and `lr` on the pixels both SGBM (checked) and the
+    network answer; `hole_err` = net - check matcher and `hole_lr` in SGBM's holes the check matches."""
     d_l, d_r = sgbm_both_views(frame.left, frame.right, backend.sgbm.cfg)
     trusted = lr_check(d_l, d_r, backend.sgbm.cfg.lr_tolerance)
     net = backend.net(frame)
@@ -48,7 +54,10 @@ def pair_samples(backend: FusedBackend, frame) -> tuple[np.ndarray, np.ndarray]:
     right = mirror(backend.net.disparity(mirror(frame.right), mirror(frame.left)))
     lr = lr_inconsistency(net.disparity, right)
     use = trusted & net.valid & np.isfinite(lr)
-    return (net.disparity - d_l)[use], lr[use]
+    d_check, checked = sgbm_disparity(frame.left, frame.right, check)
+    hole = checked & ~trusted & net.valid & np.isfinite(lr)
+    return {"err": (net.disparity - d_l)[use], "lr": lr[use],
+            "hole_err": (net.disparity - d_check)[hole], "hole_lr": lr[hole]}
 
 
 def plane_rows(backend: FusedBackend, frame, config: LabelConfig) -> dict[str, list[float]]:
@@ -70,20 +79,27 @@ def main() -> None:
     parser.add_argument("root", nargs="?", default=str(ODOMETRY), help="KITTI root or manifest of unlabelled pairs")
     parser.add_argument("--checkpoint", required=True, help="the stereonet checkpoint of the fused backend")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--check-block-size", type=int, default=11, help="window of the check matcher (default 5 x 2 + 1)")
+    parser.add_argument("--check-uniqueness", type=int, default=5, help="uniqueness ratio of the check matcher (default 10 / 2)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     manifest = manifest_or_root(args.root)
     backend = FusedBackend(args.checkpoint, "cpu")
     cfg, labels = backend.uncertainty, LabelConfig(disparity_tolerance=1.0)
-    errors, lrs, per_pair, planes = [], [], [], {}
+    check = SgbmConfig(block_size=args.check_block_size, uniqueness_ratio=args.check_uniqueness)
+    errors, lrs, per_pair, planes, hole_ratios = [], [], [], {}, []
     for i in range(len(manifest.rows)):
         frame = manifest.load_frame(i)
-        err, lr = pair_samples(backend, frame)
+        samples = pair_samples(backend, frame, check)
+        err, lr = samples["err"], samples["lr"]
         errors.append(err)
         lrs.append(lr)
         model = fit_sigma_model(err, lr, cfg.quantile, cfg.bands)
+        hole_ratios.append(np.abs(samples["hole_err"]) / disparity_sigma(samples["hole_lr"], model))
         per_pair.append({"frame": frame.frame_id, "model": model,
-                         "covered": float(np.mean(np.abs(err) <= disparity_sigma(lr, model)))})
+                         "covered": float(np.mean(np.abs(err) <= disparity_sigma(lr, model))),
+                         "hole_samples": int(len(samples["hole_err"])),
+                         "hole_factor": float(np.quantile(hole_ratios[-1], cfg.quantile))})
         for name, row in plane_rows(backend, frame, labels).items():
             planes.setdefault(name, []).append(row)
     err, lr = np.concatenate(errors), np.concatenate(lrs)
@@ -95,6 +111,9 @@ def main() -> None:
     print(f"pooled model: sigma = {pooled[0]:.3f} + {pooled[1]:.3f} * lr px "
           f"(covers {np.mean(pooled_cover):.3f} of the trusted pixels per pair, min {min(pooled_cover):.3f})")
     bases, slopes = np.array([p["model"] for p in per_pair]).T
+    hole_factor = float(np.quantile(np.concatenate(hole_ratios), cfg.quantile))
+    print(f"hole factor: {hole_factor:.3f} (per pair {min(p['hole_factor'] for p in per_pair):.3f}.."
+          f"{max(p['hole_factor'] for p in per_pair):.3f}; {sum(p['hole_samples'] for p in per_pair)} checked hole pixels)")
     print(f"per-pair models: base {bases.min():.3f}..{bases.max():.3f}, per_lr {slopes.min():.3f}..{slopes.max():.3f}, "
           f"covering {min(p['covered'] for p in per_pair):.3f}..{max(p['covered'] for p in per_pair):.3f}")
     for name, s in spread.items():
@@ -103,7 +122,8 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     tmp = OUT.with_suffix(f".{os.getpid()}.tmp")
     tmp.write_text(json.dumps({"root": args.root, "checkpoint": args.checkpoint, "config": cfg.to_dict(),
-                               "pooled": pooled, "pooled_covered": pooled_cover, "per_pair": per_pair,
+                               "pooled": pooled, "pooled_covered": pooled_cover, "hole_factor": hole_factor,
+                               "check_sgbm": check.to_dict(), "per_pair": per_pair,
                                "planes": spread}, indent=1))
     os.replace(tmp, OUT)
     print(f"wrote {OUT}")

@@ -144,10 +144,11 @@ class FusedBackend:
     000070 EPE 1.95 px against 2.09 px with the network's border values), so the border is filled,
     not predicted; an image row has no answered pixel only if both methods failed on all of it.
 
-    It also reports a per-pixel disparity uncertainty (`stereonet.uncertainty`, config `uncertainty`):
-    SGBM's trusted pixels get `sgbm_sigma`, the network's a sigma grown from its own left-right
-    inconsistency (a second, mirrored network pass), the filled border inf.  The labels stage leaves
-    the pixels whose class that uncertainty cannot decide as ignore; the disparity is unchanged.
+    It also reports a per-pixel disparity sigma (`stereonet.uncertainty`, config `uncertainty`):
+    SGBM's trusted pixels get `sgbm_sigma` (0), the network's pixels a sigma grown from its own
+    left-right inconsistency (a second, mirrored network pass), fitted on this frame's trusted pixels
+    and scaled by `hole_factor`, the filled border inf.  The labels stage leaves the pixels whose
+    class that sigma cannot decide as ignore (`labels.uncertain`); the disparity is unchanged.
     """
 
     name = "fused"
@@ -184,7 +185,7 @@ class FusedBackend:
         lr = lr_inconsistency(net.disparity, right)
         trusted = classic.valid & net.valid
         model = frame_sigma_model(net.disparity, classic.disparity, trusted, lr, self.uncertainty)
-        sigma = disparity_sigma(lr, model)
+        sigma = disparity_sigma(lr, model) * np.float32(self.uncertainty.hole_factor)  # used in SGBM's holes only
         if self.uncertainty.disagreement > 0:
             # Where SGBM matched but failed its own check, two estimates disagree: one is off by at least half.
             other = unchecked > 0

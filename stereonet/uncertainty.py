@@ -14,7 +14,9 @@ trusted matches of that frame stand in for the truth, and the fit is the chosen 
 sigma of a normal) of |d_net - d_sgbm| per band of self-disagreement (`fit_sigma_model`).  Fitting
 per frame follows the network into a domain it was not trained on: with the numbers fitted once on
 the odometry pairs it trained on, only 55 % of KITTI 2015 000005's trusted pixels were within one
-sigma (net against SGBM, no GT needed), against 68 % on those pairs.
+sigma (net against SGBM, no GT needed), against 68 % on those pairs.  The fused backend takes the
+network only in SGBM's holes, where it errs more than on the trusted pixels the fit sees, so its sigma
+there is scaled by `hole_factor`, measured without GT as well (`benchmarks/calibrate_uncertainty.py`).
 """
 
 from __future__ import annotations
@@ -45,6 +47,14 @@ class UncertaintyConfig:
     sgbm_sigma: the sigma given to SGBM's left-right trusted pixels: 0 means "no worse than the
         labels stage assumes of stereo" (its disparity_tolerance, 1 px), so those pixels are
         labelled exactly as an SGBM run labels them.
+    hole_factor: the fused backend uses the network only in SGBM's holes, where it errs more than
+        on the trusted pixels the model is fitted on; its sigma there is multiplied by this.
+        Default 1.78: measured without GT by `benchmarks/calibrate_uncertainty.py` on the 20 odometry
+        pairs, against a second SGBM that matches some of those holes (per pair 1.47 to 2.12; that
+        matcher's own errors make it err on the high side, see there).
+    disagreement: where SGBM found a match but its left-right check rejected it, two estimates
+        disagree, and one of them is off by at least half the gap: sigma is at least this times
+        |d_net - d_sgbm| (0: not used).
     Pixels neither method answered (the left border, filled from a row neighbour) get an infinite
     sigma: the fill is a guess, not a measurement.
     """
@@ -56,10 +66,11 @@ class UncertaintyConfig:
     sigma_base: float = 0.90
     sigma_per_lr: float = 0.78
     sgbm_sigma: float = 0.0
+    hole_factor: float = 1.78
     disagreement: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("sigma_base", "sigma_per_lr", "sgbm_sigma", "disagreement"):
+        for name in ("sigma_base", "sigma_per_lr", "sgbm_sigma", "hole_factor", "disagreement"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise BackendError(f"uncertainty {name} must be a finite number >= 0, got {value}")

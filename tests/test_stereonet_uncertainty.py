@@ -70,3 +70,17 @@ def test_fused_backend_reports_sigma_without_changing_its_disparity(tmp_path):
     assert (sigma[sgbm.valid] == 0).all()  # SGBM's trusted pixels: as precise as stereo is assumed
     assert (sigma[~sgbm.valid] > 0).all()  # the network's pixels and the filled border: not
     assert "uncertainty" in make_backend("fused", ckpt).config()
+
+
+def test_hole_factor_scales_the_networks_sigma_and_disagreement_only_raises_it(tmp_path):
+    frame = make_frame(64, 128, seed=5)
+    ckpt = tmp_path / "net.pt"
+    save_checkpoint(ckpt, build_model(small_config()))
+    plain = FusedBackend(ckpt, uncertainty=UncertaintyConfig(hole_factor=1.0, disagreement=0.0))(frame).uncertainty
+    double = FusedBackend(ckpt, uncertainty=UncertaintyConfig(hole_factor=2.0, disagreement=0.0))(frame).uncertainty
+    gapped = FusedBackend(ckpt, uncertainty=UncertaintyConfig(hole_factor=1.0, disagreement=0.5))(frame).uncertainty
+    net = np.isfinite(plain) & (plain > 0)
+    assert net.any()
+    np.testing.assert_allclose(double[net], 2 * plain[net], rtol=1e-6)
+    assert (gapped[net] >= plain[net]).all()
+    np.testing.assert_array_equal(gapped[~net], plain[~net])
