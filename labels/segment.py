@@ -1,7 +1,8 @@
 """The segmenter: depth + validity + intrinsics + config -> the 4-class reference map.
 
 0 ground (within a tolerance of the road plane), then every other valid pixel by distance:
-1 close (<= close_max), 2 middle (<= middle_max), 3 far; 255 ignore where there is no valid depth.
+1 close (<= close_max), 2 middle (<= middle_max), 3 far; 255 ignore where there is no valid depth,
+and where a backend's disparity uncertainty leaves the class undecided (labels.uncertain).
 """
 
 from __future__ import annotations
