@@ -50,9 +50,7 @@ def pair_samples(backend: FusedBackend, frame, check: SgbmConfig) -> dict[str, n
     d_l, d_r = sgbm_both_views(frame.left, frame.right, backend.sgbm.cfg)
     trusted = lr_check(d_l, d_r, backend.sgbm.cfg.lr_tolerance)
     net = backend.net(frame)
-    mirror = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
-    right = mirror(backend.net.disparity(mirror(frame.right), mirror(frame.left)))
-    lr = lr_inconsistency(net.disparity, right)
+    lr = lr_inconsistency(net.disparity, backend.net.right_disparity(frame.left, frame.right))
     use = trusted & net.valid & np.isfinite(lr)
     d_check, checked = sgbm_disparity(frame.left, frame.right, check)
     hole = checked & ~trusted & net.valid & np.isfinite(lr)

@@ -91,6 +91,12 @@ class StereoNetBackend:
             disp = self.model.predict(to_t(left), to_t(right))
         return disp[0, 0].float().cpu().numpy()
 
+    def right_disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB pair -> (H, W) float32 disparity px of the right view: mirrored, the
+        pair (right, left) is an ordinary left-right pair (the network trains on mirrored pairs too)."""
+        mirror = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
+        return mirror(self.disparity(mirror(right), mirror(left)))
+
     def __call__(self, frame: StereoFrame) -> DepthResult:
         _check_frame(frame)
         disp = self.disparity(frame.left, frame.right)
@@ -179,10 +185,7 @@ class FusedBackend:
     def _sigma(self, frame: StereoFrame, classic: DepthResult, net: DepthResult, unchecked: np.ndarray) -> np.ndarray:
         """(H, W) float32 disparity sigma px: sgbm_sigma where SGBM is trusted, the network's own
         estimate (fitted on this frame's trusted pixels) where it answered, inf on the filled border."""
-        mirror = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
-        # The right view's disparity: the mirrored pair (right, left) is an ordinary left-right pair.
-        right = mirror(self.net.disparity(mirror(frame.right), mirror(frame.left)))
-        lr = lr_inconsistency(net.disparity, right)
+        lr = lr_inconsistency(net.disparity, self.net.right_disparity(frame.left, frame.right))
         trusted = classic.valid & net.valid
         model = frame_sigma_model(net.disparity, classic.disparity, trusted, lr, self.uncertainty)
         sigma = disparity_sigma(lr, model) * np.float32(self.uncertainty.hole_factor)  # used in SGBM's holes only
