@@ -98,7 +98,8 @@ DEMO_OUT ?= demo_out
 DEMO_FRAMES ?= 240
 DEMO_DRIVES ?= 12
 DEMO_SIZE ?= 640x192
-# 300 steps: the previous 8-minute budget made ~310 steps on an idle 2-core CPU (~1.55 s/step).
+# 300 steps: what an 8-minute budget once made on an idle 2-core CPU; on 2026-12-16's idle machine a step
+# takes 3.3 s (README, "See it work").
 DEMO_STEREONET_ARGS ?= --steps 300 --threads 2
 DEMO_TRAIN_STEPS ?= 120
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
