@@ -9,7 +9,7 @@ import numpy as np
 
 from stereonet.errors import BackendError
 
-__all__ = ["SgbmConfig", "sgbm_disparity", "sgbm_both_views", "lr_check", "num_disparities_for"]
+__all__ = ["SgbmConfig", "sgbm_disparity", "sgbm_both_views", "lr_check", "right_at_match", "num_disparities_for"]
 
 
 @dataclass(frozen=True)
@@ -61,18 +61,27 @@ def _matcher(cfg: SgbmConfig, num: int) -> cv2.StereoSGBM:
     )
 
 
+def right_at_match(disp_left: np.ndarray, disp_right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The right view's disparity at each left pixel's match, d_R(round(x - d_L(x))), and where that
+    match lies inside the image: ((H, W) float px, clamped to the border outside; (H, W) bool).
+
+    disp_left / disp_right: (H, W) float px.  Shared by SGBM's left-right check (`lr_check`) and the
+    network's left-right inconsistency (`stereonet.uncertainty.lr_inconsistency`).
+    """
+    h, w = disp_left.shape
+    xs = np.arange(w)[None, :] - np.round(disp_left).astype(np.int64)
+    inside = (xs >= 0) & (xs < w)
+    return disp_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)], inside
+
+
 def lr_check(disp_left: np.ndarray, disp_right: np.ndarray, tolerance: float) -> np.ndarray:
     """(H, W) bool: d_L(x) > 0 and |d_L(x) - d_R(round(x - d_L(x)))| <= tolerance.
 
     disp_left / disp_right: (H, W) float32 px, <= 0 where invalid.  Pixels whose match falls left of
     the right image are invalid too: the right camera never saw them.
     """
-    h, w = disp_left.shape
-    xs = np.arange(w)[None, :] - np.round(disp_left).astype(np.int64)
-    inside = (disp_left > 0) & (xs >= 0)
-    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
-    d_r = disp_right[rows, np.clip(xs, 0, w - 1)]
-    return inside & (d_r > 0) & (np.abs(disp_left - d_r) <= tolerance)
+    d_r, inside = right_at_match(disp_left, disp_right)
+    return (disp_left > 0) & inside & (d_r > 0) & (np.abs(disp_left - d_r) <= tolerance)
 
 
 def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from stereonet.errors import BackendError
+from stereonet.sgbm import right_at_match
 
 __all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigma_model", "frame_sigma_model"]
 
@@ -91,10 +92,7 @@ def lr_inconsistency(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarra
     """
     if disp_left.shape != disp_right.shape or disp_left.ndim != 2:
         raise BackendError(f"left/right disparities must be two (H, W) maps, got {disp_left.shape}, {disp_right.shape}")
-    h, w = disp_left.shape
-    xs = np.arange(w)[None, :] - np.round(disp_left).astype(np.int64)
-    inside = (xs >= 0) & (xs < w)
-    matched = disp_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)]
+    matched, inside = right_at_match(disp_left, disp_right)
     return np.where(inside, np.abs(disp_left - matched), np.inf).astype(np.float32)
 
 
