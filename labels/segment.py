@@ -11,9 +11,10 @@ import numpy as np
 
 from labels.calibration import Calibration
 from labels.config import LabelConfig
+from labels.distance import distance_class
 from labels.errors import LabelsError
 from labels.ground import GroundFit, fit_ground, height_slope, rays
-from labels.quadtree import CLOSE, GROUND, IGNORE
+from labels.quadtree import GROUND, IGNORE
 from labels.uncertain import ambiguous
 
 __all__ = ["SegmentError", "segment", "segment_depth"]
@@ -45,14 +46,7 @@ def segment(depth: np.ndarray, valid: np.ndarray, calib: Calibration, plane: np.
     # A pixel that is valid but has no finite depth (inf, nan) is too far to resolve: far, never ground.
     finite = valid & np.isfinite(depth)
     z = np.where(finite, depth, np.float32(np.inf)).astype(np.float32, copy=False)
-    u, v = rays(calib)
-    dist = z
-    if config.distance == "range":
-        # |X| = Z * sqrt(u^2 + v^2 + 1): a per-pixel factor from the rays alone.
-        dist = z * np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1)
-    # 1 + (dist > close) + (dist > middle): close 1, middle 2, far 3 (uint8 sums of two masks).
-    label = (dist > np.float32(config.close_max)).view(np.uint8) + np.uint8(CLOSE)
-    label += (dist > np.float32(config.middle_max)).view(np.uint8)
+    label = distance_class(z, calib, config)
     label[_ground_mask(z, finite, calib, plane, config)] = GROUND
     label[~valid] = IGNORE
     if uncertainty is not None:

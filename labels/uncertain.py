@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from labels.config import LabelConfig
+from labels.distance import distance_class
 from labels.ground import height_slope, rays
 from labels.calibration import Calibration
 
@@ -65,15 +66,7 @@ def ambiguous(depth: np.ndarray, finite: np.ndarray, sigma: np.ndarray, calib: C
         z_road = np.where(along > 0, -off / np.where(along > 0, along, 1.0), np.inf)
     for point in (z_road, np.full_like(z, config.ground_max_depth or np.inf)):
         some_ground |= (point >= z_near) & (point <= z_far) & band(point)
-    same_distance = _distance_class(z_near, calib, config) == _distance_class(z_far, calib, config)
+    same_distance = distance_class(z_near, calib, config) == distance_class(z_far, calib, config)
     keep = all_ground | (~some_ground & same_distance)
     return unsure & ~keep
 
-
-def _distance_class(z: np.ndarray, calib: Calibration, config: LabelConfig) -> np.ndarray:
-    """(H, W) int8: 1 close, 2 middle, 3 far for depth Z [m] (inf: far), as the segmenter counts."""
-    dist = z
-    if config.distance == "range":
-        u, v = rays(calib)
-        dist = z * np.sqrt(u[None, :].astype(np.float64) ** 2 + v[:, None].astype(np.float64) ** 2 + 1)
-    return 1 + (dist > config.close_max).astype(np.int8) + (dist > config.middle_max).astype(np.int8)
