@@ -26,7 +26,7 @@ from click.core import ParameterSource
 
 from pipeline.commands.cli_errors import PACKAGE_ERRORS
 from pipeline.commands.options import FiniteFloat, SizeType, config_file_option, set_option
-from pipeline.config_overrides import ConfigFileError, build_section, check_sections, read_sections
+from pipeline.config_overrides import ConfigFileError, build_section, check_sections, parse_overrides, read_sections
 
 __all__ = ["config_options", "ConfigValues", "flag_words"]
 
@@ -155,8 +155,9 @@ def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[st
             try:
                 raw = read_sections(config_file, overrides)
                 check_sections(raw, sections)
+                by_set = parse_overrides(overrides)  # what --set alone names, per section
                 for spec in given:
-                    if spec.field in _set_keys(overrides, spec.section):
+                    if spec.field in by_set.get(spec.section, {}):
                         raise ConfigFileError(f"{spec.flag} and --set {spec.section}.{spec.field} both given")
                     raw.setdefault(spec.section, {})[spec.field] = not values[spec] if spec.negated else values[spec]
             except ConfigFileError as err:
@@ -172,13 +173,3 @@ def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[st
 
     return decorate
 
-
-def _set_keys(overrides: Sequence[str], section: str) -> set[str]:
-    """The keys of `section` that `--set` items name (`labels.close_max=3` -> {"close_max"})."""
-    keys = set()
-    for item in overrides:
-        key = item.partition("=")[0].strip()
-        prefix, _, name = key.partition(".")
-        if prefix == section:
-            keys.add(name)
-    return keys
