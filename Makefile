@@ -98,10 +98,11 @@ DEMO_OUT ?= demo_out
 DEMO_FRAMES ?= 240
 DEMO_DRIVES ?= 12
 DEMO_SIZE ?= 640x192
-# 300 steps: what an 8-minute budget once made on an idle 2-core CPU; on 2026-12-16's idle machine a step
-# takes 3.3 s (README, "See it work").
-DEMO_STEREONET_ARGS ?= --steps 300 --threads 2
-DEMO_TRAIN_STEPS ?= 120
+# Budgets sized so the whole demo fits in 20 minutes on an idle 2-core CPU (README, "See it work"):
+# 150 stereo steps of 2 pairs (1.7 s a step; 4 pairs took 3.3 s a step for a 0.6-point better D1-all)
+# and 60 steps of each quadtree network (dense: 5 s a step).
+DEMO_STEREONET_ARGS ?= --steps 150 --batch-size 2 --threads 2
+DEMO_TRAIN_STEPS ?= 60
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=
 # fail: `make demo` exits 1 when a quality gate fails (REPORT.md is still written, with a warning

@@ -14,6 +14,11 @@ SGBM stands in for the truth:
   window and a looser uniqueness test (--check-block-size, --check-uniqueness) matches, left-right
   consistently, some of the default SGBM's holes; there the quantile of |d_net - d_check| / sigma is
   the factor (pooled over the pairs; the check matcher's own errors make it err on the high side);
+- estimates `UncertaintyConfig.edge_radius`: the share of trusted pixels where the network is off by
+  more than 3 px, by distance to the nearest edge of the network's disparity (3 x 3 spread above
+  `edge_jump`); the radius is the first distance whose share is within one point of the plateau
+  (the median share from 10 to 20 px; further out the share rises again: those are the insides of
+  large textureless regions, road centre, sky and walls, not the surroundings of an edge);
 - fits the road plane three ways (SGBM's pixels, all fused pixels, fused pixels with sigma within the
   labels' disparity tolerance) and reports the spread of camera height and normal over the pairs: on
   consecutive frames of one drive the rig barely moves, so a smaller spread is a more precise fit.
@@ -30,6 +35,7 @@ import json
 import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -46,7 +52,7 @@ OUT = Path(__file__).resolve().parent / "out" / "uncertainty.json"
 
 def pair_samples(backend: FusedBackend, frame, check: SgbmConfig) -> dict[str, np.ndarray]:
     """1-D samples of one pair: `err` = net - sgbm and `lr` on the pixels both SGBM (checked) and the
-    network answer; `hole_err` = net - check matcher and `hole_lr` in SGBM's holes the check matches."""
+    network answer, with `edge_dist` there; `hole_err` = net - check matcher and `hole_lr` in SGBM's holes the check matches."""
     d_l, d_r = sgbm_both_views(frame.left, frame.right, backend.sgbm.cfg)
     trusted = lr_check(d_l, d_r, backend.sgbm.cfg.lr_tolerance)
     net = backend.net(frame)
@@ -54,8 +60,27 @@ def pair_samples(backend: FusedBackend, frame, check: SgbmConfig) -> dict[str, n
     use = trusted & net.valid & np.isfinite(lr)
     d_check, checked = sgbm_disparity(frame.left, frame.right, check)
     hole = checked & ~trusted & net.valid & np.isfinite(lr)
-    return {"err": (net.disparity - d_l)[use], "lr": lr[use],
+    dist = edge_distance(net.disparity, backend.uncertainty.edge_jump)
+    return {"err": (net.disparity - d_l)[use], "lr": lr[use], "edge_dist": dist[use],
             "hole_err": (net.disparity - d_check)[hole], "hole_lr": lr[hole]}
+
+
+def edge_distance(disparity: np.ndarray, jump: float) -> np.ndarray:
+    """(H, W) float32: px to the nearest edge pixel (3 x 3 spread above `jump`) of the disparity."""
+    d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
+    near3 = np.ones((3, 3), np.uint8)
+    edge = (cv2.dilate(d, near3) - cv2.erode(d, near3)) > np.float32(jump)
+    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_C, 3)
+
+
+def edge_radius(err: np.ndarray, dist: np.ndarray, max_dist: int = 30) -> tuple[int, list[float]]:
+    """(radius, share of |err| > 3 px at each distance 0..max_dist): the first distance whose share is
+    within one point of the plateau, the median share over distances 10..20."""
+    bad = np.abs(err) > 3
+    share = [float(bad[dist == k].mean()) if (dist == k).any() else float("nan") for k in range(max_dist + 1)]
+    plateau = float(np.nanmedian(share[10:21]))
+    radius = next(k for k, v in enumerate(share) if v <= plateau + 0.01)
+    return radius, share
 
 
 def plane_rows(backend: FusedBackend, frame, config: LabelConfig) -> dict[str, list[float]]:
@@ -85,13 +110,14 @@ def main() -> None:
     backend = FusedBackend(args.checkpoint, "cpu")
     cfg, labels = backend.uncertainty, LabelConfig(disparity_tolerance=1.0)
     check = SgbmConfig(block_size=args.check_block_size, uniqueness_ratio=args.check_uniqueness)
-    errors, lrs, per_pair, planes, hole_ratios = [], [], [], {}, []
+    errors, lrs, dists, per_pair, planes, hole_ratios = [], [], [], [], {}, []
     for i in range(len(manifest.rows)):
         frame = manifest.load_frame(i)
         samples = pair_samples(backend, frame, check)
         err, lr = samples["err"], samples["lr"]
         errors.append(err)
         lrs.append(lr)
+        dists.append(samples["edge_dist"])
         model = fit_sigma_model(err, lr, cfg.quantile, cfg.bands)
         hole_ratios.append(np.abs(samples["hole_err"]) / disparity_sigma(samples["hole_lr"], model))
         per_pair.append({"frame": frame.frame_id, "model": model,
@@ -114,6 +140,9 @@ def main() -> None:
           f"{max(p['hole_factor'] for p in per_pair):.3f}; {sum(p['hole_samples'] for p in per_pair)} checked hole pixels)")
     print(f"per-pair models: base {bases.min():.3f}..{bases.max():.3f}, per_lr {slopes.min():.3f}..{slopes.max():.3f}, "
           f"covering {min(p['covered'] for p in per_pair):.3f}..{max(p['covered'] for p in per_pair):.3f}")
+    radius, share = edge_radius(err, np.concatenate(dists))
+    print(f"edge radius: {radius} px (share of trusted pixels off by > 3 px at 0, 2, 4, .. 30 px from an edge: "
+          + " ".join(f"{100 * v:.1f}" for v in share[::2]) + " %)")
     for name, s in spread.items():
         print(f"road plane from {name:27s}: camera height {s['height_mean']:.3f} m, std {s['height_std']:.4f} m; "
               f"normal std x {s['normal_std'][0]:.4f} z {s['normal_std'][2]:.4f}")
@@ -121,6 +150,7 @@ def main() -> None:
     tmp = OUT.with_suffix(f".{os.getpid()}.tmp")
     tmp.write_text(json.dumps({"root": args.root, "checkpoint": args.checkpoint, "config": cfg.to_dict(),
                                "pooled": pooled, "pooled_covered": pooled_cover, "hole_factor": hole_factor,
+                               "edge_radius": radius, "edge_bad_share": share,
                                "check_sgbm": check.to_dict(), "per_pair": per_pair,
                                "planes": spread}, indent=1))
     os.replace(tmp, OUT)

@@ -24,7 +24,7 @@ from pipeline.stereo_checkpoint import load_model
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
-from stereonet.uncertainty import UncertaintyConfig, disparity_sigma, frame_sigma_model, lr_inconsistency
+from stereonet.uncertainty import UncertaintyConfig, disparity_sigma, edge_spread, frame_sigma_model, lr_inconsistency
 
 __all__ = [
     "DepthResult", "BackendError", "BACKENDS", "make_backend", "depth_from_disparity",
@@ -153,7 +153,8 @@ class FusedBackend:
     It also reports a per-pixel disparity sigma (`stereonet.uncertainty`, config `uncertainty`):
     SGBM's trusted pixels get `sgbm_sigma` (0), the network's pixels a sigma grown from its own
     left-right inconsistency (a second, mirrored network pass), fitted on this frame's trusted pixels
-    and scaled by `hole_factor`, the filled border inf.  The labels stage leaves the pixels whose
+    and scaled by `hole_factor`, at least the disparity spread near an edge of the fused map (where the
+    network smears a foreground over its background), the filled border inf.  The labels stage leaves the pixels whose
     class that sigma cannot decide as ignore (`labels.uncertain`); the disparity is unchanged.
     """
 
@@ -180,11 +181,13 @@ class FusedBackend:
         result = depth_from_disparity(disp, np.ones(disp.shape, bool), frame.calib.fx, frame.calib.baseline)
         if not self.uncertainty.enabled:
             return result
-        return replace(result, uncertainty=self._sigma(frame, classic, net, d_l))
+        return replace(result, uncertainty=self._sigma(frame, classic, net, d_l, disp))
 
-    def _sigma(self, frame: StereoFrame, classic: DepthResult, net: DepthResult, unchecked: np.ndarray) -> np.ndarray:
+    def _sigma(self, frame: StereoFrame, classic: DepthResult, net: DepthResult, unchecked: np.ndarray,
+               fused: np.ndarray) -> np.ndarray:
         """(H, W) float32 disparity sigma px: sgbm_sigma where SGBM is trusted, the network's own
-        estimate (fitted on this frame's trusted pixels) where it answered, inf on the filled border."""
+        estimate (fitted on this frame's trusted pixels, raised near the edges of the `fused`
+        disparity) where it answered, inf on the filled border."""
         lr = lr_inconsistency(net.disparity, self.net.right_disparity(frame.left, frame.right))
         trusted = classic.valid & net.valid
         model = frame_sigma_model(net.disparity, classic.disparity, trusted, lr, self.uncertainty)
@@ -194,6 +197,8 @@ class FusedBackend:
             other = unchecked > 0
             gap = np.abs(net.disparity - unchecked) * np.float32(self.uncertainty.disagreement)
             sigma = np.where(other, np.maximum(sigma, gap), sigma)
+        cfg = self.uncertainty
+        sigma = np.maximum(sigma, edge_spread(fused, cfg.edge_radius, cfg.edge_jump))
         sigma = np.where(net.valid, sigma, np.float32(np.inf))
         return np.where(classic.valid, np.float32(self.uncertainty.sgbm_sigma), sigma).astype(np.float32)
 

@@ -17,6 +17,11 @@ the odometry pairs it trained on, only 55 % of KITTI 2015 000005's trusted pixel
 sigma (net against SGBM, no GT needed), against 68 % on those pairs.  The fused backend takes the
 network only in SGBM's holes, where it errs more than on the trusted pixels the fit sees, so its sigma
 there is scaled by `hole_factor`, measured without GT as well (`benchmarks/calibrate_uncertainty.py`).
+
+Near a depth edge the left-right test says little: stereo networks smear a foreground's disparity a
+few pixels over the background beside it (foreground fattening), consistently in both views.  So a
+pixel close to an edge of the disparity map may belong to either side, and its sigma is at least the
+spread of disparity within `edge_radius` px of it (`edge_spread`).
 """
 
 from __future__ import annotations
@@ -24,12 +29,14 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import cv2
 import numpy as np
 
 from stereonet.errors import BackendError
 from stereonet.sgbm import right_at_match
 
-__all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigma_model", "frame_sigma_model"]
+__all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigma_model", "frame_sigma_model",
+           "edge_spread"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,14 @@ class UncertaintyConfig:
     disagreement: where SGBM found a match but its left-right check rejected it, two estimates
         disagree, and one of them is off by at least half the gap: sigma is at least this times
         |d_net - d_sgbm| (0: not used).
+    edge_radius: in SGBM's holes, a pixel within this many px (a square window) of an edge of the
+        fused disparity gets a sigma of at least the disparity spread of that window (`edge_spread`;
+        0: not used).  Default 8, measured without GT by `benchmarks/calibrate_uncertainty.py` on the
+        20 odometry pairs: on SGBM's trusted pixels the network is off by more than 3 px on 54.5 % of
+        the edge pixels themselves and 16.6 % of those 2 px away, and the share falls with the
+        distance until, at 8 px (9.4 %), it is within one point of its 8.6 % plateau (10 to 20 px).
+    edge_jump: a pixel is on an edge where the disparity in its 3 x 3 neighbourhood spans more than
+        this [px]; the road's own gradient (about 0.3 px per row on KITTI) stays below it.
     Pixels neither method answered (the left border, filled from a row neighbour) get an infinite
     sigma: the fill is a guess, not a measurement.
     """
@@ -69,12 +84,18 @@ class UncertaintyConfig:
     sgbm_sigma: float = 0.0
     hole_factor: float = 1.78
     disagreement: float = 0.5
+    edge_radius: int = 8
+    edge_jump: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("sigma_base", "sigma_per_lr", "sgbm_sigma", "hole_factor", "disagreement"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise BackendError(f"uncertainty {name} must be a finite number >= 0, got {value}")
+        if isinstance(self.edge_radius, bool) or not isinstance(self.edge_radius, int) or self.edge_radius < 0:
+            raise BackendError(f"uncertainty edge_radius must be an integer >= 0, got {self.edge_radius!r}")
+        if not (math.isfinite(self.edge_jump) and self.edge_jump > 0):
+            raise BackendError(f"uncertainty edge_jump must be a finite number > 0, got {self.edge_jump}")
         if not 0 < self.quantile < 1:
             raise BackendError(f"uncertainty quantile must be in (0, 1), got {self.quantile}")
         if self.bands < 2 or self.min_trusted < 10 * self.bands:
@@ -136,3 +157,23 @@ def fit_sigma_model(error: np.ndarray, lr: np.ndarray, quantile: float = 0.68,
     weight = np.array([len(p) for p in parts], dtype=np.float64)
     slope, base = np.polyfit(x, y, 1, w=np.sqrt(weight))
     return max(0.0, float(base)), max(0.0, float(slope))
+
+
+def edge_spread(disparity: np.ndarray, radius: int, jump: float) -> np.ndarray:
+    """(H, W) float32 [px]: near an edge, the spread (max - min) of `disparity` within `radius` px.
+
+    A pixel is on an edge where its 3 x 3 neighbourhood spans more than `jump` px; a pixel with an
+    edge pixel within `radius` (square window of side 2 * radius + 1) gets that window's max - min,
+    every other pixel 0.  Non-finite disparities count as 0.  radius 0 gives all zeros.
+    """
+    if disparity.ndim != 2:
+        raise BackendError(f"edge_spread needs an (H, W) disparity, got shape {disparity.shape}")
+    d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
+    if radius == 0:
+        return np.zeros(d.shape, np.float32)
+    near3 = np.ones((3, 3), np.uint8)
+    edge = (cv2.dilate(d, near3) - cv2.erode(d, near3)) > np.float32(jump)
+    window = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    near_edge = cv2.dilate(edge.astype(np.uint8), window) > 0
+    spread = cv2.dilate(d, window) - cv2.erode(d, window)
+    return np.where(near_edge, spread, np.float32(0)).astype(np.float32)
