@@ -209,10 +209,11 @@ def _make_stereonet(checkpoint: str | os.PathLike | None, device: str | None) ->
     return StereoNetBackend(checkpoint, device)
 
 
-def _make_fused(checkpoint: str | os.PathLike | None, device: str | None) -> FusedBackend:
+def _make_fused(checkpoint: str | os.PathLike | None, device: str | None,
+                uncertainty: UncertaintyConfig | None = None) -> FusedBackend:
     if checkpoint is None:
         raise BackendError("backend 'fused' needs a stereonet checkpoint file (e.g. runs/stereonet-real/stereonet.pt)")
-    return FusedBackend(checkpoint, device)
+    return FusedBackend(checkpoint, device, uncertainty=uncertainty)
 
 
 BACKENDS: dict[str, Callable[..., Any]] = {
@@ -223,11 +224,18 @@ BACKENDS: dict[str, Callable[..., Any]] = {
 }
 
 
-def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device: str | None = None):
-    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' and 'fused'.
+def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device: str | None = None,
+                 uncertainty: UncertaintyConfig | None = None):
+    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' and 'fused',
+    `uncertainty` (None: the defaults) by 'fused' only, the one backend that reports one.
 
-    Raises BackendError for an unknown name or a missing/unusable checkpoint.
+    Raises BackendError for an unknown name, a missing/unusable checkpoint, or an uncertainty
+    config for another backend.
     """
     if name not in BACKENDS:
         raise BackendError(f"unknown depth backend {name!r}; choose one of {sorted(BACKENDS)}")
+    if name == "fused":
+        return _make_fused(checkpoint, device, uncertainty)
+    if uncertainty is not None:
+        raise BackendError(f"depth backend {name!r} reports no uncertainty: the uncertainty settings are for 'fused'")
     return BACKENDS[name](checkpoint, device)

@@ -140,3 +140,37 @@ def test_real_kitti_frame_through_the_cli(tmp_path):
     assert meta["frame_id"] == "stereo2015_training_000005" and meta["crop"].tolist() == [13, 23, 1216, 352]
     assert meta["ground_source"] == 0 and abs(-meta["ground_plane"][3] - 1.64) <= 0.05
     assert meta["calib"][2] == pytest.approx(609.5593 - 13) and meta["calib"][3] == pytest.approx(172.854 - 23)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory) -> Path:
+    from pipeline.stereo_checkpoint import save_checkpoint
+    from stereonet.model import build_model
+
+    from _stereonet_helpers import small_config
+
+    path = tmp_path_factory.mktemp("ckpt") / "net.pt"
+    save_checkpoint(path, build_model(small_config()))
+    return path
+
+
+def test_uncertainty_settings_reach_the_fused_backend_and_its_record(synth_root, tiny_checkpoint, tmp_path):
+    result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(tmp_path), "--depth", "fused",
+                                       "--checkpoint", str(tiny_checkpoint), "--no-progress",
+                                       "--set", "uncertainty.edge_radius=0", "--set", "uncertainty.hole_factor=1.5"])
+    assert result.exit_code == 0, result.output
+    recorded = read_index(tmp_path)["config"]["depth"]["uncertainty"]
+    assert recorded["edge_radius"] == 0 and recorded["hole_factor"] == 1.5 and recorded["edge_jump"] == 2.0
+
+
+@pytest.mark.parametrize("depth, item, words", [
+    ("gt", "uncertainty.edge_radius=3", "--depth gt reports no uncertainty"),
+    ("fused", "uncertainty.edge_radius=-1", "edge_radius must be an integer >= 0, got -1"),
+    ("fused", "uncertainty.edge_jump=0", "edge_jump must be a finite number > 0"),
+])
+def test_bad_uncertainty_settings_are_one_line_before_any_work(synth_root, tiny_checkpoint, tmp_path, depth, item, words):
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(out), "--depth", depth,
+                                       "--checkpoint", str(tiny_checkpoint), "--no-progress", "--set", item])
+    assert result.exit_code == 1 and words in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1 and not out.exists()

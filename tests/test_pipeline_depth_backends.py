@@ -126,3 +126,10 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     left = answered[answered < x].max() if (answered < x).any() else None
     expect = min(fused.disparity[y, i] for i in (left, right) if i is not None)
     assert fused.disparity[y, x] == pytest.approx(expect)
+
+
+def test_an_uncertainty_config_is_for_the_fused_backend_only():
+    from stereonet.uncertainty import UncertaintyConfig
+
+    with pytest.raises(BackendError, match="'sgbm' reports no uncertainty"):
+        make_backend("sgbm", uncertainty=UncertaintyConfig(edge_radius=0))

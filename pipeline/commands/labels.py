@@ -13,6 +13,7 @@ from pipeline.commands.cli_errors import user_errors
 from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import device_option, json_option, progress_option
 from pipeline.labelling import LabelRunConfig
+from stereonet.uncertainty import UncertaintyConfig
 
 # The fields with a flag of their own (every field is reachable with --set / --config).
 LABEL_FLAGS = ("num_levels", "close_max", "middle_max", "distance", "ground_tolerance", "disparity_tolerance",
@@ -49,7 +50,8 @@ def _report_depth(index: dict, as_json: bool) -> None:
 @click.option("--allow-failures", default=0, show_default=True, help="Exit 0 despite up to N failed frames.")
 @json_option()
 @progress_option()
-@config_options({"labels": LabelConfig, "run": LabelRunConfig}, {"run": RUN_FLAGS, "labels": LABEL_FLAGS},
+@config_options({"labels": LabelConfig, "run": LabelRunConfig, "uncertainty": UncertaintyConfig},
+                {"run": RUN_FLAGS, "labels": LABEL_FLAGS, "uncertainty": ()},
                 example="labels.fit_iterations=200",
                 rename={"run.score_per_shard": "--score-frames", "run.score_sgbm": "--no-sgbm-score"},
                 shown={"labels.disparity_tolerance": f"per --depth: {disparity_tolerance_help()}"})
@@ -64,7 +66,9 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     shard are scored (the backend's D1-all and EPE, and SGBM's beside it) into index.json; a backend
     clearly worse than SGBM there prints a warning block (thresholds: pipeline/quality_gates.py).
     Every field of LabelConfig ([labels]) and LabelRunConfig ([run]) can be set with --set or
-    --config, also those without a flag (e.g. --set labels.fit_iterations=200).
+    --config, also those without a flag (e.g. --set labels.fit_iterations=200); so can the fused
+    backend's disparity uncertainty ([uncertainty], stereonet.uncertainty.UncertaintyConfig: e.g.
+    --set uncertainty.edge_radius=0, or uncertainty.enabled=false for labels without it).
 
     \b
     Example:
@@ -81,12 +85,15 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
 
     label_config: LabelConfig = config.build("labels", disparity_tolerance=BACKEND_SPECS[depth].disparity_tolerance)
     run: LabelRunConfig = config.build("run", progress=not no_progress)
+    uncertainty: UncertaintyConfig | None = config.build("uncertainty") if "uncertainty" in config.raw else None
+    if uncertainty is not None and depth != "fused":
+        raise click.ClickException(f"[uncertainty] is set, but --depth {depth} reports no uncertainty (only fused does)")
     try:
         with user_errors():
             check_writable(Path(out))  # before scanning a large root, not after
             with interrupt_guard():  # from here on a SIGINT always ends the command (exit 130)
                 manifest = manifest_or_root(source)
-                backend = make_backend(depth, checkpoint=checkpoint, device=device)
+                backend = make_backend(depth, checkpoint=checkpoint, device=device, uncertainty=uncertainty)
                 summary = run_labelling(manifest, out, backend, label_config, run,
                                         frame_errors=(FrameError, BackendError))
     except KeyboardInterrupt:
