@@ -44,7 +44,7 @@ from labels.ground import fit_ground, frame_seed
 from pipeline.manifest import manifest_or_root
 from pipeline.depth_backends import FusedBackend
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
-from stereonet.uncertainty import disparity_sigma, fit_sigma_model, lr_inconsistency
+from stereonet.uncertainty import disparity_edges, disparity_sigma, fit_sigma_model, lr_inconsistency
 
 ODOMETRY = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 OUT = Path(__file__).resolve().parent / "out" / "uncertainty.json"
@@ -66,10 +66,9 @@ def pair_samples(backend: FusedBackend, frame, check: SgbmConfig) -> dict[str, n
 
 
 def edge_distance(disparity: np.ndarray, jump: float) -> np.ndarray:
-    """(H, W) float32: px to the nearest edge pixel (3 x 3 spread above `jump`) of the disparity."""
-    d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
-    near3 = np.ones((3, 3), np.uint8)
-    edge = (cv2.dilate(d, near3) - cv2.erode(d, near3)) > np.float32(jump)
+    """(H, W) float32: px (chessboard, as edge_spread's square window) to the nearest edge pixel
+    (`stereonet.uncertainty.disparity_edges`) of the disparity."""
+    edge = disparity_edges(disparity, jump)
     return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_C, 3)
 
 

@@ -36,7 +36,7 @@ from stereonet.errors import BackendError
 from stereonet.sgbm import right_at_match
 
 __all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigma_model", "frame_sigma_model",
-           "edge_spread"]
+           "disparity_edges", "edge_spread"]
 
 
 @dataclass(frozen=True)
@@ -159,6 +159,14 @@ def fit_sigma_model(error: np.ndarray, lr: np.ndarray, quantile: float = 0.68,
     return max(0.0, float(base)), max(0.0, float(slope))
 
 
+def disparity_edges(disparity: np.ndarray, jump: float) -> np.ndarray:
+    """(H, W) bool: the pixels whose 3 x 3 neighbourhood spans more than `jump` px of disparity
+    (non-finite disparities count as 0)."""
+    d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
+    near3 = np.ones((3, 3), np.uint8)
+    return (cv2.dilate(d, near3) - cv2.erode(d, near3)) > np.float32(jump)
+
+
 def edge_spread(disparity: np.ndarray, radius: int, jump: float) -> np.ndarray:
     """(H, W) float32 [px]: near an edge, the spread (max - min) of `disparity` within `radius` px.
 
@@ -171,8 +179,7 @@ def edge_spread(disparity: np.ndarray, radius: int, jump: float) -> np.ndarray:
     d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
     if radius == 0:
         return np.zeros(d.shape, np.float32)
-    near3 = np.ones((3, 3), np.uint8)
-    edge = (cv2.dilate(d, near3) - cv2.erode(d, near3)) > np.float32(jump)
+    edge = disparity_edges(d, jump)
     window = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
     near_edge = cv2.dilate(edge.astype(np.uint8), window) > 0
     spread = cv2.dilate(d, window) - cv2.erode(d, window)
