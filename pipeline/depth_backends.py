@@ -152,10 +152,11 @@ class FusedBackend:
 
     It also reports a per-pixel disparity sigma (`stereonet.uncertainty`, config `uncertainty`):
     SGBM's trusted pixels get `sgbm_sigma` (0), the network's pixels a sigma grown from its own
-    left-right inconsistency (a second, mirrored network pass), fitted on this frame's trusted pixels
-    and scaled by `hole_factor`, at least the disparity spread near an edge of the fused map (where the
-    network smears a foreground over its background), the filled border inf.  The labels stage leaves the pixels whose
-    class that sigma cannot decide as ignore (`labels.uncertain`); the disparity is unchanged.
+    left-right inconsistency (a second, mirrored network pass), fitted on this frame's trusted pixels,
+    scaled by `hole_factor` and at least the disparity spread near an edge of the fused map (where
+    the network smears a foreground over its background), the filled border inf.  The labels stage
+    leaves the pixels whose class that sigma cannot decide as ignore (`labels.uncertain`); the
+    disparity is unchanged.
     """
 
     name = "fused"
@@ -197,8 +198,7 @@ class FusedBackend:
             other = unchecked > 0
             gap = np.abs(net.disparity - unchecked) * np.float32(self.uncertainty.disagreement)
             sigma = np.where(other, np.maximum(sigma, gap), sigma)
-        cfg = self.uncertainty
-        sigma = np.maximum(sigma, edge_spread(fused, cfg.edge_radius, cfg.edge_jump))
+        sigma = np.maximum(sigma, edge_spread(fused, self.uncertainty.edge_radius, self.uncertainty.edge_jump))
         sigma = np.where(net.valid, sigma, np.float32(np.inf))
         return np.where(classic.valid, np.float32(self.uncertainty.sgbm_sigma), sigma).astype(np.float32)
 
