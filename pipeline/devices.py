@@ -14,7 +14,7 @@ import re
 
 from pipeline.errors import PipelineError
 
-__all__ = ["DeviceError", "DEVICE_HELP", "resolve_device"]
+__all__ = ["DeviceError", "DEVICE_HELP", "is_device_name", "resolve_device"]
 
 DEVICE_HELP = "auto, cpu, cuda or cuda:N"
 _PATTERN = re.compile(r"(auto|cpu|cuda)(:\d+)?")
@@ -24,13 +24,24 @@ class DeviceError(PipelineError, ValueError):
     """A device name that is not valid or not usable here; the message names it and says why."""
 
 
+def _parse(name: str):
+    """The pattern's match of a device name, or None when it is not one (cpu:1 and auto:0 are not)."""
+    match = _PATTERN.fullmatch(str(name).strip().lower())
+    return match if match is not None and (match.group(1) == "cuda" or not match.group(2)) else None
+
+
+def is_device_name(name: str) -> bool:
+    """Whether `name` is spelled as a device (auto, cpu, cuda, cuda:N; any case, outer spaces
+    allowed), without asking torch whether this machine has it: for checking a config early."""
+    return _parse(name) is not None
+
+
 def resolve_device(name: str | None, what: str = "--device"):
     """`name` (None = auto) as a usable torch.device; `what` names the setting in the error."""
     import torch  # here, so that importing this module (e.g. for --help) stays cheap
 
-    text = "auto" if name is None else str(name).strip().lower()
-    match = _PATTERN.fullmatch(text)
-    if match is None or (match.group(1) != "cuda" and match.group(2)):
+    match = _parse("auto" if name is None else name)
+    if match is None:
         raise DeviceError(f"{what} {name!r}: not a device (expected {DEVICE_HELP})")
     if match.group(1) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

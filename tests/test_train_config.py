@@ -48,8 +48,17 @@ def test_round_trip_through_dict():
     ("nosection.x=1", ConfigFileError, "nosection"),
     ("model.arch=tiny", TrainConfigError, "model.arch"),
     ("optim.schedule=linear", TrainConfigError, "optim.schedule"),
+    ("run.device=cpu:1", TrainConfigError, "run.device='cpu:1'.*auto, cpu, cuda or cuda:N"),
+    ("run.device=banana", TrainConfigError, "run.device"),
     ("justtext", ConfigFileError, "SECTION.KEY=VALUE"),
 ])
 def test_bad_values_name_the_key(override, error, match):
     with pytest.raises(error, match=match):
         load_fit_config(None, [override])
+
+
+@pytest.mark.parametrize("device", ["auto", "cpu", "cuda", "cuda:1", "CUDA:0"])
+def test_run_device_takes_every_name_the_device_flag_takes(device):
+    """run.device is checked by the same spelling rule as --device (pipeline.devices): whether the
+    GPU exists is asked only when training starts, where the one-line DeviceError names it."""
+    assert load_fit_config(None, [f"run.device={device}"]).run.device == device

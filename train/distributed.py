@@ -43,11 +43,12 @@ class DistContext:
         return self.world_size > 1
 
 
-def _pick_device(pref: str, local_rank: int) -> torch.device:
+def _pick_device(pref: str, local_rank: int, world: int) -> torch.device:
     """run.device resolved (DeviceError, one line, when CUDA is asked for and unusable); under
-    torchrun each process drives the GPU of its LOCAL_RANK."""
+    torchrun (world > 1) each process drives the GPU of its LOCAL_RANK, a single process the GPU
+    asked for (cuda:N)."""
     device = resolve_device(pref, "run.device")
-    return torch.device("cuda", local_rank) if device.type == "cuda" else device
+    return torch.device("cuda", local_rank) if device.type == "cuda" and world > 1 else device
 
 
 def setup_distributed(device_pref: str = "auto") -> DistContext:
@@ -55,7 +56,7 @@ def setup_distributed(device_pref: str = "auto") -> DistContext:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    device = _pick_device(device_pref, local_rank)
+    device = _pick_device(device_pref, local_rank, world)
     if device.type == "cuda":
         torch.cuda.set_device(device)
     if world > 1 and not dist.is_initialized():

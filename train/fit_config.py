@@ -36,13 +36,13 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config_overrides import build_section, check_sections, non_finite_field, read_sections
+from pipeline.devices import DEVICE_HELP, is_device_name
 from train.config import ModelConfig
 from train.errors import TrainConfigError
 
 __all__ = ["TrainConfigError", "DataConfig", "OptimConfig", "RunConfig", "FitConfig", "load_fit_config"]
 
 SCHEDULES = ("constant", "cosine", "step")
-DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ class RunConfig:
         _check(self.threads >= 0, "run.threads", self.threads, "must be >= 0 (0 = torch default)")
         _check(self.epochs >= 1, "run.epochs", self.epochs, "must be >= 1")
         _check(self.max_steps >= 0, "run.max_steps", self.max_steps, "must be >= 0")
-        _check(self.device in DEVICES, "run.device", self.device, f"must be one of {DEVICES}")
+        _check(is_device_name(self.device), "run.device", self.device, f"must be {DEVICE_HELP}")
         _check(self.log_every >= 1, "run.log_every", self.log_every, "must be >= 1")
         _check(self.checkpoint_every >= 0, "run.checkpoint_every", self.checkpoint_every, "must be >= 0")
         _check(self.val_max_batches >= 0, "run.val_max_batches", self.val_max_batches, "must be >= 0")
