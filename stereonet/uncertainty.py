@@ -159,12 +159,20 @@ def fit_sigma_model(error: np.ndarray, lr: np.ndarray, quantile: float = 0.68,
     return max(0.0, float(base)), max(0.0, float(slope))
 
 
+def _finite(disparity: np.ndarray) -> np.ndarray:
+    """float32 copy with non-finite disparities as 0."""
+    return np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
+
+
+def _spread(d: np.ndarray, size: int) -> np.ndarray:
+    """(H, W) float32: max - min of `d` over the size x size window around each pixel."""
+    return cv2.morphologyEx(d, cv2.MORPH_GRADIENT, np.ones((size, size), np.uint8))
+
+
 def disparity_edges(disparity: np.ndarray, jump: float) -> np.ndarray:
     """(H, W) bool: the pixels whose 3 x 3 neighbourhood spans more than `jump` px of disparity
     (non-finite disparities count as 0)."""
-    d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
-    near3 = np.ones((3, 3), np.uint8)
-    return (cv2.dilate(d, near3) - cv2.erode(d, near3)) > np.float32(jump)
+    return _spread(_finite(disparity), 3) > np.float32(jump)
 
 
 def edge_spread(disparity: np.ndarray, radius: int, jump: float) -> np.ndarray:
@@ -176,11 +184,9 @@ def edge_spread(disparity: np.ndarray, radius: int, jump: float) -> np.ndarray:
     """
     if disparity.ndim != 2:
         raise BackendError(f"edge_spread needs an (H, W) disparity, got shape {disparity.shape}")
-    d = np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
+    d = _finite(disparity)
     if radius == 0:
         return np.zeros(d.shape, np.float32)
-    edge = disparity_edges(d, jump)
-    window = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    near_edge = cv2.dilate(edge.astype(np.uint8), window) > 0
-    spread = cv2.dilate(d, window) - cv2.erode(d, window)
-    return np.where(near_edge, spread, np.float32(0)).astype(np.float32)
+    size = 2 * radius + 1
+    near_edge = cv2.dilate(disparity_edges(d, jump).astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    return np.where(near_edge, _spread(d, size), np.float32(0)).astype(np.float32)
