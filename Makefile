@@ -11,7 +11,7 @@ STEREONET_DIR ?= runs/stereonet
 STEREONET_CKPT ?= $(STEREONET_DIR)/stereonet.pt
 # A step budget (the same checkpoint on any machine); --minutes N adds an optional wall-clock cap.
 STEREONET_ARGS ?= --steps 300
-DEPTH ?= stereonet
+DEPTH ?= fused
 OUT ?= data/shards
 LABELS_ARGS ?=
 SHARDS ?= $(OUT)
@@ -24,7 +24,7 @@ TRAIN_ARGS ?=
 NEED_ROOT = @test -d $(KITTI_ROOT) || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) --no-print-directory synth) \
 	|| (echo "KITTI_ROOT $(KITTI_ROOT) does not exist" >&2; exit 2)
 
-.PHONY: help install test test-fast synth stereonet stereonet-real labels train demo bench clean-demo
+.PHONY: help install test test-fast synth stereonet stereonet-real stereonet-ship labels train demo bench clean-demo
 
 help:
 	@echo "make install                 install torch (CPU wheel if none yet) and qseg in editable mode"
@@ -32,7 +32,8 @@ help:
 	@echo "make synth                   render synthetic KITTI-format scenes into SYNTH_ROOT"
 	@echo "make stereonet               train the self-supervised stereo network -> STEREONET_CKPT"
 	@echo "make stereonet-real          adapt the stereo network to REAL_ROOT's own pairs (no labels), score it"
-	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=stereonet|fused|sgbm|gt   write per-level HDF5 shards"
+	@echo "make stereonet-ship          build the shipped stereo checkpoint (synthetic + 20 real odometry pairs)"
+	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=fused|stereonet|sgbm|gt [ADAPT_STEPS=200]   write per-level HDF5 shards"
 	@echo "make train SHARDS=.. ARCH=sparse|dense|dense-lite ENCODER=resnet18|resnet50   train the network"
 	@echo "make demo                    the whole method end to end on synthetic scenes -> demo_out/REPORT.md"
 	@echo "make bench                   run every benchmark in benchmarks/"
@@ -77,11 +78,56 @@ $(REAL_DIR)/stereonet.pt:
 stereonet-real: $(REAL_DIR)/stereonet.pt
 	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(REAL_DIR)/stereonet.pt --out $(REAL_DIR)/bench.json $(REAL_BENCH_ARGS)
 
+# make stereonet-ship: the stereo checkpoint that ships in the repository (SHIPPED_CKPT), the default
+# --checkpoint of --depth stereonet|fused.  Two stages, step budgets only, bit-reproducible weights:
+#  1. synthetic scenes at KITTI's size with exact GT (supervised: the matcher learns what a match is);
+#  2. the 20 real odometry pairs of REAL_ROOT without labels (SGBM proxies + photometric terms),
+#     starting from stage 1.  The real GT frames in ../shared/realdata only score it (README).
+SHIP_DIR ?= runs/stereonet-ship
+SHIPPED_CKPT ?= pipeline/weights/stereonet-kitti.pt
+SHIP_SYNTH_FRAMES ?= 40
+SHIP_SYNTH_ARGS ?= --supervision gt --steps 80 --crop 320x160 --batch-size 2 --lr 2e-3 --threads 1 --workers 1
+SHIP_REAL_ARGS ?= --supervision sgbm --steps 3000 --crop 512x160 --batch-size 2 --lr 2e-3 --threads 1 --workers 1
+
+$(SHIP_DIR)/synth/stereonet.pt:
+	@test -f $(SHIP_DIR)/scenes/.complete || (qseg-pipeline synth $(SHIP_DIR)/scenes --frames $(SHIP_SYNTH_FRAMES) \
+		--size 1242x375 --seed 7 --overwrite && touch $(SHIP_DIR)/scenes/.complete)
+	qseg-pipeline manifest $(SHIP_DIR)/scenes -o $(SHIP_DIR)/synth/manifest.csv
+	qseg-pipeline stereonet train $(SHIP_DIR)/synth/manifest.csv --out $(SHIP_DIR)/synth --split all $(SHIP_SYNTH_ARGS) \
+		$(if $(wildcard $(SHIP_DIR)/synth/last.pt),--resume)
+
+$(SHIP_DIR)/real/stereonet.pt: $(SHIP_DIR)/synth/stereonet.pt
+	@test -d $(REAL_ROOT) || (echo "REAL_ROOT $(REAL_ROOT) does not exist" >&2; exit 2)
+	qseg-pipeline manifest $(REAL_ROOT) -o $(SHIP_DIR)/real/manifest.csv
+	qseg-pipeline stereonet train $(SHIP_DIR)/real/manifest.csv --out $(SHIP_DIR)/real --split all $(SHIP_REAL_ARGS) \
+		$(if $(wildcard $(SHIP_DIR)/real/last.pt),--resume,--init $(SHIP_DIR)/synth/stereonet.pt)
+
+stereonet-ship: $(SHIP_DIR)/real/stereonet.pt
+	qseg-pipeline stereonet export $(SHIP_DIR)/real/stereonet.pt $(SHIPPED_CKPT)
+	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(SHIPPED_CKPT) --out $(SHIP_DIR)/bench.json $(REAL_BENCH_ARGS)
+
+# make labels: DEPTH=fused (the default) or stereonet first adapts the shipped network to KITTI_ROOT's
+# own pairs without labels (SGBM proxies) for ADAPT_STEPS steps (0: use SHIPPED_CKPT as it is), into
+# ADAPT_DIR; CHECKPOINT=FILE uses that stereonet checkpoint instead.  DEPTH=sgbm|gt need no network.
+ADAPT_STEPS ?= 200
+ADAPT_DIR ?= $(OUT)-stereonet-adapt
+ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threads 1 --workers 1
+CHECKPOINT ?=
+NEEDS_NET = $(filter stereonet fused,$(DEPTH))
+ADAPTING = $(if $(NEEDS_NET),$(if $(CHECKPOINT),,$(filter-out 0,$(ADAPT_STEPS))))
+LABEL_CKPT = $(if $(CHECKPOINT),$(CHECKPOINT),$(if $(ADAPTING),$(ADAPT_DIR)/stereonet.pt,$(SHIPPED_CKPT)))
+
+$(ADAPT_DIR)/stereonet.pt:
+	$(NEED_ROOT)
+	qseg-pipeline manifest $(KITTI_ROOT) -o $(ADAPT_DIR)/manifest.csv
+	qseg-pipeline stereonet train $(ADAPT_DIR)/manifest.csv --out $(ADAPT_DIR) --split all --steps $(ADAPT_STEPS) \
+		$(ADAPT_ARGS) $(if $(wildcard $(ADAPT_DIR)/last.pt),--resume,--init $(SHIPPED_CKPT))
+
 labels:
 	$(NEED_ROOT)
-	@if [ "$(DEPTH)" = "stereonet" ]; then $(MAKE) --no-print-directory $(STEREONET_CKPT); fi
+	$(if $(ADAPTING),$(MAKE) --no-print-directory $(ADAPT_DIR)/stereonet.pt)
 	qseg-pipeline labels $(KITTI_ROOT) --out $(OUT) --depth $(DEPTH) \
-		$(if $(filter stereonet,$(DEPTH)),--checkpoint $(STEREONET_CKPT)) $(LABELS_ARGS)
+		$(if $(NEEDS_NET),--checkpoint $(LABEL_CKPT)) $(LABELS_ARGS)
 
 train:
 	qseg-train fit --set data.shards=$(SHARDS) --set model.arch=$(ARCH) --set model.encoder=$(ENCODER) \
@@ -133,7 +179,7 @@ $(D)/stereonet-eval.json: $(D)/stereonet/.complete
 
 $(D)/shards-stereonet/index.json: $(D)/stereonet/.complete
 	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-stereonet DEPTH=stereonet \
-		STEREONET_DIR=$(D)/stereonet LABELS_ARGS="--frames-per-shard 64 --no-progress"
+		CHECKPOINT=$(D)/stereonet/stereonet.pt LABELS_ARGS="--frames-per-shard 64 --no-progress"
 
 $(D)/shards-gt/index.json: $(D)/scenes/.complete
 	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-gt DEPTH=gt \

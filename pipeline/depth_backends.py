@@ -20,6 +20,7 @@ import torch
 from pipeline.devices import resolve_device
 from pipeline.frames import StereoFrame
 from pipeline.io_utils import sha256_file
+from pipeline.shipped import default_checkpoint
 from pipeline.stereo_checkpoint import load_model
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
@@ -226,7 +227,8 @@ BACKENDS: dict[str, Callable[..., Any]] = {
 
 def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device: str | None = None,
                  uncertainty: UncertaintyConfig | None = None):
-    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' and 'fused',
+    """The backend called `name` (one of BACKENDS); `checkpoint` is used by 'stereonet' and 'fused'
+    (None: the shipped network, pipeline.shipped),
     `uncertainty` (None: the defaults) by 'fused' only, the one backend that reports one.
 
     Raises BackendError for an unknown name, a missing/unusable checkpoint, or an uncertainty
@@ -234,6 +236,8 @@ def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device:
     """
     if name not in BACKENDS:
         raise BackendError(f"unknown depth backend {name!r}; choose one of {sorted(BACKENDS)}")
+    if name in ("stereonet", "fused"):
+        checkpoint = default_checkpoint(checkpoint)  # None: the network that ships with qseg
     if name == "fused":
         return _make_fused(checkpoint, device, uncertainty)
     if uncertainty is not None:

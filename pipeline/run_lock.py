@@ -45,8 +45,9 @@ def _holder(path: Path) -> str:
 
 
 @contextlib.contextmanager
-def hold_run_lock(directory: str | os.PathLike, name: str = ".lock") -> Iterator[Path]:
-    """Hold DIR/name for the block; RunLocked at once if another process holds it."""
+def hold_run_lock(directory: str | os.PathLike, name: str = ".lock", kind: str = "labelling") -> Iterator[Path]:
+    """Hold DIR/name for the block; RunLocked at once if another process holds it.  `kind` names
+    the run in the message ("another {kind} run is writing here")."""
     path = Path(directory) / name
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -54,7 +55,7 @@ def hold_run_lock(directory: str | os.PathLike, name: str = ".lock") -> Iterator
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise RunLocked(f"{directory}: another labelling run is writing here ({_holder(path)}); "
+            raise RunLocked(f"{directory}: another {kind} run is writing here ({_holder(path)}); "
                             f"wait for it to end or use another --out (lock file {path})") from None
         try:
             same = os.stat(path).st_ino == os.fstat(fd).st_ino

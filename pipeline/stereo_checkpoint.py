@@ -24,7 +24,11 @@ from stereonet.config import StereoNetConfig
 from stereonet.errors import StereoConfigError
 from stereonet.model import StereoNet, build_model
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint", "load_model", "load_init"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint", "load_model", "load_init",
+           "export_checkpoint", "EXPORT_DROPS"]
+
+# What `export_checkpoint` leaves out: the optimizer (only a resumed run needs it) and wall-clock times.
+EXPORT_DROPS = ("optimizer", "elapsed_s")
 
 FORMAT = "qseg-stereonet"
 FORMAT_VERSION = 1
@@ -39,9 +43,29 @@ def save_checkpoint(path: str | os.PathLike, model: StereoNet, **extra: Any) -> 
         WEIGHTS_KEY: {k: v.detach().cpu() for k, v in model.state_dict().items()},
         **extra,
     }
+    _write(path, payload)
+
+
+def _write(path: str | os.PathLike, payload: dict[str, Any]) -> None:
+    """torch.save of `payload` (checksummed) to `path` atomically; a failed write (a full disk: torch
+    says "unexpected pos") is one StereoCheckpointError and the previous file stays as it was."""
     payload[CHECKSUM_KEY] = tensor_checksum(payload)
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
+    except (OSError, RuntimeError) as exc:
+        cause = " ".join(str(exc).split())[:200]  # torch's messages span lines; keep one
+        raise StereoCheckpointError(f"{path}: could not write the checkpoint ({cause}); "
+                                    f"the previous file, if any, is kept") from None
+
+
+def export_checkpoint(src: str | os.PathLike, dest: str | os.PathLike) -> None:
+    """Copy checkpoint `src` to `dest` without EXPORT_DROPS (a checkpoint to ship, not to resume)."""
+    payload = read_checkpoint(src)
+    load_model(src)  # the weights must rebuild the stored architecture
+    kept = {k: v for k, v in payload.items() if k not in EXPORT_DROPS and k != CHECKSUM_KEY}
+    kept["exported_from"] = {"step": payload.get("step"), "budget": payload.get("budget")}
+    _write(dest, kept)
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

@@ -72,6 +72,7 @@ def compute_loss(model: StereoNet, batch: dict[str, torch.Tensor], cfg: LossConf
     With lr_consistency > 0 the network also sees each pair mirrored (flip(R), flip(L)), whose
     output, flipped back, is the right view's disparity.
     """
+    net_cfg = getattr(model, "module", model).cfg  # the network's config, also inside a DDP wrapper
     left, right = batch["left"], batch["right"]
     b, size = left.shape[0], tuple(left.shape[-2:])
     mirrored = cfg.lr_consistency > 0
@@ -96,7 +97,7 @@ def compute_loss(model: StereoNet, batch: dict[str, torch.Tensor], cfg: LossConf
         parts["lr_consistency"] = cfg.lr_consistency * lr / 2
     cv_weight = cfg.cost_volume * max(0.0, 1.0 - progress / cfg.cost_volume_until)
     if cv_weight > 0:
-        errors = candidate_errors(left, right, model.cfg.factor, model.cfg.num_candidates, cfg.ssim_alpha)
+        errors = candidate_errors(left, right, net_cfg.factor, net_cfg.num_candidates, cfg.ssim_alpha)
         parts["cost_volume"] = cv_weight * cost_volume_loss(out.probabilities.float(), errors)
     if cfg.supervised:
         gt = batch["gt"]
@@ -111,6 +112,6 @@ def compute_loss(model: StereoNet, batch: dict[str, torch.Tensor], cfg: LossConf
     if cfg.candidate_ce and targets:
         prob = out.probabilities[:b].float()
         parts["candidate_ce"] = cfg.candidate_ce * sum(
-            candidate_cross_entropy(prob, t, model.cfg.factor) for t in targets)
+            candidate_cross_entropy(prob, t, net_cfg.factor) for t in targets)
     total = sum(parts.values())
     return total, {k: float(v.detach()) for k, v in parts.items()}

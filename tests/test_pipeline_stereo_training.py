@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from pipeline.cli import main
 from pipeline.errors import CheckpointError, TrainingDiverged
 from pipeline.stereo_checkpoint import load_model, read_checkpoint, save_checkpoint
-from pipeline.stereo_data import PairBank
+from pipeline.stereo_data import FrameListSource, draw_batch
 from pipeline.stereo_training import TrainConfig, train
 import pipeline.stereo_training as train_module
 from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
@@ -25,12 +25,12 @@ from _stereonet_helpers import make_frame, small_config
 
 
 @pytest.fixture
-def bank() -> PairBank:
-    return PairBank.from_frames([make_frame(48, 96, seed=s, d_far=2, d_near=10, boxes=1) for s in range(3)])
+def bank() -> FrameListSource:
+    return FrameListSource([make_frame(48, 96, seed=s, d_far=2, d_near=10, boxes=1) for s in range(3)])
 
 
 def _cfg(**kw) -> TrainConfig:
-    base = dict(steps=4, minutes=None, batch_size=2, crop=(32, 64), checkpoint_every=2, log_every=1)
+    base = dict(steps=4, minutes=None, batch_size=2, crop=(32, 64), checkpoint_every=2, log_every=1, workers=0)
     return TrainConfig(**{**base, **kw})
 
 
@@ -46,7 +46,7 @@ def test_mirror_swap_keeps_disparity_positive():
 def test_a_few_steps_lower_the_photometric_loss(bank):
     torch.manual_seed(0)
     model = build_model(small_config())
-    batch = bank.sample(2, (32, 64), 0.0, torch.Generator().manual_seed(0))
+    batch = draw_batch(bank, 2, (32, 64), 0.0, torch.Generator().manual_seed(0))
     cfg = LossConfig(cost_volume=0.0, lr_consistency=0.0)
 
     def photo() -> float:
@@ -67,7 +67,7 @@ def test_a_few_steps_lower_the_photometric_loss(bank):
 
 
 def test_compute_loss_parts(bank):
-    batch = bank.sample(2, (32, 64), 0.5, torch.Generator().manual_seed(1))
+    batch = draw_batch(bank, 2, (32, 64), 0.5, torch.Generator().manual_seed(1))
     total, parts = compute_loss(build_model(small_config()), batch, LossConfig(supervised=1.0), 0.1)
     assert set(parts) == {"photometric", "smoothness", "lr_consistency", "cost_volume", "supervised"}
     assert float(total.detach()) == pytest.approx(sum(parts.values()), rel=1e-5)
@@ -257,7 +257,7 @@ def test_candidate_cross_entropy_alone_teaches_the_matcher():
     its units or sign the coarse estimate would not move to 8 px)."""
     torch.manual_seed(0)
     frame = make_frame(32, 96, seed=5, d_far=8, d_near=8, boxes=0)  # constant 8 px = candidate 1 at factor 8
-    batch = PairBank.from_frames([frame]).sample(1, (32, 96), 0.0, torch.Generator().manual_seed(0))
+    batch = draw_batch(FrameListSource([frame]), 1, (32, 96), 0.0, torch.Generator().manual_seed(0))
     model = build_model(small_config())
     cfg = LossConfig(photometric=0, smoothness=0, lr_consistency=0, cost_volume=0, supervised=1e-9, candidate_ce=1.0)
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)

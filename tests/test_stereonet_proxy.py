@@ -7,7 +7,8 @@ import torch
 
 from pipeline.depth_backends import make_backend
 from pipeline.stereo_checkpoint import save_checkpoint
-from pipeline.stereo_data import PairBank
+from pipeline.proxy_cache import ProxyCache
+from pipeline.stereo_data import FrameListSource, draw_batch
 from stereonet.model import build_model
 from stereonet.objective import LossConfig, compute_loss
 from stereonet.proxy import proxy_disparities
@@ -32,14 +33,15 @@ def test_proxies_of_both_views_match_the_truth_where_trusted():
 
 def test_mirrored_samples_get_the_right_views_proxy():
     frame = make_frame(48, 96, seed=1, d_far=3, d_near=8, boxes=1)
-    bank = PairBank.from_frames([frame]).with_proxies(SgbmConfig(num_disparities=32), show_progress=False)
-    assert bank.proxy.shape == (1, 2, 48, 96)
-    plain = bank.sample(1, (48, 96), 0.0, torch.Generator().manual_seed(0))
-    mirrored = bank.sample(1, (48, 96), 1.0, torch.Generator().manual_seed(0))
-    assert torch.equal(plain["proxy"][0], bank.proxy[0, :1])
-    assert torch.equal(mirrored["proxy"][0], bank.proxy[0, 1:].flip(-1))
+    source, proxies = FrameListSource([frame]), ProxyCache(None, SgbmConfig(num_disparities=32))
+    both = torch.from_numpy(proxies.get(frame.left, frame.right))
+    assert both.shape == (2, 48, 96)
+    plain = draw_batch(source, 1, (48, 96), 0.0, torch.Generator().manual_seed(0), proxies)
+    mirrored = draw_batch(source, 1, (48, 96), 1.0, torch.Generator().manual_seed(0), proxies)
+    assert torch.equal(plain["proxy"][0], both[:1])
+    assert torch.equal(mirrored["proxy"][0], both[1:].flip(-1))
     assert not mirrored["gt"].any()  # GT stays left-view only
-    no_proxy = PairBank.from_frames([frame]).sample(1, (32, 64), 0.5, torch.Generator().manual_seed(0))
+    no_proxy = draw_batch(source, 1, (32, 64), 0.5, torch.Generator().manual_seed(0))
     assert not no_proxy["proxy"].any()
 
 
@@ -47,8 +49,9 @@ def test_proxy_term_is_zero_on_the_proxy_and_positive_off_it():
     torch.manual_seed(0)
     model = build_model(small_config())
     frame = make_frame(32, 64, seed=2)
-    bank = PairBank.from_frames([frame]).with_proxies(SgbmConfig(num_disparities=16), show_progress=False)
-    batch = bank.sample(2, (32, 64), 0.5, torch.Generator().manual_seed(0))
+    proxies = ProxyCache(None, SgbmConfig(num_disparities=16))
+    batch = draw_batch(FrameListSource([frame]), 2, (32, 64), 0.5, torch.Generator().manual_seed(0), proxies)
+    batch.pop("skipped")
     cfg = LossConfig(photometric=0, smoothness=0, lr_consistency=0, cost_volume=0, proxy=1.0)
     total, parts = compute_loss(model, batch, cfg, 0.0)
     assert set(parts) == {"proxy"} and parts["proxy"] > 0

@@ -42,10 +42,11 @@ def _report_depth(index: dict, as_json: bool) -> None:
 @click.command("labels")
 @click.argument("source", type=click.Path(exists=True))
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output directory of the shards.")
-@click.option("--depth", "depth", type=click.Choice(backend_names()), default="stereonet", show_default=True,
+@click.option("--depth", "depth", type=click.Choice(backend_names()), default="fused", show_default=True,
               help="Depth backend.")
 @click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False), help="stereonet checkpoint (--depth "
-              + " or ".join(name for name, spec in BACKEND_SPECS.items() if spec.needs_checkpoint) + ").")
+              + " or ".join(name for name, spec in BACKEND_SPECS.items() if spec.needs_checkpoint)
+              + ")  [default: the shipped network, pipeline/weights/stereonet-kitti.pt]")
 @device_option("torch device of the stereonet backend")
 @click.option("--allow-failures", default=0, show_default=True, help="Exit 0 despite up to N failed frames.")
 @json_option()

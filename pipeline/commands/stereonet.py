@@ -36,7 +36,8 @@ def _threads(n: int) -> None:
 _THREADS = click.option("--threads", default=1, show_default=True,
                         help="torch CPU threads (0 = torch's default: one per core).")
 _BACKEND = click.option("--backend", "backend_name", required=True, type=click.Choice(backend_names()))
-_CHECKPOINT = click.option("--checkpoint", type=click.Path(dir_okay=False), help="stereonet checkpoint file.")
+_CHECKPOINT = click.option("--checkpoint", type=click.Path(dir_okay=False),
+                           help="stereonet checkpoint file  [default: the shipped network, pipeline/weights/stereonet-kitti.pt]")
 
 
 def _rows(manifest, split: str, limit: int | None) -> list[int]:
@@ -59,16 +60,19 @@ def stereonet() -> None:
     """
 
 
-TRAIN_FLAGS = ("steps", "minutes", "batch_size", "crop", "lr", "supervision", "seed")
+TRAIN_FLAGS = ("steps", "minutes", "batch_size", "crop", "lr", "supervision", "seed", "workers")
 
 
 @stereonet.command("train")
 @click.argument("manifest", type=click.Path(exists=True))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run directory (checkpoints, loss.csv).")
 @click.option("--init", "init", type=click.Path(dir_okay=False),
-              help="Start from this stereonet checkpoint's weights (same max-disparity and downsample).")
+              help="Start a fresh run from this stereonet checkpoint's weights (same max-disparity and downsample).")
 @click.option("--split", default="train", show_default=True, help="Manifest split to train on (or 'all').")
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt (its config wins).")
+@click.option("--proxy-cache", type=click.Path(file_okay=False), default=None,
+              help="Folder of cached SGBM proxy targets (--supervision sgbm), shared by reruns and runs on the "
+                   "same frames  [default: OUT/proxy-cache]")
 @device_option()
 @progress_option("No progress bars.")
 @_THREADS
@@ -77,24 +81,35 @@ TRAIN_FLAGS = ("steps", "minutes", "batch_size", "crop", "lr", "supervision", "s
                 shown={"train.crop": f"{TrainConfig.crop[1]}x{TrainConfig.crop[0]}"},
                 types={"train.crop": SizeType(hw=True), "train.lr": POSITIVE_FLOAT,
                        "train.supervision": click.Choice(["none", "gt", "sgbm"])})
-def train_cmd(manifest, out, init, split, resume, device, no_progress, threads, config: ConfigValues) -> None:
+def train_cmd(manifest, out, init, split, resume, proxy_cache, device, no_progress, threads,
+              config: ConfigValues) -> None:
     """Train the stereo network on MANIFEST (a manifest CSV or a KITTI root) without labels.
 
     Photometric reconstruction (SSIM + L1), edge-aware smoothness and left-right consistency on
     random crops; OUT/last.pt is written every 50 steps, OUT/stereonet.pt when the budget is spent.
+    Frames are read from disk as they are sampled (any number, any sizes), by --workers processes;
+    the same command and seed give bit-identical weights, also after --resume.  Under torchrun
+    (`torchrun --nproc_per_node N -m pipeline.cli stereonet train ...`) each process trains on its
+    own crops and only rank 0 writes.
     Every field of TrainConfig ([train]) and StereoNetConfig ([model]) can be set with --set or
     --config, also those without a flag (e.g. --set train.checkpoint_every=100).
 
     \b
     Example:
       qseg-pipeline stereonet train runs/stereonet/manifest.csv --out runs/stereonet --steps 300
+      qseg-pipeline stereonet train runs/kitti/manifest.csv --out runs/adapt --init model.pt \\
+          --supervision sgbm --steps 300 --crop 512x160 --batch-size 2
     """
     from pipeline.manifest import manifest_or_root
-    from pipeline.stereo_data import PairBank, load_frames
+    from pipeline.proxy_cache import ProxyCache
+    from pipeline.stereo_data import ManifestSource
     from pipeline.stereo_training import train
     from stereonet.sgbm import SgbmConfig
 
     _threads(threads)
+    if resume and init:
+        raise click.UsageError("--init starts a fresh run and --resume continues OUT/last.pt (which already "
+                               "records where it started): give one of them")
     if config.raw.get("train", {}).get("minutes") == 0:  # --minutes 0: no cap, as the help says
         config.raw["train"]["minutes"] = None
     cfg: TrainConfig = config.build("train")
@@ -102,19 +117,18 @@ def train_cmd(manifest, out, init, split, resume, device, no_progress, threads, 
     loss_cfg = loss_config(cfg.supervision)
     with user_errors():
         man = manifest_or_root(manifest)
-        frames = load_frames(man, _rows(man, split, None), not no_progress, desc="load frames")
+        source = ManifestSource(man, _rows(man, split, None))
         provenance = {"manifest": str(manifest), "manifest_hash": man.content_hash, "split": split,
-                      "frames": len(frames), "qseg_version": __version__}
-        bank = PairBank.from_frames(frames)
+                      "frames": len(source), "qseg_version": __version__}
+        proxies = ProxyCache(Path(proxy_cache) if proxy_cache else Path(out) / "proxy-cache", SgbmConfig())
         if cfg.supervision == "sgbm":
-            proxy_cfg = SgbmConfig()
-            bank = bank.with_proxies(proxy_cfg, not no_progress)
-            provenance["proxy_sgbm_config"] = proxy_cfg.to_dict()
+            provenance["proxy_sgbm_config"] = proxies.cfg.to_dict()
         with writing(out):
-            final = train(bank, Path(out), cfg, model_cfg, loss_cfg, provenance,
+            final = train(source, Path(out), cfg, model_cfg, loss_cfg, provenance,
                           resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
-                          warn=lambda m: click.echo(f"warning: {m}", err=True))
-    click.echo(f"checkpoint: {final}")
+                          warn=lambda m: click.echo(f"warning: {m}", err=True), proxies=proxies)
+    if final is not None:
+        click.echo(f"checkpoint: {final}")
 
 
 def loss_config(supervision: str):
@@ -224,3 +238,22 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
             with writing(path):
                 save_png(path, picture)
             click.echo(f"{path}")
+
+
+@stereonet.command("export")
+@click.argument("checkpoint", type=click.Path(exists=True, dir_okay=False))
+@click.argument("dest", type=click.Path(dir_okay=False))
+def export_cmd(checkpoint, dest) -> None:
+    """Write CHECKPOINT's network to DEST for shipping: weights, architecture, training config and
+    provenance, without the optimizer state or timings (so equal weights give equal bytes).
+
+    \b
+    Example:
+      qseg-pipeline stereonet export runs/stereonet-ship/real/stereonet.pt pipeline/weights/stereonet-kitti.pt
+    """
+    from pipeline.stereo_checkpoint import export_checkpoint
+
+    with user_errors(), writing(dest):
+        export_checkpoint(checkpoint, dest)
+    click.echo(f"exported {checkpoint} -> {dest}")
+
