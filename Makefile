@@ -109,7 +109,7 @@ stereonet-ship: $(SHIP_DIR)/real/stereonet.pt
 # make labels: DEPTH=fused (the default) or stereonet first adapts the shipped network to KITTI_ROOT's
 # own pairs without labels (SGBM proxies) for ADAPT_STEPS steps (0: use SHIPPED_CKPT as it is), into
 # ADAPT_DIR; CHECKPOINT=FILE uses that stereonet checkpoint instead.  DEPTH=sgbm|gt need no network.
-ADAPT_STEPS ?= 200
+ADAPT_STEPS ?= 100
 ADAPT_DIR ?= $(OUT)-stereonet-adapt
 ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threads 1 --workers 1
 CHECKPOINT ?=
@@ -221,3 +221,7 @@ $(D)/quality-gates.json: $(D)/REPORT.md
 
 clean-demo:
 	rm -rf $(D)
+
+# make print-VAR: the value of a variable (for scripts)
+print-%:
+	@echo $($*)
