@@ -6,16 +6,24 @@ future with BrokenProcessPool, which `outcomes` turns into `WorkerLost` naming t
 were in flight.  At most `window` frames are submitted ahead, so memory stays bounded whatever the
 manifest's length, and results are taken in submission order (deterministic shards).
 
-Workers ignore SIGINT: on Ctrl-C the main process alone gets KeyboardInterrupt, stops the pool and
-reports the run as interrupted (see `pipeline.run_interrupt`).
+Workers ignore SIGINT: on Ctrl-C (or SIGTERM) the main process alone gets KeyboardInterrupt, stops
+the pool and reports the run as interrupted (see `pipeline.run_interrupt`).  Workers die with the
+main process however it ends: on Linux they ask the kernel for SIGKILL when their parent goes
+(prctl PR_SET_PDEATHSIG), and a worker whose parent is already gone when it starts exits at once.
+Otherwise a `kill -9` of the main process would leave them blocked on a pipe, holding memory and
+the inherited run lock.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import ctypes
+import ctypes.util
 import multiprocessing as mp
+import os
 import signal
+import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator
@@ -39,8 +47,25 @@ class WorkerLost(PipelineError, RuntimeError):
         self.frame_ids = frame_ids
 
 
-def _ignore_sigint() -> None:
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(parent: int) -> None:
+    """Ask for SIGKILL when the parent process ends (Linux; elsewhere a no-op), and exit at once if
+    `parent` is already gone (it died between the fork and this call)."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _init_worker(parent: int) -> None:
+    """Worker start: die with the parent, ignore SIGINT, and the default SIGTERM (the parent's
+    handler, inherited through fork, would turn it into an exception sent back as a result)."""
+    die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _call(step: str, arg: Any) -> FrameOutcome:
@@ -61,7 +86,8 @@ def outcomes(work: FrameWork, indices: list[int], workers: int,
         yield map(work, indices)
         return
     _WORK = work
-    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker,
+                               initargs=(os.getpid(),))
     try:
         # With fork the executor starts all its workers at the first submit: do it now, before
         # the caller opens a shard.

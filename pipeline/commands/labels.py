@@ -80,7 +80,7 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     from pipeline.depth_backends import make_backend
     from pipeline.labelling import check_writable, run_labelling
     from pipeline.manifest import manifest_or_root
-    from pipeline.run_interrupt import interrupt_guard
+    from pipeline.run_interrupt import TERMINATED_EXIT, Terminated, interrupt_guard
     from stereonet.errors import BackendError
 
     label_config: LabelConfig = config.build("labels", disparity_tolerance=BACKEND_SPECS[depth].disparity_tolerance)
@@ -96,10 +96,11 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
                 backend = make_backend(depth, checkpoint=checkpoint, device=device, uncertainty=uncertainty)
                 summary = run_labelling(manifest, out, backend, label_config, run,
                                         frame_errors=(FrameError, BackendError))
-    except KeyboardInterrupt:
-        # Never exit 0 after Ctrl-C; 130 is the shell's code for a SIGINT ending.
-        click.echo(f"labels: interrupted; the complete shards in {out} are kept, rerun to resume", err=True)
-        raise SystemExit(130) from None
+    except KeyboardInterrupt as stop:
+        # Never exit 0 after Ctrl-C or SIGTERM; 130 and 143 are the shell's codes for those endings.
+        how = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+        click.echo(f"labels: {how}; the complete shards in {out} are kept, rerun to resume", err=True)
+        raise SystemExit(TERMINATED_EXIT if isinstance(stop, Terminated) else 130) from None
     _report_run(summary, out, as_json)
     if summary.failures:
         click.echo(f"{len(summary.failures)} frames failed (see {out}/failures.csv or the index parts); "
