@@ -288,3 +288,22 @@ def test_a_checkpoint_from_before_checksums_loads_with_a_warning(checkpoint, tmp
     capsys.readouterr()
     assert load_checkpoint(old).step == 0
     assert "old.pt: no tensor_sha256" in capsys.readouterr().err
+
+
+# --- issue 21 item 2: one fit per --out ------------------------------------------------------------
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_second_fit_into_a_folder_in_use_is_refused_and_writes_nothing(shards, tmp_path, resume):
+    from pipeline.run_lock import hold_run_lock
+    out = tmp_path / "run"
+    if resume:
+        assert _fit(out, fast_overrides(shards, run__max_steps=1)).exit_code == 0
+    before = {p.name: p.read_bytes() for p in out.glob("*") if p.is_file()} if out.exists() else {}
+    out.mkdir(exist_ok=True)
+    with hold_run_lock(out, what="qseg-train fit"):  # the first fit, still running
+        result = _fit(out, fast_overrides(shards, run__max_steps=2), *(["--resume"] if resume else []))
+        after = {p.name: p.read_bytes() for p in out.glob("*") if p.is_file() and p.name != ".lock"}
+    one_line_error(result, str(out), "another qseg-train fit is writing here", f"pid {os.getpid()} on ")
+    assert after == before  # main: both wrote train.csv / val.csv / last.pt
+    assert _fit(out, fast_overrides(shards, run__max_steps=2), *(["--resume"] if resume else [])).exit_code == 0
+    assert not (out / ".lock").exists()

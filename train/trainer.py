@@ -15,18 +15,21 @@ Numerics: the first non-finite training or validation loss stops the run with `T
 naming the step, and a checkpoint is never written with a non-finite tensor (checked on every
 save), so the checkpoints on disk are the last good ones.  Before the first step every shard is
 checked against its index (size, sha256), and temporary files that a killed save left in OUT are
-removed.  Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/);
+removed.  One run per OUT: rank 0 holds OUT/.lock for the whole run, and a second fit there is
+refused naming the first (`pipeline.run_lock`).  Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/);
 summary.json is strict JSON (a missing value is null, never NaN).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import shutil
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -35,6 +38,7 @@ from tqdm import tqdm
 
 from pipeline.errors import CheckpointError, TrainingDiverged
 from pipeline.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
+from pipeline.run_lock import RunLocked, hold_run_lock
 from pipeline.tensor_checksum import non_finite_tensors
 from train.checkpoint import load_checkpoint, load_model_weights, restore_rng, save_checkpoint
 from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
@@ -193,7 +197,7 @@ class _Run:
         self.amp = config.run.amp and ctx.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.weights = list(config.model.level_weights)
-        self.logger = RunLogger(out, ctx.is_main)
+        self.logger = RunLogger(out, False)  # the real one once OUT is locked (fit)
         self.state = _State()
         self.last_ckpt: Path | None = None
         self.t0 = time.perf_counter()
@@ -369,25 +373,53 @@ def fit(config: FitConfig, out: str | Path, resume: bool = False, progress: bool
     try:
         _seed_everything(config)
         run = _Run(config, out, ctx, progress)
-        if resume:
-            run.state = _resume(out, config, run.model, run.optimizer, run.scaler)
-        elif (out / "last.pt").exists():  # every rank checks, so that all of them stop
-            raise CheckpointError(f"{out / 'last.pt'} exists: pass --resume to continue it, or another --out")
-        if ctx.is_main:
-            _prepare_out(out, config)
-        run.model.train()
-        try:
-            while run.state.step < run.stop_at and run.state.epoch < config.run.epochs and not run.run_epoch():
-                pass
-        except RuntimeError as exc:
-            failure = _loader_failure(exc, run.last_ckpt)
-            if failure is None:
-                raise
-            raise failure from None
-        summary = run.summary()
-        if ctx.is_main:
-            atomic_write_text(out / "summary.json", canonical_json(json_safe(summary)) + "\n")
-        run.logger.close()
-        return summary
+        with _out_lock(out, ctx):
+            return _fit_locked(run, config, out, ctx, resume)
     finally:
         cleanup_distributed()
+
+
+@contextlib.contextmanager
+def _out_lock(out: Path, ctx: DistContext) -> Iterator[None]:
+    """One run per OUT: rank 0 holds OUT/.lock (`pipeline.run_lock`) for the whole run, so a second
+    fit (or resume) into the same folder is refused naming the first instead of writing the same
+    files; a folder this call created is removed again if the run fails before writing into it."""
+    if not ctx.is_main:
+        yield
+        return
+    created = [p for p in (out, *out.parents) if not p.exists()]
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with hold_run_lock(out, what="qseg-train fit"):
+            yield
+    except RunLocked as err:
+        raise CheckpointError(str(err)) from None
+    finally:
+        for path in created:  # deepest first; only while empty
+            with contextlib.suppress(OSError):
+                path.rmdir()
+
+
+def _fit_locked(run: "_Run", config: FitConfig, out: Path, ctx: DistContext, resume: bool) -> dict:
+    """fit() once OUT is locked."""
+    if resume:
+        run.state = _resume(out, config, run.model, run.optimizer, run.scaler)
+    elif (out / "last.pt").exists():  # every rank checks, so that all of them stop
+        raise CheckpointError(f"{out / 'last.pt'} exists: pass --resume to continue it, or another --out")
+    if ctx.is_main:
+        _prepare_out(out, config)
+    run.logger = RunLogger(out, ctx.is_main)
+    run.model.train()
+    try:
+        while run.state.step < run.stop_at and run.state.epoch < config.run.epochs and not run.run_epoch():
+            pass
+    except RuntimeError as exc:
+        failure = _loader_failure(exc, run.last_ckpt)
+        if failure is None:
+            raise
+        raise failure from None
+    summary = run.summary()
+    if ctx.is_main:
+        atomic_write_text(out / "summary.json", canonical_json(json_safe(summary)) + "\n")
+    run.logger.close()
+    return summary
