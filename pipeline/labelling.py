@@ -7,7 +7,8 @@ Shard group g holds manifest frames [g*K, (g+1)*K) in manifest order and is writ
 `index.json`, which a single-process run (M = 1) writes itself, last.
 
 Resume: a complete shard whose config and manifest hashes match, and whose bytes match the sha256
-an index of this run lists for it, is kept; any other file of a group is redone.  Frames that fail
+an index of this run lists for it (or, listed by none, that reads back intact), is kept; any other
+file of a group is redone.  Frames that fail
 go to the shard's `failures` attribute and `failures.csv`.
 
 Faults: one run per --out at a time (`run_lock`); a dead worker, a full disk or Ctrl-C stop the run

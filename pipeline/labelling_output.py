@@ -16,6 +16,7 @@ from typing import Iterator
 from pipeline.errors import PipelineError
 from pipeline.io_utils import TMP_SUFFIX, real_name, sha256_file
 from pipeline.shards import INDEX_NAME, ShardError, read_index, shard_name, shard_status
+from pipeline.verify import verify_shard
 
 __all__ = ["LabellingError", "check_writable", "missing_dirs", "remove_if_empty", "prepare_output",
            "verified_kept", "user_path", "write_cause", "part_index_name"]
@@ -137,7 +138,9 @@ def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_nam
 
     A shard is kept when it is complete and carries this config and manifest hash, and, where an
     index of this run lists it, its bytes still have the index's sha256: a shard corrupted after
-    it was indexed is relabelled and said so, never re-hashed into the index.
+    it was indexed is relabelled and said so, never re-hashed into the index.  A shard no index
+    lists (the run was killed before its index, or the index was deleted) is read back in full
+    (`pipeline.verify.verify_shard`: every checksum) before it is trusted.
     """
     expected = _indexed_sha256(out, chash, mhash, part_name)
     kept, notes = [], []
@@ -154,5 +157,13 @@ def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_nam
         if want is not None and sha256_file(path) != want:
             notes.append(f"{path}: bytes differ from the index (sha256 {want[:12]} expected); relabelling it")
             continue
+        if want is None:  # no index to check it against: read it back (fletcher32, layout, trees)
+            problems, _facts = verify_shard(path)
+            if problems:
+                first = problems[0]
+                where = "/".join(x for x in (first.frame, first.dataset) if x)
+                notes.append(f"{path}: not listed in an index and fails verify ({where + ': ' if where else ''}"
+                             f"{first.message}); relabelling it")
+                continue
         kept.append(g)
     return kept, notes

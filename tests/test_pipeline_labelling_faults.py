@@ -210,6 +210,27 @@ def test_resume_relabels_a_shard_whose_bytes_differ_from_the_index(tmp_path, syn
     assert {s["file"]: s["sha256"] for s in read_index(out)["shards"]} == good
 
 
+def test_resume_without_an_index_reads_a_kept_shard_back_before_trusting_it(tmp_path, synth_root):
+    # Issue 21 item 3: with index.json and its part deleted there is no sha256 to compare with.
+    out = tmp_path / "out"
+    assert labels_cli(synth_root, out).exit_code == 0
+    good = file_hashes(out)
+    (out / "index.json").unlink()
+    (out / "index-0-of-1.json").unlink()
+    path = out / "shard-00001.h5"
+    with h5py.File(path, "r") as f:
+        info = f["image"].id.get_chunk_info(0)
+    data = bytearray(path.read_bytes())
+    data[info.byte_offset + info.size // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+    result = labels_cli(synth_root, out)
+    assert result.exit_code == 0, result.output
+    assert "shard-00001.h5: not listed in an index and fails verify" in result.output, result.output
+    assert "1 new shards (1 kept)" in result.output  # main: "2 kept", the corrupt sha256 indexed as good
+    assert file_hashes(out) == good
+    assert CliRunner().invoke(main, ["verify", str(out)]).exit_code == 0
+
+
 # --- disk full ------------------------------------------------------------------------------------
 
 def test_disk_full_is_one_line_naming_the_shard_and_rerun_resumes(tmp_path, synth_root, monkeypatch):
