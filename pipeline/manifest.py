@@ -1,11 +1,13 @@
 """Data manifests: one CSV row per stereo frame of a KITTI root, with a deterministic split by drive.
 
 File format, version 2 (documented for users in data_manifests/README.md): a plain CSV that any
-CSV reader takes as it is (`pd.read_csv(path)`), and beside it a JSON sidecar `<name>.json`:
+CSV reader takes as it is (`pd.read_csv(path)`), and beside it a JSON sidecar `<name>.qseg.json`
+(the whole file name + `.qseg.json`; manifests written by earlier qseg have `<stem>.json`, still read
+when the new name is absent):
 
-    raw.csv   frame_id,layout,split,date,drive,frame,left,right,calib,gt,width,height,fx,baseline,has_gt,...
-              2011_09_26_drive_0001_sync_0000000000,raw,train,2011_09_26,...
-    raw.json  {"format": "qseg-manifest", "version": 2, "root": "/abs/kitti", "content_hash": "...", ...}
+    raw.csv            frame_id,layout,split,date,drive,frame,left,right,calib,gt,width,height,...
+                       2011_09_26_drive_0001_sync_0000000000,raw,train,2011_09_26,...
+    raw.csv.qseg.json  {"format": "qseg-manifest", "version": 2, "root": "/abs/kitti", "content_hash": "...", ...}
 
 The content hash covers both files: the sidecar's canonical JSON without the hash, a newline, then
 the CSV byte for byte, so editing either is detected and a later stage can record exactly which
@@ -38,13 +40,14 @@ from pipeline.splits import SPLITS, SplitFileError, assign_splits, parse_split_f
 
 __all__ = [
     "Manifest", "ManifestConfig", "ManifestError", "COLUMNS", "SPLITS", "build_manifest", "write_manifest",
-    "read_manifest", "manifest_or_root", "sidecar_path",
+    "read_manifest", "manifest_or_root", "sidecar_path", "legacy_sidecar_path", "SIDECAR_SUFFIX",
     "split_name_for", "LayoutError",  # re-exported: one import point for the manifest CLI
 ]
 
 log = logging.getLogger(__name__)
 MAGIC = "# qseg-manifest 1 "  # the first line of a version 1 manifest (read, never written)
 FORMAT, VERSION = "qseg-manifest", 2  # the sidecar's "format" and "version"
+SIDECAR_SUFFIX = ".qseg.json"  # raw.csv -> raw.csv.qseg.json (sidecar_path)
 COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
            "width", "height", "fx", "baseline", "has_gt", "subset", "side"]
 _STR_COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
@@ -147,15 +150,30 @@ def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestCon
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:
-    """The JSON sidecar of manifest CSV `path`: `raw.csv` -> `raw.json`."""
+    """The JSON sidecar of manifest CSV `path`: the whole file name + SIDECAR_SUFFIX, `raw.csv` ->
+    `raw.csv.qseg.json`.  From the whole name, so that `m.csv` and `m.txt` have two sidecars, and
+    a name no one gives an output by accident (`... --json > raw.json` cannot clobber it)."""
+    path = Path(path)
+    return path.with_name(path.name + SIDECAR_SUFFIX)
+
+
+def legacy_sidecar_path(path: str | os.PathLike) -> Path:
+    """Where earlier qseg wrote the sidecar (`raw.csv` -> `raw.json`); still read when
+    `sidecar_path` is absent."""
     return Path(path).with_suffix(".json")
+
+
+def _found_sidecar(path: Path) -> Path:
+    """The sidecar a reader uses: the current name, else the legacy one if it exists, else the current."""
+    side, legacy = sidecar_path(path), legacy_sidecar_path(path)
+    return legacy if not side.exists() and legacy != path and legacy.exists() else side
 
 
 def write_manifest(manifest: Manifest, path: str | os.PathLike) -> None:
     """Write the CSV and then its sidecar (the commit), each atomically (temporary name, rename)."""
     path, side = Path(path), sidecar_path(path)
-    if side == path:
-        raise ManifestError(f"{path}: a manifest CSV must not end in .json (its sidecar is <name>.json)")
+    if path.name.endswith(SIDECAR_SUFFIX):
+        raise ManifestError(f"{path}: a manifest CSV must not end in {SIDECAR_SUFFIX} (the name of its sidecar)")
     body = _csv_body(manifest.rows[COLUMNS])
     meta = _seal(manifest.meta, body)
     atomic_write_text(path, body)
@@ -220,8 +238,11 @@ def _read_text(path: Path, what: str) -> str:
 
 def _read_sidecar(path: Path, body: str) -> dict[str, Any]:
     """The checked sidecar of CSV `path` whose text is `body` (version 2)."""
-    side = sidecar_path(path)
-    if side == path:
+    if path.name.endswith(SIDECAR_SUFFIX):
+        raise ManifestError(f"{path}: this is a manifest sidecar; give its CSV "
+                            f"({path.with_name(path.name.removesuffix(SIDECAR_SUFFIX))})")
+    side = _found_sidecar(path)
+    if not side.exists() and legacy_sidecar_path(path) == path:
         raise ManifestError(f"{path}: this is a manifest sidecar; give its CSV ({path.with_suffix('.csv')})")
     if not side.exists():
         raise ManifestError(f"{side}: manifest sidecar not found (it holds the root and content hash of "

@@ -26,7 +26,7 @@ def test_manifest_is_deterministic(raw_root, tmp_path):
     for name in ("a.csv", "b.csv"):
         assert run_cli("manifest", raw_root, "-o", tmp_path / name).exit_code == 0
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
-    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    assert (tmp_path / "a.csv.qseg.json").read_bytes() == (tmp_path / "b.csv.qseg.json").read_bytes()
     other = run_cli("manifest", raw_root, "-o", tmp_path / "c.csv", "--seed", 1, "--json")
     assert json.loads(other.output)["content_hash"] != read_manifest(tmp_path / "a.csv").content_hash
 
@@ -69,7 +69,7 @@ def test_manifest_columns_and_roundtrip(raw_root, tmp_path):
 
 def test_stock_csv_readers_read_the_manifest(raw_root, tmp_path):
     result = run_cli("manifest", raw_root, "-o", tmp_path / "m.csv")
-    assert result.exit_code == 0 and "m.json" in result.output, result.output
+    assert result.exit_code == 0 and "m.csv.qseg.json" in result.output, result.output
     table = pd.read_csv(tmp_path / "m.csv")  # default options: the header is the first line
     assert list(table.columns) == COLUMNS and len(table) == 12
     assert table["width"].dtype.kind == "i" and table["fx"].dtype.kind == "f"
@@ -81,8 +81,8 @@ def test_stock_csv_readers_read_the_manifest(raw_root, tmp_path):
 
 @pytest.mark.parametrize("name, old, new", [
     ("m.csv", ",train,", ",val,"),
-    ("m.json", '"seed": 0', '"seed": 5'),  # the sidecar alone
-    ("m.json", "ROOT", "/elsewhere")], ids=["csv-split", "sidecar-seed", "sidecar-root"])
+    ("m.csv.qseg.json", '"seed": 0', '"seed": 5'),  # the sidecar alone
+    ("m.csv.qseg.json", "ROOT", "/elsewhere")], ids=["csv-split", "sidecar-seed", "sidecar-root"])
 def test_edited_manifest_is_refused(raw_root, tmp_path, name, old, new):
     assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
     read_manifest(tmp_path / "m.csv")  # unedited, it reads
@@ -90,18 +90,18 @@ def test_edited_manifest_is_refused(raw_root, tmp_path, name, old, new):
     text = (tmp_path / name).read_text()
     assert old in text
     (tmp_path / name).write_text(text.replace(old, new, 1))
-    with pytest.raises(ManifestError, match="content hash mismatch: m.csv or m.json was edited"):
+    with pytest.raises(ManifestError, match="content hash mismatch: m.csv or m.csv.qseg.json was edited"):
         read_manifest(tmp_path / "m.csv")
 
 
 def test_manifest_without_sidecar_is_refused(raw_root, tmp_path):
     assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
-    (tmp_path / "m.json").unlink()
-    with pytest.raises(ManifestError, match=r"m\.json: manifest sidecar not found .*m\.csv") as err:
+    (tmp_path / "m.csv.qseg.json").unlink()
+    with pytest.raises(ManifestError, match=r"m\.csv\.qseg\.json: manifest sidecar not found .*m\.csv") as err:
         read_manifest(tmp_path / "m.csv")
     assert "\n" not in str(err.value)
     result = run_cli("labels", tmp_path / "m.csv", "--out", tmp_path / "out", "--depth", "gt")
-    assert result.exit_code == 1 and "m.json: manifest sidecar not found" in result.output
+    assert result.exit_code == 1 and "m.csv.qseg.json: manifest sidecar not found" in result.output
     assert "Traceback" not in result.output
 
 
@@ -112,9 +112,35 @@ def test_a_foreign_sidecar_is_refused(tmp_path):
         read_manifest(tmp_path / "plain.csv")
 
 
-def test_a_manifest_named_json_is_refused(raw_root, tmp_path):
-    with pytest.raises(ManifestError, match="must not end in .json"):
-        write_manifest(build_manifest(raw_root), tmp_path / "m.json")
+def test_a_manifest_named_like_a_sidecar_is_refused(raw_root, tmp_path):
+    with pytest.raises(ManifestError, match="must not end in .qseg.json"):
+        write_manifest(build_manifest(raw_root), tmp_path / "m.csv.qseg.json")
+    write_manifest(build_manifest(raw_root), tmp_path / "m.json")  # its sidecar: m.json.qseg.json
+    assert read_manifest(tmp_path / "m.json").rows["frame_id"].size == 12
+
+
+def test_manifests_of_one_stem_keep_their_own_sidecars(raw_root, tmp_path):
+    # Issue 21 item 4: `-o m.txt` wrote m.json over m.csv's sidecar; m.csv was then refused.
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.txt", "--seed", 4).exit_code == 0
+    assert read_manifest(tmp_path / "m.csv").content_hash != read_manifest(tmp_path / "m.txt").content_hash
+
+
+def test_a_json_report_named_after_the_manifest_does_not_clobber_its_sidecar(raw_root, tmp_path):
+    # Issue 22: `stereonet eval X.csv --json > X.json` emptied X.json, the sidecar, before reading it.
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "X.csv").exit_code == 0
+    expected = read_manifest(tmp_path / "X.csv").content_hash
+    (tmp_path / "X.json").write_text("")  # what the shell's `> X.json` does first
+    assert read_manifest(tmp_path / "X.csv").content_hash == expected
+
+
+def test_a_sidecar_of_the_old_name_is_still_read(raw_root, tmp_path):
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
+    expected = read_manifest(tmp_path / "m.csv").content_hash
+    (tmp_path / "m.csv.qseg.json").rename(tmp_path / "m.json")  # as written before the rename
+    assert read_manifest(tmp_path / "m.csv").content_hash == expected
+    with pytest.raises(ManifestError, match="m.json: this is a manifest sidecar; give its CSV"):
+        read_manifest(tmp_path / "m.json")
 
 
 def test_version_1_manifests_are_read_as_before(raw_root, tmp_path):

@@ -20,7 +20,7 @@ __all__ = ["manifest", "synth"]
 @click.command("manifest")
 @click.argument("kitti_root", type=click.Path(file_okay=False, path_type=str))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Manifest CSV to write (and its <name>.json sidecar).")
+              help="Manifest CSV to write (and its <name>.qseg.json sidecar).")
 @click.option("--split-file", "split_files", multiple=True, metavar="[SPLIT=]PATH",
               help="monodepth2 split file (repeatable); replaces the ratio split. The split comes from "
                    "SPLIT= or the file name (train_files.txt).")
