@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from labels.errors import LabelConfigError
+from labels.geometry import image_size_problem
 from labels.quadtree import quadtree_cell
 
 __all__ = ["LabelConfig", "LabelConfigError"]
@@ -80,6 +81,9 @@ class LabelConfig:
             w, h = self.resize
             if w <= 0 or h <= 0 or w % cell or h % cell:
                 raise LabelConfigError(f"resize {w}x{h} must be positive multiples of 2**(num_levels-1) = {cell}")
+            problem = image_size_problem(int(w), int(h))
+            if problem:
+                raise LabelConfigError(f"resize {problem}")
             object.__setattr__(self, "resize", (int(w), int(h)))  # tuples survive JSON as lists
 
     def to_dict(self) -> dict[str, Any]:

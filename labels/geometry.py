@@ -17,7 +17,25 @@ from labels.calibration import Calibration
 from labels.errors import FrameError
 from labels.quadtree import quadtree_cell
 
-__all__ = ["Geometry", "plan_geometry", "floor_to_cell", "crop_to"]
+__all__ = ["Geometry", "plan_geometry", "floor_to_cell", "crop_to", "MAX_IMAGE_SIDE", "MAX_IMAGE_PIXELS",
+           "image_size_problem"]
+
+# The pixel budget of every image qseg reads or makes (a file's header is checked against it before
+# decoding, --resize and synth --size too): a 1242x375 KITTI frame is 0.47 Mpx, 8192x8192 67 Mpx
+# (0.2 GB as RGB, 0.27 GB as float32 depth); a header claiming 20000x20000 would need 1.2 GB as RGB
+# before a single label is made, and one claiming 100000x100000 30 GB.
+MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 8192 * 8192
+
+
+def image_size_problem(width: int, height: int) -> str | None:
+    """Why a width x height image is outside the pixel budget, or None when it fits."""
+    if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
+        return f"{width}x{height} px: each side must be within 1..{MAX_IMAGE_SIDE}"
+    if width * height > MAX_IMAGE_PIXELS:
+        return (f"{width}x{height} px ({width * height / 1e6:.0f} Mpx) is over the pixel budget of "
+                f"{MAX_IMAGE_PIXELS / 1e6:.0f} Mpx (8192x8192)")
+    return None
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """PNG reading and writing as KITTI stores it: RGB images, and uint16 maps scaled by 256.
 
 `png_size` checks a file without decoding it (signature, header, the closing IEND chunk), so a scan
-over tens of thousands of frames can refuse truncated files cheaply.  Writes are deterministic (fixed
+over tens of thousands of frames can refuse truncated files cheaply; the readers also refuse a
+header over the pixel budget (`labels.geometry.MAX_IMAGE_PIXELS`) before decoding.  Writes are deterministic (fixed
 compression level) and atomic (temporary name, then rename).
 """
 
@@ -15,6 +16,7 @@ import cv2
 import numpy as np
 
 from labels.errors import FrameError
+from labels.geometry import image_size_problem
 from pipeline.io_utils import atomic_path
 
 __all__ = [
@@ -52,7 +54,10 @@ def png_size(path: str | os.PathLike) -> tuple[int, int]:
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:
-    png_size(path)
+    size = png_size(path)
+    problem = image_size_problem(*size)
+    if problem:  # the pixel budget, before cv2 allocates what the header claims
+        raise FrameError(f"{path}: its header says {problem}; not decoded")
     image = cv2.imread(str(path), flags)
     if image is None:
         raise FrameError(f"{path}: cannot decode PNG")

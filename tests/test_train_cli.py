@@ -151,3 +151,24 @@ def test_predict_writes_what_it_says(trained, tmp_path):
     assert 4 not in levels[-1].value
     assert (decode_quadtree(levels, 64, 128) != 255).all()  # the predicted leaves tile the crop
     assert cv2.imread(str(out / "odd.png")).shape[1] > 2 * 128
+
+
+def test_predict_skips_an_image_over_the_pixel_budget_and_predicts_the_rest(trained, tmp_path):
+    # Issue 21 item 6: a 1 MB PNG of 20000x20000 zeros took 15.8 GB and a traceback; one whose header
+    # says 100000x100000 aborted the folder with a cv2 traceback, no image written.
+    from tests.test_pipeline_image_header import crafted_jpeg, crafted_png
+    images = tmp_path / "images"
+    images.mkdir()
+    cv2.imwrite(str(images / "good.png"), np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8))
+    (images / "huge.png").write_bytes(crafted_png(20000, 20000))
+    (images / "absurd.png").write_bytes(crafted_png(100000, 100000))
+    (images / "wide.jpg").write_bytes(crafted_jpeg(40000, 10))
+    out = tmp_path / "pred"
+    result = CliRunner().invoke(main, ["predict", str(trained / "last.pt"), str(images), "--out", str(out)])
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert sorted(p.name for p in out.iterdir()) == ["good.npz", "good.png"]
+    skipped = [line for line in result.output.splitlines() if line.startswith("skipped ")]
+    assert len(skipped) == 3, result.output
+    for name in ("huge.png", "absurd.png", "wide.jpg"):
+        assert any(name in line and "its header says" in line for line in skipped), result.output
+    assert "Error: 3 of 4 image(s) could not be predicted" in result.output

@@ -7,8 +7,9 @@ bottom rows kept, centred horizontally, to multiples of 2**(L-1)), predict, and 
                    (N,) uint8 (0..3 class, 4 mixed: its children are on the next level),
                    crop (4,) int32 x0, y0, w, h in the original image, orig_size (2,) int32 W, H
 Two inputs with the same stem (x.png, x.jpg) are written as x_png.* and x_jpg.*, never one over
-the other.  An image that cannot be read or is smaller than one top-level cell is reported and
-skipped; the others are still predicted.
+the other.  An image that cannot be read, whose header is over the pixel budget
+(`pipeline.image_header`: checked before decoding) or is smaller than one top-level cell is
+reported and skipped; the others are still predicted.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from labels.errors import FrameError
 from labels.geometry import plan_geometry
 from labels.quadtree import QuadtreeLevel, compile_quadtree
 from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
+from pipeline.image_header import check_image_file
 from pipeline.io_utils import atomic_path
 from train.data import image_to_tensor
 from train.dense_lite import DenseOutput
@@ -57,7 +59,11 @@ def output_stems(paths: list[Path]) -> dict[Path, str]:
 
 
 def _read_rgb(path: Path) -> np.ndarray:
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    check_image_file(path)  # the header against the pixel budget, before cv2 allocates it
+    try:
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    except cv2.error as exc:
+        raise FrameError(f"{path}: not a readable image ({str(exc).strip().splitlines()[-1]})") from None
     if bgr is None:
         raise FrameError(f"{path}: not a readable image")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
