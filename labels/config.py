@@ -7,10 +7,15 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from labels.errors import LabelConfigError
-from labels.geometry import image_size_problem
+from labels.geometry import MAX_IMAGE_PIXELS, image_size_problem
 from labels.quadtree import quadtree_cell
 
-__all__ = ["LabelConfig", "LabelConfigError"]
+__all__ = ["LabelConfig", "LabelConfigError", "MAX_FIT_WORK"]
+
+# The RANSAC scores every hypothesis on every sampled point, a (fit_sample, fit_iterations) float32
+# array: bounded here (the defaults use 1e5 of it; 2**26 is 256 MiB).  Point counts are bounded by
+# the pixel budget (`labels.geometry.MAX_IMAGE_PIXELS`): a frame has no more points.
+MAX_FIT_WORK = 1 << 26
 
 
 @dataclass(frozen=True)
@@ -71,8 +76,12 @@ class LabelConfig:
         if not 0 < self.fit_min_depth < self.fit_max_depth:
             raise LabelConfigError(f"need 0 < fit_min_depth < fit_max_depth, got {self.fit_min_depth}, {self.fit_max_depth}")
         for name in ("fit_iterations", "fit_points", "fit_sample", "min_inliers"):
-            if getattr(self, name) < 1:
-                raise LabelConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+            if not 1 <= getattr(self, name) <= MAX_IMAGE_PIXELS:
+                raise LabelConfigError(f"{name} must be within 1..{MAX_IMAGE_PIXELS} (the pixel budget), "
+                                       f"got {getattr(self, name)}")
+        if self.fit_sample * self.fit_iterations > MAX_FIT_WORK:
+            raise LabelConfigError(f"fit_sample * fit_iterations = {self.fit_sample * self.fit_iterations} is over "
+                                   f"{MAX_FIT_WORK} (the RANSAC scores every hypothesis on every sampled point)")
         if not 0 < self.max_tilt_deg < 90 or not self.max_height_error > 0:
             raise LabelConfigError(f"max_tilt_deg must be in (0, 90) and max_height_error > 0, got "
                               f"{self.max_tilt_deg}, {self.max_height_error}")

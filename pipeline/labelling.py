@@ -51,6 +51,13 @@ __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "m
            "check_writable"]  # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
 
+# Bounds of the run's size-like fields: a shard's quadtree nodes are held in memory until it is
+# written, and each worker is a process holding the backend.
+MAX_FRAMES_PER_SHARD = 65536
+MAX_WORKERS = 256
+MAX_NUM_SHARDS = 1 << 20
+
+
 @dataclass(frozen=True)
 class LabelRunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
@@ -85,6 +92,10 @@ class LabelRunConfig:
         if self.frames_per_shard < 1 or self.workers < 1:
             raise LabellingError(f"frames_per_shard and workers must be >= 1, got "
                                  f"{self.frames_per_shard}, {self.workers}")
+        for name, top in (("frames_per_shard", MAX_FRAMES_PER_SHARD), ("workers", MAX_WORKERS),
+                          ("num_shards", MAX_NUM_SHARDS), ("score_per_shard", MAX_FRAMES_PER_SHARD)):
+            if getattr(self, name) > top:
+                raise LabellingError(f"{name} must be at most {top}, got {getattr(self, name)}")
         if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
             raise LabellingError(f"need 0 <= shard_index < num_shards, got {self.shard_index} of {self.num_shards}")
         try:

@@ -36,7 +36,12 @@ from stereonet.errors import BackendError
 from stereonet.sgbm import right_at_match
 
 __all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigma_model", "frame_sigma_model",
-           "disparity_edges", "edge_spread"]
+           "disparity_edges", "edge_spread", "MAX_EDGE_RADIUS", "MAX_BANDS"]
+
+# Bounds of the size-like fields: edge_spread's window is (2r+1)^2 px (r = 100000 asked cv2 for a
+# 37 GiB kernel), and a band needs 10 trusted pixels at least.
+MAX_EDGE_RADIUS = 64
+MAX_BANDS = 1000
 
 
 @dataclass(frozen=True)
@@ -92,13 +97,17 @@ class UncertaintyConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise BackendError(f"uncertainty {name} must be a finite number >= 0, got {value}")
-        if isinstance(self.edge_radius, bool) or not isinstance(self.edge_radius, int) or self.edge_radius < 0:
-            raise BackendError(f"uncertainty edge_radius must be an integer >= 0, got {self.edge_radius!r}")
+        if isinstance(self.edge_radius, bool) or not isinstance(self.edge_radius, int) \
+                or not 0 <= self.edge_radius <= MAX_EDGE_RADIUS:
+            raise BackendError(f"uncertainty edge_radius must be an integer within 0..{MAX_EDGE_RADIUS} px, "
+                               f"got {self.edge_radius!r}")
         if not (math.isfinite(self.edge_jump) and self.edge_jump > 0):
             raise BackendError(f"uncertainty edge_jump must be a finite number > 0, got {self.edge_jump}")
         if not 0 < self.quantile < 1:
             raise BackendError(f"uncertainty quantile must be in (0, 1), got {self.quantile}")
-        if self.bands < 2 or self.min_trusted < 10 * self.bands:
+        if not 2 <= self.bands <= MAX_BANDS:
+            raise BackendError(f"uncertainty bands must be within 2..{MAX_BANDS}, got {self.bands}")
+        if self.min_trusted < 10 * self.bands:
             raise BackendError(f"uncertainty needs bands >= 2 and min_trusted >= 10 * bands, got "
                                f"{self.bands}, {self.min_trusted}")
 

@@ -13,6 +13,10 @@ ARCHS = ("sparse", "dense", "dense-lite")
 ENCODERS = ("resnet18", "resnet50")
 # Q5 is decoded on the encoder's 1/32 map, so the level count is fixed by the encoder's depth.
 SUPPORTED_LEVELS = 6
+# Bounds of the size-like fields: the decoder's weights grow with channels squared (8192 channels
+# of a 3x3 sparse conv: 2.4 GiB per block).
+MAX_CHANNELS = 8192
+MAX_BLOCKS_PER_LEVEL = 64
 
 
 @dataclass(frozen=True)
@@ -49,22 +53,24 @@ class ModelConfig:
             raise TrainConfigError(f"model.arch={self.arch!r}: expected one of {ARCHS}")
         if self.encoder not in ENCODERS:
             raise TrainConfigError(f"model.encoder={self.encoder!r}: expected one of {ENCODERS}")
-        if self.num_classes < 1:
-            raise TrainConfigError(f"model.num_classes={self.num_classes}: must be >= 1")
+        if not 1 <= self.num_classes <= 255:  # uint8 class ids, 255 = ignore
+            raise TrainConfigError(f"model.num_classes={self.num_classes}: must be within 1..255")
         if self.num_levels != SUPPORTED_LEVELS:
             raise TrainConfigError(
                 f"model.num_levels={self.num_levels}: only {SUPPORTED_LEVELS} is supported "
                 "(Q5 is decoded on the encoder's 1/32 map)")
-        if len(self.decoder_channels) != self.num_levels or min(self.decoder_channels) < 1:
+        if len(self.decoder_channels) != self.num_levels or min(self.decoder_channels) < 1 \
+                or max(self.decoder_channels) > MAX_CHANNELS:
             raise TrainConfigError(f"model.decoder_channels={list(self.decoder_channels)}: need "
-                              f"{self.num_levels} positive values, coarse to fine")
+                              f"{self.num_levels} values within 1..{MAX_CHANNELS}, coarse to fine")
         if len(self.level_weights) != self.num_levels or min(self.level_weights) < 0:
             raise TrainConfigError(f"model.level_weights={list(self.level_weights)}: need "
                               f"{self.num_levels} non-negative values, coarse to fine")
-        if self.blocks_per_level < 0:
-            raise TrainConfigError(f"model.blocks_per_level={self.blocks_per_level}: must be >= 0")
-        if self.stem_channels < 1:
-            raise TrainConfigError(f"model.stem_channels={self.stem_channels}: must be >= 1")
+        if not 0 <= self.blocks_per_level <= MAX_BLOCKS_PER_LEVEL:
+            raise TrainConfigError(f"model.blocks_per_level={self.blocks_per_level}: must be within "
+                                   f"0..{MAX_BLOCKS_PER_LEVEL}")
+        if not 1 <= self.stem_channels <= MAX_CHANNELS:
+            raise TrainConfigError(f"model.stem_channels={self.stem_channels}: must be within 1..{MAX_CHANNELS}")
 
     @property
     def levels(self) -> tuple[int, ...]:

@@ -43,6 +43,10 @@ from train.errors import TrainConfigError
 __all__ = ["TrainConfigError", "DataConfig", "OptimConfig", "RunConfig", "FitConfig", "load_fit_config"]
 
 SCHEDULES = ("constant", "cosine", "step")
+# Bounds of the size-like fields (each a process or a batch held in memory at once).
+MAX_BATCH_SIZE = 4096
+MAX_NUM_WORKERS = 256
+MAX_THREADS = 1024
 
 
 @dataclass(frozen=True)
@@ -70,8 +74,10 @@ class DataConfig:
             object.__setattr__(self, "shards", (self.shards,))
         object.__setattr__(self, "shards", tuple(str(s) for s in self.shards))
         _check_finite(self, "data")
-        _check(self.batch_size >= 1, "data.batch_size", self.batch_size, "must be >= 1")
-        _check(self.num_workers >= 0, "data.num_workers", self.num_workers, "must be >= 0")
+        _check(1 <= self.batch_size <= MAX_BATCH_SIZE, "data.batch_size", self.batch_size,
+               f"must be within 1..{MAX_BATCH_SIZE}")
+        _check(0 <= self.num_workers <= MAX_NUM_WORKERS, "data.num_workers", self.num_workers,
+               f"must be within 0..{MAX_NUM_WORKERS}")
         _check(0.0 <= self.hflip <= 1.0, "data.hflip", self.hflip, "must be a probability in [0, 1]")
         _check(0.0 <= self.jitter < 1.0, "data.jitter", self.jitter, "must be in [0, 1)")
         _check(self.max_frames >= 0, "data.max_frames", self.max_frames, "must be >= 0")
@@ -137,7 +143,8 @@ class RunConfig:
     encoder_weights: str = ""
 
     def __post_init__(self) -> None:
-        _check(self.threads >= 0, "run.threads", self.threads, "must be >= 0 (0 = torch default)")
+        _check(0 <= self.threads <= MAX_THREADS, "run.threads", self.threads,
+               f"must be within 0..{MAX_THREADS} (0 = torch default)")
         _check(self.epochs >= 1, "run.epochs", self.epochs, "must be >= 1")
         _check(self.max_steps >= 0, "run.max_steps", self.max_steps, "must be >= 0")
         _check(is_device_name(self.device), "run.device", self.device, f"must be {DEVICE_HELP}")
