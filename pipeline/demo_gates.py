@@ -7,11 +7,14 @@ Reads `stereonet-eval.json` and `sgbm-eval.json` (the held-out test frames), `la
 `stereonet/stereonet.pt`.  REPORT.md shows the same verdicts as a warning block at its top
 (`demo_report` calls `demo_gate_results`).  This step writes DEMO_OUT/quality-gates.json and exits
 0 when every failing-severity gate passed (or with --on-failure warn); otherwise it prints one line
-per failed gate and exits 1 without writing the file, so the next `make demo` checks again.
+per failed gate and exits 1 without writing the file, so the next `make demo` checks again.  A
+gate whose input is missing or unreadable fails (it is not skipped), and a DEMO_OUT that is not a
+folder is an error (exit 1, nothing written).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -25,38 +28,70 @@ __all__ = ["demo_gate_results", "checkpoint_budget", "main", "GATES_FILE"]
 GATES_FILE = "quality-gates.json"
 
 
-def _summary(path: Path) -> dict[str, Any] | None:
+def _read_json(path: Path) -> tuple[dict[str, Any] | None, str | None]:
+    """(the JSON object in `path`, None), or (None, why it cannot be read)."""
     try:
-        return json.loads(path.read_text()).get("summary")
-    except (OSError, ValueError, AttributeError):
-        return None
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None, "missing"
+    except OSError as exc:
+        return None, f"unreadable ({exc.strerror or exc})"
+    except ValueError as exc:
+        return None, f"not valid JSON ({exc})"
+    if not isinstance(data, dict):
+        return None, "not a JSON object"
+    return data, None
+
+
+def _unjudged(gate: GateResult, problems: list[str]) -> GateResult:
+    """`gate` failed because its input is missing or unreadable: a gate that cannot look never passes."""
+    return dataclasses.replace(gate, status="fail", message="; ".join(problems) + ": the gate has nothing to judge")
 
 
 def checkpoint_budget(path: Path) -> dict[str, Any] | None:
     """The checkpoint's `"budget"` entry, or None (no file, unreadable, or written before the entry)."""
+    budget, _problem = _checkpoint_budget(path)
+    return budget
+
+
+def _checkpoint_budget(path: Path) -> tuple[dict[str, Any] | None, str | None]:
     from pipeline.stereo_checkpoint import read_checkpoint  # torch: only when there is a checkpoint to read
     from pipeline.errors import CheckpointError
 
     if not path.is_file():
-        return None
+        return None, f"{path}: missing"
     try:
         budget = read_checkpoint(path).get("budget")
-    except CheckpointError:
-        return None
-    return budget if isinstance(budget, dict) else None
+    except CheckpointError as exc:
+        return None, f"{path}: unreadable ({exc})"
+    return (budget if isinstance(budget, dict) else None), None
 
 
 def demo_gate_results(out: Path) -> list[GateResult]:
-    """Verdicts of the depth, label-noise and budget gates for the demo run in `out`."""
+    """Verdicts of the depth, label-noise and budget gates for the demo run in `out`.
+
+    A gate whose input file is missing or unreadable (or holds no summary) fails, naming the file:
+    it is never 'skipped' into a pass.  A readable input with too little in it (no frame with GT, a
+    checkpoint older than its budget entry) still gives 'skipped', as the gate itself decides.
+    """
     out = Path(out)
-    try:
-        miou = json.loads((out / "label-noise.json").read_text()).get("miou")
-    except (OSError, ValueError, AttributeError):
-        miou = None
+    summaries, problems = [], []
+    for name in ("stereonet-eval.json", "sgbm-eval.json"):
+        data, problem = _read_json(out / name)
+        summary = data.get("summary") if data is not None else None
+        if data is not None and not isinstance(summary, dict):
+            problem = 'no "summary" object'
+        if problem:
+            problems.append(f"{out / name}: {problem}")
+        summaries.append(summary if isinstance(summary, dict) else None)
+    depth = depth_gate(*summaries)
+    noise, problem = _read_json(out / "label-noise.json")
+    label = label_noise_gate(noise.get("miou") if noise is not None else None)
+    budget, budget_problem = _checkpoint_budget(out / "stereonet" / "stereonet.pt")
     return [
-        depth_gate(_summary(out / "stereonet-eval.json"), _summary(out / "sgbm-eval.json")),
-        label_noise_gate(miou),
-        budget_gate(checkpoint_budget(out / "stereonet" / "stereonet.pt")),
+        _unjudged(depth, problems) if problems else depth,
+        _unjudged(label, [f"{out / 'label-noise.json'}: {problem}"]) if problem else label,
+        _unjudged(budget_gate(None), [budget_problem]) if budget_problem else budget_gate(budget),
     ]
 
 
@@ -71,6 +106,9 @@ def main(argv: list[str]) -> int:
         print("usage: python -m pipeline.demo_gates DEMO_OUT [--on-failure fail|warn]", file=sys.stderr)
         return 2
     out = Path(args[0])
+    if not out.is_dir():  # nothing to judge; and no folder is made for the verdict
+        print(f"{out}: no such demo folder; quality gates not checked", file=sys.stderr)
+        return 1
     results = demo_gate_results(out)
     for r in results:
         if not r.passed:

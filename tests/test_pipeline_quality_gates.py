@@ -125,3 +125,38 @@ def test_labels_with_sgbm_records_its_scores_and_no_gate(gt_root, tmp_path):
     assert data["depth_scores"]["frames"] == 1 and "sgbm" not in data["depth_scores"]  # a sample: 1 per shard
     assert 0 <= data["depth_scores"]["backend"]["d1_all"] < 1 and data["quality_gates"] == []
     assert res.stderr == ""
+
+
+# --- issue 21 item 9: a gate whose input is missing or unreadable fails ----------------------------
+
+def test_demo_gates_on_a_missing_folder_fail_and_create_nothing(tmp_path, capsys):
+    out = tmp_path / "nowhere"
+    assert gates_main([str(out)]) == 1 and gates_main([str(out), "--on-failure", "warn"]) == 1
+    assert not out.exists()  # main: exit 0, the folder made, "passed": true
+    assert "no such demo folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("broken, text", [
+    ("stereonet-eval.json", "{bad"),
+    ("sgbm-eval.json", None),
+    ("label-noise.json", "[1, 2]"),
+    ("stereonet-eval.json", '{"no_summary": 1}'),
+])
+def test_a_gate_whose_input_is_missing_or_unreadable_fails(tmp_path, capsys, broken, text):
+    out = _demo_dir(tmp_path, d1=0.08, miou=0.75, stopped_early=False)
+    if text is None:
+        (out / broken).unlink()
+    else:
+        (out / broken).write_text(text)
+    results = {r.name: r for r in demo_gate_results(out)}
+    bad = [r for r in results.values() if r.status == "fail"]
+    assert len(bad) == 1 and str(out / broken) in bad[0].message, results  # main: "skipped", so passed
+    assert gates_main([str(out)]) == 1 and not (out / GATES_FILE).exists()
+    assert f"FAILED quality gate {bad[0].name}" in capsys.readouterr().err
+
+
+def test_a_missing_checkpoint_fails_the_budget_gate_as_a_note(tmp_path):
+    out = _demo_dir(tmp_path, d1=0.08, miou=0.75, stopped_early=False)
+    (out / "stereonet" / "stereonet.pt").unlink()
+    budget = demo_gate_results(out)[2]
+    assert (budget.severity, budget.status) == ("warn", "fail") and "stereonet.pt: missing" in budget.message
