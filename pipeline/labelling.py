@@ -170,7 +170,7 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     stage_config = {"labels": config.to_dict(), "depth": {"backend": backend.name, **backend.config()},
                     "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "image_gzip": run.image_gzip,
                                "schema_version": SCHEMA_VERSION}}
-    chash, mhash = config_hash(stage_config), manifest.content_hash
+    chash, mhash = config_hash(hashed_config(stage_config)), manifest.content_hash
     num_groups = math.ceil(len(rows) / k)
     groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
     part_name = part_index_name(run.shard_index, run.num_shards)
@@ -202,6 +202,20 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
         path = user_path(err.filename, out / INDEX_NAME)
         raise LabellingError(f"{path}: cannot write ({write_cause(err)}); rerun to resume") from None
     return summary
+
+
+def hashed_config(stage_config: Any) -> Any:
+    """What the run's config hash covers: the stage config without the depth checkpoint's path
+    (`checkpoint` keys), whose `checkpoint_sha256` already names the file by its content.  So
+    `--checkpoint sn/stereonet.pt` and the same file's absolute path (Slurm tasks started from other
+    folders) resume each other's shards, and another file at the same path does not.  (Runs written
+    before this hashed the path too: resuming one needs --overwrite once.)"""
+    if isinstance(stage_config, dict):
+        return {k: hashed_config(v) for k, v in stage_config.items()
+                if not (k == "checkpoint" and "checkpoint_sha256" in stage_config)}
+    if isinstance(stage_config, list):
+        return [hashed_config(v) for v in stage_config]
+    return stage_config
 
 
 def _refuse_empty_run(out: Path, groups: list[int], failures: list[tuple[str, str]]) -> None:

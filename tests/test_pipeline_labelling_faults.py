@@ -280,3 +280,40 @@ def test_run_with_no_usable_frame_writes_no_empty_shard(tmp_path):
         run(out, FakeManifest(4, bad=(0, 1, 2, 3)))
     assert sorted(p.name for p in out.iterdir()) == ["failures.csv"]  # main: 0-frame shards and an index
     assert (out / "failures.csv").read_text().count("corrupt PNG") == 4
+
+
+# --- issue 21 item 10: the checkpoint's content, not its path's spelling, is in the config hash ----
+
+@pytest.mark.slow
+def test_the_same_checkpoint_by_another_path_resumes_and_another_file_does_not(tmp_path, monkeypatch):
+    import shutil
+
+    import torch
+
+    from pipeline.stereo_checkpoint import save_checkpoint
+    from stereonet.model import build_model
+    from tests._stereonet_helpers import small_config
+
+    root = tmp_path / "k"
+    write_synth(root, SynthConfig(frames=2, layout="stereo2015", width=128, height=64, seed=3), progress=False)
+    torch.manual_seed(0)
+    (tmp_path / "sn").mkdir()
+    save_checkpoint(tmp_path / "sn" / "stereonet.pt", build_model(small_config()), step=0)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+
+    def labels(checkpoint, *extra):
+        return CliRunner().invoke(main, ["labels", str(root), "--out", str(out), "--depth", "stereonet",
+                                         "--checkpoint", str(checkpoint), "--frames-per-shard", "1",
+                                         "--num-levels", "4", "--no-progress", "--score-frames", "0", *extra])
+
+    first = labels("sn/stereonet.pt")
+    assert first.exit_code == 0, first.output
+    again = labels(tmp_path / "sn" / "stereonet.pt")  # main: "written with a different config"
+    assert again.exit_code == 0 and "0 new shards (2 kept)" in again.output, again.output
+    shutil.copy(tmp_path / "sn" / "stereonet.pt", tmp_path / "copy.pt")
+    assert labels("copy.pt").exit_code == 0  # the same bytes elsewhere: the same config
+    torch.manual_seed(1)
+    save_checkpoint(tmp_path / "sn" / "stereonet.pt", build_model(small_config()), step=0)
+    other = labels("sn/stereonet.pt")  # another network at the same path: not the same config
+    assert other.exit_code == 1 and "written with a different config" in other.output, other.output
