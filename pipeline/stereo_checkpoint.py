@@ -19,7 +19,7 @@ import torch
 from pipeline.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
 from pipeline.errors import StereoCheckpointError
 from pipeline.io_utils import atomic_path, first_sentence
-from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, tensor_checksum
+from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
 from stereonet.config import StereoNetConfig
 from stereonet.errors import StereoConfigError
 from stereonet.model import StereoNet, build_model
@@ -64,10 +64,14 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[StereoNet, dict[str, Any]]:
     """Rebuild the model from the checkpoint alone -> (model in eval mode on device, checkpoint dict).
 
-    A state dict that does not fit the stored config (another architecture, edited file) is an
-    error; the model is never left partly random.
+    A state dict that does not fit the stored config (another architecture, edited file), or one
+    holding a NaN or inf weight, is an error; the model is never left partly random.
     """
     payload = read_checkpoint(path)
+    bad = non_finite_tensors(payload.get(WEIGHTS_KEY, {}))
+    if bad:  # a checksum proves the bytes are as written, not that the weights were ever usable
+        raise StereoCheckpointError(f"{path}: non-finite weights (NaN or inf) in {', '.join(b.lstrip('/') for b in bad)}; "
+                                    "this network cannot predict (use an earlier checkpoint)")
     try:
         cfg = StereoNetConfig.from_dict(payload["model_config"])
     except (KeyError, TypeError, StereoConfigError) as exc:
