@@ -18,6 +18,7 @@ images differ is refused: same id, different pictures means the runs came from d
 from __future__ import annotations
 
 import os
+from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -128,16 +129,30 @@ def _frame_locations(directory: Path, index: dict) -> dict[str, tuple[Path, int]
     return locations
 
 
+def _read(reader: ShardReader, what: str, i: int, frame_id: str) -> Any:
+    """`reader.read_<what>(i)`; a damaged stored chunk (fletcher32 or gzip fails: h5py's OSError
+    "filter returned failure") becomes one CompareError naming the shard, frame and dataset."""
+    try:
+        return getattr(reader, f"read_{what}")(i)
+    except OSError as err:
+        cause = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        if "filter returned failure" in cause or "checksum" in cause.lower():
+            cause = "the fletcher32 checksum or the gzip stream fails: its stored bytes changed"
+        raise CompareError(f"{reader.path}: frame {frame_id}: /{what} unreadable ({cause}); "
+                           f"`qseg-pipeline verify {reader.path}` lists every damaged frame") from None
+
+
 def frame_confusions(a: ShardReader, ia: int, b: ShardReader, ib: int, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
     """(pixel confusion, painted-leaf confusion) of frame `frame_id`, row ia of A against row ib of B."""
-    la, lb = a.read_label(ia), b.read_label(ib)
+    la, lb = _read(a, "label", ia, frame_id), _read(b, "label", ib, frame_id)
     if la.shape != lb.shape:
         raise CompareError(f"frame {frame_id}: label maps differ in size {la.shape} vs {lb.shape}")
-    if not np.array_equal(a.read_image(ia), b.read_image(ib)):
+    if not np.array_equal(_read(a, "image", ia, frame_id), _read(b, "image", ib, frame_id)):
         raise CompareError(f"frame {frame_id}: the stored images differ between {a.path} and {b.path} "
                            "(the runs were labelled from different data)")
     h, w = la.shape
-    pa, pb = decode_quadtree(a.read_levels(ia), h, w), decode_quadtree(b.read_levels(ib), h, w)
+    pa = decode_quadtree(_read(a, "levels", ia, frame_id), h, w)
+    pb = decode_quadtree(_read(b, "levels", ib, frame_id), h, w)
     # A's ignore pixels fall in the 'other' row (confusion_matrix maps 255 there): missing labels cost.
     return confusion_matrix(la, lb), confusion_matrix(pa, pb)
 

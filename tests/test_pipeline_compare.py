@@ -103,3 +103,23 @@ def test_same_ids_from_different_data_are_refused(runs, tmp_path):
     res = CliRunner().invoke(main, ["compare", str(gt_other), str(runs["gt"])])
     assert res.exit_code == 1 and "stored images differ" in res.output
     assert "Traceback" not in res.output
+
+
+def test_a_flipped_byte_in_a_shard_is_one_line_naming_it(runs, tmp_path):
+    # Issue 21 item 19: main raised OSError "filter returned failure" from frame_confusions.
+    import shutil
+
+    import h5py
+    copy = tmp_path / "gt"
+    shutil.copytree(runs["gt"], copy)
+    path = copy / read_index(copy)["shards"][0]["file"]
+    with h5py.File(path, "r") as f:
+        info = f["label"].id.get_chunk_info(1)
+    data = bytearray(path.read_bytes())
+    data[info.byte_offset + info.size // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+    res = CliRunner().invoke(main, ["compare", str(copy), str(runs["sgbm"])])
+    assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+    error = [line for line in res.output.splitlines() if line.startswith("Error:")]
+    assert len(error) == 1 and str(path) in error[0] and "/label unreadable" in error[0], res.output
+    assert "fletcher32" in error[0] and "verify" in error[0]
