@@ -47,13 +47,19 @@ def parse_value(text: str) -> Any:
 
 
 def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
-    """`["optim.lr=3e-4", "data.shards=d"]` -> `{"optim": {"lr": 0.0003}, "data": {"shards": "d"}}`."""
+    """`["optim.lr=3e-4", "data.shards=d"]` -> `{"optim": {"lr": 0.0003}, "data": {"shards": "d"}}`.
+
+    A key given twice is refused (ConfigFileError naming it), never silently the last one."""
     out: dict[str, dict[str, Any]] = {}
     for item in items:
         key, sep, text = item.partition("=")
         section, dot, name = key.strip().partition(".")
         if not sep or not dot or not section or not name:
             raise ConfigFileError(f"override {item!r}: expected SECTION.KEY=VALUE, e.g. optim.lr=3e-4")
+        name = name.strip()
+        if name in out.get(section, {}):
+            raise ConfigFileError(f"--set {section}.{name} given twice ({section}.{name}="
+                                  f"{out[section][name]!r} and {item!r}); give it once")
         out.setdefault(section, {})[name] = parse_value(text.strip())
     return out
 

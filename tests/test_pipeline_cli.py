@@ -148,8 +148,11 @@ def test_default_run_equals_the_dataclass_defaults(tiny_root, tmp_path):
     (["--set", "labels.fit_iterations=many"], "labels.fit_iterations='many': expected a number"),
     (["--config", "missing.toml"], "missing.toml: config file not found"),
     (["--image-gzip", "0"], "--image-gzip 0: "),
-    (["--set", "labels.close_max=30"], "need 0 < --close-max < --middle-max")],
-    ids=["flag-and-set", "unknown-section", "unknown-key", "bad-type", "missing-file", "flag-named", "range"])
+    (["--set", "labels.close_max=30"], "need 0 < --close-max < --middle-max"),
+    (["--set", "labels.close_max=5", "--set", "labels.close_max=6"], "--set labels.close_max given twice"),
+    (["--no-progress", "--set", "run.progress=true"], "--no-progress and --set run.progress both given")],
+    ids=["flag-and-set", "unknown-section", "unknown-key", "bad-type", "missing-file", "flag-named", "range",
+         "set-twice", "own-flag-and-set"])
 def test_labels_config_errors_are_one_line(tiny_root, tmp_path, args, message):
     result = _labels(tiny_root, tmp_path / "d", *args)
     assert result.exit_code == 1 and message in result.output, result.output
@@ -232,3 +235,26 @@ def test_the_clis_catch_no_builtin_error():
     # writing() wraps the OSError of the user's output; FiniteFloat's float(text) is a parameter's parse.
     allowed = [("cli_errors.py", "OSError"), ("options.py", "TypeError"), ("options.py", "ValueError")]
     assert [(f, n) for f, _, n in found] == allowed, found
+
+
+# --- issue 21 item 21: a flag of the command's own and --set for one field are refused ------------
+
+@pytest.mark.parametrize("args, message", [
+    (["--size", "64x32", "--set", "synth.width=100"], "--size and --set synth.width both given"),
+    (["--set", "synth.seed=1", "--set", "synth.seed=2"], "--set synth.seed given twice"),
+], ids=["size-and-set", "set-twice"])
+def test_synth_refuses_one_field_given_twice(tmp_path, args, message):
+    result = CliRunner().invoke(main, ["synth", str(tmp_path / "k"), "--frames", "1", *args])
+    assert result.exit_code == 1 and message in result.output, result.output  # main: 100x32 images
+    assert not (tmp_path / "k").exists()
+
+
+def test_synth_size_wins_over_the_config_file(tmp_path):
+    toml = tmp_path / "s.toml"
+    toml.write_text("[synth]\nwidth = 100\nheight = 40\n")
+    result = CliRunner().invoke(main, ["synth", str(tmp_path / "k"), "--frames", "1", "--layout", "stereo2015",
+                                       "--config", str(toml), "--size", "64x32", "--json"])
+    assert result.exit_code == 0, result.output
+    from pipeline.pngio import png_size
+    sizes = {png_size(p) for p in (tmp_path / "k").rglob("image_2/*.png")}
+    assert sizes == {(64, 32)}  # main: 100x40, the file over the flag

@@ -85,3 +85,12 @@ def test_coerce_keeps_none_only_for_optional_fields():
     assert coerce("k", "none", float | None) is None
     with pytest.raises(ConfigFileError, match="expected a number"):
         coerce("k", "none", float)
+
+
+def test_a_key_given_twice_is_refused():
+    # Issue 21 item 21: main silently took the last value.
+    with pytest.raises(ConfigFileError, match=r"--set optim.lr given twice \(optim.lr=0.1 and 'optim.lr=0.2'\)"):
+        parse_overrides(["optim.lr=0.1", "optim.lr=0.2"])
+    with pytest.raises(ConfigFileError, match="given twice"):
+        read_sections(None, ["labels.close_max=5", "labels. close_max =6"])
+    assert parse_overrides(["a.x=1", "b.x=2"]) == {"a": {"x": 1}, "b": {"x": 2}}

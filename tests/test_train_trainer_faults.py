@@ -307,3 +307,10 @@ def test_a_second_fit_into_a_folder_in_use_is_refused_and_writes_nothing(shards,
     assert after == before  # main: both wrote train.csv / val.csv / last.pt
     assert _fit(out, fast_overrides(shards, run__max_steps=2), *(["--resume"] if resume else [])).exit_code == 0
     assert not (out / ".lock").exists()
+
+
+def test_fit_refuses_a_set_key_given_twice(shards, tmp_path):
+    # Issue 21 item 21: main trained with the last value.
+    result = _fit(tmp_path / "run", fast_overrides(shards, run__max_steps=1) + ["optim.lr=0.1", "optim.lr=0.2"])
+    one_line_error(result, "--set optim.lr given twice")
+    assert not (tmp_path / "run").exists()

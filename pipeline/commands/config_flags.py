@@ -6,7 +6,7 @@ It also adds `--config FILE.toml` and `--set SECTION.KEY=VALUE` (pipeline.config
 `qseg-train fit`), which reach every field, also those without a flag.  The command receives one
 `ConfigValues`; `config.build("labels")` gives the validated LabelConfig:
 
-    dataclass defaults  <  --config FILE.toml  <  --set / flags   (a key given both ways is refused)
+    dataclass defaults  <  --config FILE.toml  <  --set / flags   (a key given both ways, or --set twice, is refused)
 
 A new field is reachable by --set at once; to give it a flag, add its name to the command's list
 of flagged fields and a `metadata={"help": ...}` to the field.
@@ -88,13 +88,22 @@ class ConfigValues:
     flags: Sequence[_Flag]  # every flag the command has for a config field
     given: Sequence[_Flag]  # those of them given on the command line
     sections: Mapping[str, type]
+    set_keys: Mapping[str, frozenset[str]] = dataclasses.field(default_factory=dict)  # fields --set names
 
-    def build(self, section: str, **defaults: Any) -> Any:
+    def build(self, section: str, flagged: Mapping[str, tuple[str, Any]] | None = None, **defaults: Any) -> Any:
         """The validated config of `section`; `defaults` stand in for keys nobody set (e.g. a
-        default that depends on another option).  An error names the flag where one exists."""
+        default that depends on another option).  `flagged`: field -> (flag, value) of the
+        command's own options given on the command line (synth's --size sets width and height):
+        they win over --config, and --set of the same field is refused, as for the generated
+        flags.  An error names the flag where one exists."""
         cls = self.sections[section]
+        flagged = dict(flagged or {})
+        for name, (flag, _value) in flagged.items():
+            if name in self.set_keys.get(section, ()):
+                raise click.ClickException(f"{flag} and --set {section}.{name} both given")
+        values = {**defaults, **self.raw.get(section, {}), **{k: v for k, (_f, v) in flagged.items()}}
         try:
-            return build_section(section, cls, {**defaults, **self.raw.get(section, {})})
+            return build_section(section, cls, values)
         except PACKAGE_ERRORS as err:
             message = self.in_flag_words(str(err))
             culprit = self._culprit(section, defaults)
@@ -162,7 +171,8 @@ def config_options(sections: Mapping[str, type], flags: Mapping[str, Sequence[st
                     raw.setdefault(spec.section, {})[spec.field] = not values[spec] if spec.negated else values[spec]
             except ConfigFileError as err:
                 raise click.ClickException(str(err)) from None
-            return command(*args, config=ConfigValues(raw, specs, given, sections), **kwargs)
+            set_keys = {s: frozenset(v) for s, v in by_set.items()}
+            return command(*args, config=ConfigValues(raw, specs, given, sections, set_keys), **kwargs)
 
         # Decorators apply bottom-up and click lists the last applied first: the fields, --config, --set.
         wrapper = set_option(example, f"any field of {tables}, also one without a flag")(wrapper)

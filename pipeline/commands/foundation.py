@@ -6,6 +6,7 @@ import json
 import time
 
 import click
+from click.core import ParameterSource
 
 from pipeline.commands.cli_errors import user_errors, writing
 from pipeline.commands.config_flags import ConfigValues, config_options
@@ -41,7 +42,7 @@ def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> 
     """
     with user_errors():
         named = tuple(split_name_for(a) for a in split_files)
-        settings: ManifestConfig = config.build("manifest", **({"split_files": named} if named else {}))
+        settings: ManifestConfig = config.build("manifest", {"split_files": ("--split-file", named)} if named else {})
         result = build_manifest(kitti_root, settings)
         with writing(output):
             write_manifest(result, output)
@@ -77,7 +78,10 @@ def synth(out, size, overwrite, as_json, config: ConfigValues) -> None:
     """
     with user_errors():
         width, height = parse_size(size, "--size")
-        settings: SynthConfig = config.build("synth", width=width, height=height)
+        if click.get_current_context().get_parameter_source("size") == ParameterSource.COMMANDLINE:
+            settings: SynthConfig = config.build("synth", {"width": ("--size", width), "height": ("--size", height)})
+        else:
+            settings = config.build("synth", width=width, height=height)
         start = time.perf_counter()
         with writing(out):
             summary = write_synth(out, settings, overwrite=overwrite, progress=not as_json)

@@ -84,7 +84,7 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     from stereonet.errors import BackendError
 
     label_config: LabelConfig = config.build("labels", disparity_tolerance=BACKEND_SPECS[depth].disparity_tolerance)
-    run: LabelRunConfig = config.build("run", progress=not no_progress)
+    run: LabelRunConfig = config.build("run", {"progress": ("--no-progress", False)} if no_progress else {})
     uncertainty: UncertaintyConfig | None = config.build("uncertainty") if "uncertainty" in config.raw else None
     if uncertainty is not None and depth != "fused":
         raise click.ClickException(f"[uncertainty] is set, but --depth {depth} reports no uncertainty (only fused does)")
