@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from labels.errors import FrameError
@@ -307,8 +308,15 @@ def _check_numbers(rows: pd.DataFrame, path: Path) -> None:
             i = int(bad.to_numpy().argmax())
             kind = "an integer" if integer else "a number"
             raise ManifestError(f"{path}: row {i} ({rows['frame_id'].iloc[i]}) column {column}: "
-                                f"{rows[column].iloc[i]!r} is not {kind} within {low}..{high}")
+                                f"{_as_written(rows[column].iloc[i])} is not {kind} within {low}..{high}")
         rows[column] = values.astype(int) if integer else values.astype(float)
+
+
+def _as_written(value: object) -> str:
+    """A CSV cell as the file has it: -3, inf, 'abc' (numpy scalars print as np.int64(-3) in a repr)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    return repr(value) if isinstance(value, str) else str(value)
 
 
 def _validate_rows(rows: pd.DataFrame, root: Path, path: Path) -> None:

@@ -258,3 +258,11 @@ def test_synth_size_wins_over_the_config_file(tmp_path):
     from pipeline.pngio import png_size
     sizes = {png_size(p) for p in (tmp_path / "k").rglob("image_2/*.png")}
     assert sizes == {(64, 32)}  # main: 100x40, the file over the flag
+
+
+def test_synth_size_error_names_size_not_another_flag(tmp_path):
+    # Issue 21 item 22: main said "Error: --frames 1: size 7x5 ...".
+    result = CliRunner().invoke(main, ["synth", str(tmp_path / "k"), "--size", "7x5", "--frames", "1"])
+    assert result.exit_code == 1 and "Error: --size 7x5: each side must be within 16..8192 px" in result.output, \
+        result.output
+    assert "--frames" not in result.output

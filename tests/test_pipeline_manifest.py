@@ -234,3 +234,18 @@ def test_manifest_or_root_refuses_what_is_neither(tmp_path):
         manifest_or_root(tmp_path / "missing.csv")
     with pytest.raises(ManifestError, match="manifest not found"):
         read_manifest(tmp_path / "missing.csv")
+
+
+@pytest.mark.parametrize("column, value, shown", [("height", "-3", "-3 is not an integer"),
+                                                  ("fx", "inf", "inf is not a number"),
+                                                  ("width", "abc", "'abc' is not an integer")])
+def test_range_errors_show_the_value_as_written(raw_root, tmp_path, column, value, shown):
+    # Issue 21 item 22: main printed numpy reprs ("np.int64(-3)", "np.float64(inf)").
+    manifest = build_manifest(raw_root)
+    rows = manifest.rows.astype(object)
+    rows.loc[2, column] = value
+    manifest.rows = rows
+    write_manifest(manifest, tmp_path / "m.csv")  # sealed with the bad value: the hash matches
+    with pytest.raises(ManifestError, match=f"row 2 .* column {column}: {shown} within") as err:
+        read_manifest(tmp_path / "m.csv")
+    assert "np." not in str(err.value)

@@ -71,6 +71,13 @@ def _field_option(cls: type, field: dataclasses.Field, hint: Any, flag: str | No
     return [flag, param], dict(type=kind_type, default=default, show_default=show, help=text)
 
 
+def _shown(values: Mapping[str, Any]) -> str:
+    """How the command line spelled an own flag's values: width and height as WIDTHxHEIGHT."""
+    if set(values) == {"width", "height"}:
+        return f"{values['width']}x{values['height']}"
+    return " ".join(repr(v) for v in values.values())
+
+
 @dataclasses.dataclass(frozen=True)
 class _Flag:
     section: str
@@ -106,19 +113,30 @@ class ConfigValues:
             return build_section(section, cls, values)
         except PACKAGE_ERRORS as err:
             message = self.in_flag_words(str(err))
-            culprit = self._culprit(section, defaults)
-            if culprit is not None and culprit.flag not in message:  # say which flag, e.g. --image-gzip 0
-                message = f"{culprit.flag} {self.raw[section][culprit.field]!r}: {message}"
+            culprit = self._culprit(section, defaults, flagged)
+            if culprit is not None and culprit[0] not in message:  # say which flag, e.g. --image-gzip 0
+                flag, shown = culprit
+                before, named, after = message.partition(f"{shown}: ")
+                # "size 7x5: each side ..." from --size 7x5 -> "--size 7x5: each side ...", the value once
+                message = f"{flag} {shown}: {after if named and len(before.split()) <= 1 else message}"
             raise click.ClickException(message) from None
 
-    def _culprit(self, section: str, defaults: Mapping[str, Any]) -> _Flag | None:
-        """The first flag given for `section` whose value alone (over the defaults) is refused."""
-        for f in self.given:
-            if f.section == section:
-                try:
-                    build_section(section, self.sections[section], {**defaults, f.field: self.raw[section][f.field]})
-                except PACKAGE_ERRORS:
-                    return f
+    def _culprit(self, section: str, defaults: Mapping[str, Any],
+                 flagged: Mapping[str, tuple[str, Any]]) -> tuple[str, str] | None:
+        """(flag, its value as typed) of the first flag given for `section` whose value alone (over
+        the defaults) is refused; the command's own flags (`flagged`, e.g. --size for width and
+        height) count as one flag each."""
+        own: dict[str, dict[str, Any]] = {}
+        for name, (flag, value) in flagged.items():
+            own.setdefault(flag, {})[name] = value
+        candidates = [(f.flag, repr(self.raw[section][f.field]), {f.field: self.raw[section][f.field]})
+                      for f in self.given if f.section == section]
+        candidates += [(flag, _shown(values), values) for flag, values in own.items()]
+        for flag, shown, values in candidates:
+            try:
+                build_section(section, self.sections[section], {**defaults, **values})
+            except PACKAGE_ERRORS:
+                return flag, shown
         return None
 
     def in_flag_words(self, message: str) -> str:
