@@ -75,8 +75,9 @@ def stereo_calibration(
 
     fx, fy, cx, cy come from the left matrix; baseline (m) = (P_left[0,3] - P_right[0,3]) / fx, the
     KITTI convention (P[0,3] = -fx * camera x offset).  width, height: the image size in pixels.
-    Raises FrameError naming the file on a bad key, a baseline that is not positive, or a rig
-    outside the plausible ranges of `pipeline.rig_checks` (e.g. a baseline of 5.4e-12 m).
+    Raises FrameError naming the file on a bad key, a baseline that is not positive, a rig
+    outside the plausible ranges of `pipeline.rig_checks` (e.g. a baseline of 5.4e-12 m), or a
+    calibration not of a width x height image (its S_rect size or principal point).
     """
     if entries is None:
         entries = read_calib_file(path)
@@ -93,7 +94,26 @@ def stereo_calibration(
     problem = rig_problem(fx, fy, baseline, width, height)
     if problem is not None:
         raise FrameError(f"{path}: implausible stereo rig: {problem} (see pipeline/rig_checks.py)")
+    _check_fits_image(path, entries, left_key, cx, cy, width, height)
     return Calibration(float(fx), float(fy), float(cx), float(cy), float(baseline), int(width), int(height))
+
+
+def _check_fits_image(path: str | os.PathLike, entries: dict[str, str], left_key: str, cx: float, cy: float,
+                      width: int, height: int) -> None:
+    """FrameError naming the file when the calibration is not of this width x height image: the
+    rectified size it records (`S_rect_02` beside `P_rect_02`, where present) differs, or the
+    principal point lies outside the image.  Such a calibration (1242x375 for 320x96 images) puts
+    the horizon and the road's rows in the wrong place: every frame would silently fall back to
+    the rig prior with no ground, and still be labelled."""
+    size_key = left_key.replace("P_rect_", "S_rect_") if left_key.startswith("P_rect_") else None
+    if size_key is not None and size_key in entries:
+        sw, sh = calib_matrix(entries, size_key, path, (2,))
+        if (round(sw), round(sh)) != (width, height):
+            raise FrameError(f"{path}: {size_key} says the images are {sw:g}x{sh:g}, the image is {width}x{height}: "
+                             "this calibration is not of these images (resized or cropped after calibration?)")
+    if not (0 <= cx < width and 0 <= cy < height):
+        raise FrameError(f"{path}: {left_key} principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} "
+                         "image: this calibration is not of these images (resized or cropped after calibration?)")
 
 
 def format_calib_line(key: str, values: np.ndarray, digits: int = 6) -> str:
