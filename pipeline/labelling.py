@@ -7,7 +7,8 @@ Shard group g holds manifest frames [g*K, (g+1)*K) in manifest order and is writ
 `index.json`, which a single-process run (M = 1) writes itself, last.
 
 Resume: a complete shard whose config and manifest hashes match, and whose bytes match the sha256
-an index of this run lists for it, is kept; any other file of a group is redone.  Frames that fail
+an index of this run lists for it (or, listed by none, that reads back intact), is kept; any other
+file of a group is redone.  Frames that fail
 go to the shard's `failures` attribute and `failures.csv`.
 
 Faults: one run per --out at a time (`run_lock`); a dead worker, a full disk or Ctrl-C stop the run
@@ -50,6 +51,13 @@ __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "m
            "check_writable"]  # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
 
+# Bounds of the run's size-like fields: a shard's quadtree nodes are held in memory until it is
+# written, and each worker is a process holding the backend.
+MAX_FRAMES_PER_SHARD = 65536
+MAX_WORKERS = 256
+MAX_NUM_SHARDS = 1 << 20
+
+
 @dataclass(frozen=True)
 class LabelRunConfig:
     """How the run is organised (none of it changes the labels): K frames per shard, processes,
@@ -84,6 +92,10 @@ class LabelRunConfig:
         if self.frames_per_shard < 1 or self.workers < 1:
             raise LabellingError(f"frames_per_shard and workers must be >= 1, got "
                                  f"{self.frames_per_shard}, {self.workers}")
+        for name, top in (("frames_per_shard", MAX_FRAMES_PER_SHARD), ("workers", MAX_WORKERS),
+                          ("num_shards", MAX_NUM_SHARDS), ("score_per_shard", MAX_FRAMES_PER_SHARD)):
+            if getattr(self, name) > top:
+                raise LabellingError(f"{name} must be at most {top}, got {getattr(self, name)}")
         if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
             raise LabellingError(f"need 0 <= shard_index < num_shards, got {self.shard_index} of {self.num_shards}")
         try:
@@ -158,7 +170,7 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     stage_config = {"labels": config.to_dict(), "depth": {"backend": backend.name, **backend.config()},
                     "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "image_gzip": run.image_gzip,
                                "schema_version": SCHEMA_VERSION}}
-    chash, mhash = config_hash(stage_config), manifest.content_hash
+    chash, mhash = config_hash(hashed_config(stage_config)), manifest.content_hash
     num_groups = math.ceil(len(rows) / k)
     groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
     part_name = part_index_name(run.shard_index, run.num_shards)
@@ -190,6 +202,20 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
         path = user_path(err.filename, out / INDEX_NAME)
         raise LabellingError(f"{path}: cannot write ({write_cause(err)}); rerun to resume") from None
     return summary
+
+
+def hashed_config(stage_config: Any) -> Any:
+    """What the run's config hash covers: the stage config without the depth checkpoint's path
+    (`checkpoint` keys), whose `checkpoint_sha256` already names the file by its content.  So
+    `--checkpoint sn/stereonet.pt` and the same file's absolute path (Slurm tasks started from other
+    folders) resume each other's shards, and another file at the same path does not.  (Runs written
+    before this hashed the path too: resuming one needs --overwrite once.)"""
+    if isinstance(stage_config, dict):
+        return {k: hashed_config(v) for k, v in stage_config.items()
+                if not (k == "checkpoint" and "checkpoint_sha256" in stage_config)}
+    if isinstance(stage_config, list):
+        return [hashed_config(v) for v in stage_config]
+    return stage_config
 
 
 def _refuse_empty_run(out: Path, groups: list[int], failures: list[tuple[str, str]]) -> None:

@@ -298,7 +298,7 @@ def _run(source: FrameSource, out: Path, cfg: TrainConfig, model_cfg: StereoNetC
     writer = ctx.is_main
     if writer:
         out.mkdir(parents=True, exist_ok=True)
-    lock = hold_run_lock(out, LOCK, kind="stereonet training") if writer else contextlib.nullcontext()
+    lock = hold_run_lock(out, LOCK, what="stereonet training run") if writer else contextlib.nullcontext()
     with lock:
         if writer and not resume:
             (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log

@@ -163,7 +163,7 @@ def test_a_finished_run_is_not_overwritten(tmp_path):
 def test_a_second_run_on_one_out_is_refused_while_the_first_holds_it(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
-    with hold_run_lock(out, LOCK, kind="stereonet training"):
+    with hold_run_lock(out, LOCK, what="stereonet training run"):
         with pytest.raises(RunLocked, match="another stereonet training run is writing here"):
             train(FrameListSource(_frames()), out, _cfg(), small_config(), LossConfig(), {}, **QUIET)
     assert not (out / LAST).exists()
