@@ -51,8 +51,8 @@ def _write(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     says "unexpected pos") is one StereoCheckpointError and the previous file stays as it was."""
     payload[CHECKSUM_KEY] = tensor_checksum(payload)
     try:
-        with atomic_path(path) as tmp:
-            torch.save(payload, tmp)
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            torch.save(payload, f)  # a file object: the archive's inner name is fixed, not the temp name
     except (OSError, RuntimeError) as exc:
         cause = " ".join(str(exc).split())[:200]  # torch's messages span lines; keep one
         raise StereoCheckpointError(f"{path}: could not write the checkpoint ({cause}); "
