@@ -15,8 +15,12 @@ Layouts (paths relative to the root; `<sub>` is `training` or `testing`):
                 (P2, P3), no GT; the root may be the folder holding dataset/, dataset/ or sequences/
                 (details in pipeline.kitti_odometry)
 
-Only this module (with pipeline.kitti_odometry) knows these paths; everything else receives
-`FrameRecord`s and `StereoFrame`s.
+Images may be `.png` or `.jpg`/`.jpeg` (KITTI raw converted to JPEG as monodepth2 does; the PNG is
+read where a frame has both); GT maps are PNG.  Image files the scan does not take (another format,
+a name outside the layout's pattern) are counted with the reason (`ScanResult.ignored`).
+
+Only this module (with pipeline.kitti_odometry and pipeline.frame_files) knows these paths;
+everything else receives `FrameRecord`s and `StereoFrame`s.
 """
 
 from __future__ import annotations
@@ -33,18 +37,21 @@ from labels.calibration import Calibration
 from labels.errors import FrameError
 from pipeline.calib import read_calib_file, stereo_calibration
 from pipeline.errors import PipelineError
+from pipeline.frame_files import READ_SUFFIXES, IgnoredFiles, list_names, stereo_pairs
 from pipeline.frames import StereoFrame
 from pipeline.kitti_odometry import ODOMETRY_KEYS, is_sequence_folder, odometry_candidates, sequences_prefix
-from pipeline.pngio import png_size, read_rgb, read_uint16_scaled
+from pipeline.pngio import image_size, png_size, read_rgb, read_uint16_scaled
 
 __all__ = [
-    "LAYOUTS", "LayoutError", "FrameRecord", "detect_layout", "scan", "load_frame", "resolve_inside",
+    "LAYOUTS", "LayoutError", "FrameRecord", "ScanResult", "detect_layout", "scan", "scan_root", "load_frame",
+    "resolve_inside",
     "RAW_DATE", "RAW_DRIVE",
 ]
 
 LAYOUTS = ("raw", "stereo2015", "stereo2012", "object", "odometry")
 RAW_DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 RAW_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_\d{4}_sync$")
+_RAW_FRAME = re.compile(r"^\d{10}$")
 _SUBSETS = ("training", "testing")
 
 
@@ -58,18 +65,25 @@ class LayoutSpec:
 
     left: str
     right: str
-    pattern: re.Pattern
+    pattern: re.Pattern  # a frame's file name without its suffix; group 1 is the frame id
+    what: str  # the pattern in words, for the reason a file is not read
     calib_dir: str
     calib_keys: tuple[str, str]
     gt_dirs: tuple[str, ...]
+    other: re.Pattern | None = None  # image names of the layout that are not its stereo frames
+
+
+# stereo 2015/2012 ship the frames before and after the GT one (<id>_00.._20) in the same folders
+_MULTIVIEW = re.compile(r"^\d{6}_\d{2}$")
+_MULTIVIEW_WHY = "multi-view frames other than <id>_10 are not read (GT is for _10)"
 
 
 _BENCHMARKS = {
-    "stereo2015": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})_10\.png$"), "calib_cam_to_cam",
-                             ("P_rect_02", "P_rect_03"), ("disp_occ_0", "disp_noc_0")),
-    "stereo2012": LayoutSpec("colored_0", "colored_1", re.compile(r"^(\d{6})_10\.png$"), "calib",
-                             ("P0", "P1"), ("disp_occ", "disp_noc")),
-    "object": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})\.png$"), "calib", ("P2", "P3"), ()),
+    "stereo2015": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})_10$"), "<6 digits>_10", "calib_cam_to_cam",
+                             ("P_rect_02", "P_rect_03"), ("disp_occ_0", "disp_noc_0"), _MULTIVIEW),
+    "stereo2012": LayoutSpec("colored_0", "colored_1", re.compile(r"^(\d{6})_10$"), "<6 digits>_10", "calib",
+                             ("P0", "P1"), ("disp_occ", "disp_noc"), _MULTIVIEW),
+    "object": LayoutSpec("image_2", "image_3", re.compile(r"^(\d{6})$"), "<6 digits>", "calib", ("P2", "P3"), ()),
 }
 _RAW_KEYS = ("P_rect_02", "P_rect_03")
 # layout -> the (left, right) projection-matrix keys of its calibration files
@@ -133,10 +147,11 @@ def detect_layout(root: str | os.PathLike) -> str:
         if (sub / "colored_0").is_dir():
             return "stereo2012"
         if (sub / "image_2").is_dir():
-            names = [p.name for p in (sub / "image_2").iterdir()]
-            if any(_BENCHMARKS["stereo2015"].pattern.match(n) for n in names):
+            stems = [os.path.splitext(n)[0] for n in list_names(sub / "image_2")
+                     if os.path.splitext(n)[1].lower() in READ_SUFFIXES]
+            if any(_BENCHMARKS["stereo2015"].pattern.match(n) for n in stems):
                 return "stereo2015"
-            if any(_BENCHMARKS["object"].pattern.match(n) for n in names):
+            if any(_BENCHMARKS["object"].pattern.match(n) for n in stems):
                 return "object"
     if sequences_prefix(root) is not None:
         return "odometry"
@@ -155,22 +170,41 @@ def detect_layout(root: str | os.PathLike) -> str:
     )
 
 
-def scan(root: str | os.PathLike, decode: bool = False) -> tuple[list[FrameRecord], list[tuple[str, str]]]:
-    """Every stereo frame of a root, sorted by frame id, and every frame skipped, as (path, reason).
+@dataclass(frozen=True)
+class ScanResult:
+    """What a scan found: records (sorted by frame id), skipped frames as (path, reason), and the image
+    files it did not take as rows {"reason", "count", "example"} (pipeline.frame_files.IgnoredFiles)."""
 
-    Files are checked without decoding (PNG header and end, sizes, calibration), or with `decode`
-    also fully decoded (slow; catches corrupt data inside an intact PNG).  A bad frame is skipped
-    with its reason, never dropped silently.  Raises LayoutError for a bad root.
+    records: list[FrameRecord]
+    skipped: list[tuple[str, str]]
+    ignored: list[dict]
+
+
+def scan(root: str | os.PathLike, decode: bool = False) -> tuple[list[FrameRecord], list[tuple[str, str]]]:
+    """Every stereo frame of a root, sorted by frame id, and every frame skipped, as (path, reason)
+    (scan_root without the count of files not taken)."""
+    result = scan_root(root, decode)
+    return result.records, result.skipped
+
+
+def scan_root(root: str | os.PathLike, decode: bool = False) -> ScanResult:
+    """Every stereo frame of a root, the frames skipped and the image files not taken.
+
+    Files are checked without decoding (PNG or JPEG header and end, sizes, calibration), or with
+    `decode` also fully decoded (slow; catches corrupt data inside an intact file).  A bad frame is
+    skipped with its reason, never dropped silently.  Raises LayoutError for a bad root.
     """
     root = Path(root)
     layout = detect_layout(root)
     skipped: list[tuple[str, str]] = []
+    ignored = IgnoredFiles()
     if layout == "raw":
-        candidates = _raw_candidates(root)
+        candidates = _raw_candidates(root, ignored)
     elif layout == "odometry":
-        candidates, skipped = odometry_candidates(root)  # whole sequences skipped for a bad calib.txt
+        # whole sequences skipped for a bad calib.txt
+        candidates, skipped = odometry_candidates(root, ignored)
     else:
-        candidates = _benchmark_candidates(root, layout)
+        candidates = _benchmark_candidates(root, layout, ignored)
     records = []
     calib_cache: dict[str, dict[str, str] | FrameError] = {}
     for cand in candidates:
@@ -182,7 +216,7 @@ def scan(root: str | os.PathLike, decode: bool = False) -> tuple[list[FrameRecor
         except FrameError as exc:
             skipped.append((cand["left"], str(exc)))
     records.sort(key=lambda r: r.frame_id)
-    return records, skipped
+    return ScanResult(records, skipped, ignored.rows())
 
 
 def load_frame(root: str | os.PathLike, record: FrameRecord | Mapping[str, Any]) -> StereoFrame:
@@ -248,7 +282,7 @@ def _calibration(path: Path, layout: str, width: int, height: int) -> Calibratio
     return stereo_calibration(path, keys[0], keys[1], width, height)
 
 
-def _raw_candidates(root: Path) -> list[dict[str, str]]:
+def _raw_candidates(root: Path, ignored: IgnoredFiles) -> list[dict[str, str]]:
     out = []
     for date_dir in _children(root):
         if not RAW_DATE.match(date_dir.name):
@@ -256,51 +290,46 @@ def _raw_candidates(root: Path) -> list[dict[str, str]]:
         for drive_dir in _children(date_dir):
             if not RAW_DRIVE.match(drive_dir.name):
                 continue
-            image_dir = drive_dir / "image_02" / "data"
-            names = sorted(p.name for p in image_dir.glob("*.png")) if image_dir.is_dir() else []
-            for name in names:
-                if not re.match(r"^\d{10}\.png$", name):
-                    continue
-                drive_rel = f"{date_dir.name}/{drive_dir.name}"
-                gt = f"{drive_rel}/proj_depth/groundtruth/image_02/{name}"
+            drive_rel = f"{date_dir.name}/{drive_dir.name}"
+            pairs = stereo_pairs(root, f"{drive_rel}/image_02/data", f"{drive_rel}/image_03/data",
+                                 _RAW_FRAME, "<10 digits>", ignored)
+            for frame, left, right in pairs:
+                gt = f"{drive_rel}/proj_depth/groundtruth/image_02/{frame}.png"
                 out.append(dict(
-                    layout="raw", date=date_dir.name, drive=drive_dir.name, frame=name[:-4], subset="",
-                    frame_id=f"{drive_dir.name}_{name[:-4]}",
-                    left=f"{drive_rel}/image_02/data/{name}", right=f"{drive_rel}/image_03/data/{name}",
+                    layout="raw", date=date_dir.name, drive=drive_dir.name, frame=frame, subset="",
+                    frame_id=f"{drive_dir.name}_{frame}", left=left, right=right,
                     calib=f"{date_dir.name}/calib_cam_to_cam.txt", gt=gt if (root / gt).is_file() else "",
                 ))
     return out
 
 
-def _benchmark_candidates(root: Path, layout: str) -> list[dict[str, str]]:
+def _benchmark_candidates(root: Path, layout: str, ignored: IgnoredFiles) -> list[dict[str, str]]:
     spec = _BENCHMARKS[layout]
     out = []
     for subset in _SUBSETS:
-        left_dir = root / subset / spec.left
-        if not left_dir.is_dir():
+        if not (root / subset / spec.left).is_dir():
             continue
-        for name in sorted(p.name for p in left_dir.iterdir()):
-            match = spec.pattern.match(name)
-            if not match:
-                continue
-            idx = match.group(1)
-            gt = next((f"{subset}/{d}/{name}" for d in spec.gt_dirs if (root / subset / d / name).is_file()), "")
+        pairs = stereo_pairs(root, f"{subset}/{spec.left}", f"{subset}/{spec.right}", spec.pattern, spec.what,
+                             ignored, spec.other, _MULTIVIEW_WHY)
+        for base, left, right in pairs:
+            idx = spec.pattern.match(base).group(1)
+            gt_name = f"{base}.png"
+            gt = next((f"{subset}/{d}/{gt_name}" for d in spec.gt_dirs if (root / subset / d / gt_name).is_file()), "")
             frame_id = f"{layout}_{subset}_{idx}"
             out.append(dict(
                 layout=layout, date="", drive=frame_id, frame=idx, subset=subset, frame_id=frame_id,
-                left=f"{subset}/{spec.left}/{name}", right=f"{subset}/{spec.right}/{name}",
-                calib=f"{subset}/{spec.calib_dir}/{idx}.txt", gt=gt,
+                left=left, right=right, calib=f"{subset}/{spec.calib_dir}/{idx}.txt", gt=gt,
             ))
     return out
 
 
 def _check_candidate(root: Path, cand: dict[str, str], calib_cache: dict) -> FrameRecord:
     """Validate one candidate without decoding images; FrameError names the offending file."""
-    left_w, left_h = png_size(root / cand["left"])
+    left_w, left_h = image_size(root / cand["left"])
     right_path = root / cand["right"]
     if not right_path.is_file():
         raise FrameError(f"{right_path}: right image missing")
-    right_w, right_h = png_size(right_path)
+    right_w, right_h = image_size(right_path)
     if (right_w, right_h) != (left_w, left_h):
         raise FrameError(f"{right_path}: size {right_w}x{right_h} differs from left image {left_w}x{left_h}")
     if cand["gt"]:

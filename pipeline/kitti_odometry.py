@@ -2,7 +2,7 @@
 
 Layout (the official `data_odometry_color` download; paths relative to the sequences folder):
 
-    NN/image_2/<6 digits>.png   left colour camera
+    NN/image_2/<6 digits>.png   left colour camera (or .jpg: pipeline.frame_files)
     NN/image_3/<6 digits>.png   right colour camera
     NN/calib.txt                P0..P3 (3x4 each); P2/P3 are the colour cameras, no GT disparity
 
@@ -20,13 +20,14 @@ from pathlib import Path
 
 from labels.errors import FrameError
 from pipeline.calib import read_calib_file, stereo_calibration
-from pipeline.pngio import png_size
+from pipeline.frame_files import IgnoredFiles, stereo_pairs
+from pipeline.pngio import image_size
 
 __all__ = ["ODOMETRY_KEYS", "SEQUENCE", "sequences_prefix", "is_sequence_folder", "odometry_candidates"]
 
 ODOMETRY_KEYS = ("P2", "P3")
 SEQUENCE = re.compile(r"^\d{2}$")
-_FRAME = re.compile(r"^(\d{6})\.png$")
+_FRAME = re.compile(r"^\d{6}$")  # a frame's file name without its suffix
 # Where the sequence folders may sit below the root, most specific first ('' = the root itself).
 _PREFIXES = ("dataset/sequences", "sequences", "")
 
@@ -55,22 +56,26 @@ def is_sequence_folder(path: Path) -> bool:
     return _is_sequence(path) and (path / "calib.txt").is_file()
 
 
-def _first_size(image_dir: Path, names: list[str]) -> tuple[int, int]:
-    """(width, height) of the first frame in `names` whose PNG header reads; FrameError when none does."""
-    for name in names:
+def _first_size(root: Path, lefts: list[str]) -> tuple[int, int]:
+    """(width, height) of the first of the left images `lefts` (relative to `root`) whose header reads;
+    FrameError when none does."""
+    for rel in lefts:
         try:
-            return png_size(image_dir / name)
+            return image_size(root / rel)
         except FrameError:
             continue  # this frame is reported on its own when it is scanned
-    raise FrameError(f"{image_dir}: no readable frame to check the calibration against")
+    raise FrameError(f"{(root / lefts[0]).parent}: no readable frame to check the calibration against")
 
 
-def odometry_candidates(root: Path) -> tuple[list[dict[str, str]], list[tuple[str, str]]]:
+def odometry_candidates(root: Path, ignored: IgnoredFiles | None = None
+                        ) -> tuple[list[dict[str, str]], list[tuple[str, str]]]:
     """Candidate frames of every sequence under `root`, and (path, reason) for each sequence skipped.
 
     A candidate is the dict of FrameRecord fields except size and intrinsics: frame_id
     `odometry_<NN>_<6 digits>`, drive = the sequence folder name `NN`, no date, subset or GT.
+    Image files not taken are counted in `ignored`.
     """
+    ignored = IgnoredFiles() if ignored is None else ignored
     prefix = sequences_prefix(root)
     if prefix is None:
         return [], []
@@ -78,23 +83,22 @@ def odometry_candidates(root: Path) -> tuple[list[dict[str, str]], list[tuple[st
     for seq_dir in _sequence_dirs(root / prefix if prefix else root):
         seq = seq_dir.name
         rel = f"{prefix}/{seq}" if prefix else seq
-        names = sorted(p.name for p in (seq_dir / "image_2").iterdir() if _FRAME.match(p.name))
-        if not names:
-            skipped.append((f"{rel}/image_2", f"sequence {seq}: no <6 digits>.png frames in image_2"))
+        pairs = stereo_pairs(root, f"{rel}/image_2", f"{rel}/image_3", _FRAME, "<6 digits>", ignored)
+        if not pairs:
+            skipped.append((f"{rel}/image_2", f"sequence {seq}: no <6 digits>.png|.jpg frames in image_2"))
             continue
         calib_rel = f"{rel}/calib.txt"
         try:
             # the whole sequence's calibration, checked with its first frame's size (each frame's own
             # size is checked again when it is scanned)
-            width, height = _first_size(seq_dir / "image_2", names)
+            width, height = _first_size(root, [left for _, left, _ in pairs])
             stereo_calibration(root / calib_rel, *ODOMETRY_KEYS, width, height, entries=read_calib_file(root / calib_rel))
         except FrameError as exc:
-            skipped.append((calib_rel, f"sequence {seq} ({len(names)} frames) skipped: {exc}"))
+            skipped.append((calib_rel, f"sequence {seq} ({len(pairs)} frames) skipped: {exc}"))
             continue
-        for name in names:
-            idx = _FRAME.match(name).group(1)
+        for idx, left, right in pairs:
             out.append(dict(
                 layout="odometry", date="", drive=seq, frame=idx, subset="", frame_id=f"odometry_{seq}_{idx}",
-                left=f"{rel}/image_2/{name}", right=f"{rel}/image_3/{name}", calib=calib_rel, gt="",
+                left=left, right=right, calib=calib_rel, gt="",
             ))
     return out, skipped

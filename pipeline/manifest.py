@@ -32,7 +32,8 @@ from pipeline import __version__
 from pipeline.errors import PipelineError
 from pipeline.frames import StereoFrame
 from pipeline.io_utils import atomic_write_text, canonical_json
-from pipeline.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan
+from pipeline.frame_files import ignored_lines
+from pipeline.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan_root
 from pipeline.rig_checks import BASELINE_M, FOCAL_PX, IMAGE_PX
 from pipeline.splits import SPLITS, SplitFileError, assign_splits, parse_split_file, split_name_for
 
@@ -85,7 +86,8 @@ class ManifestConfig:
 
 
 class Manifest:
-    """A manifest in memory: root (Path), rows (DataFrame, COLUMNS), content_hash, meta, skipped."""
+    """A manifest in memory: root (Path), rows (DataFrame, COLUMNS), content_hash, meta, skipped
+    (frames, as (path, reason)), ignored_files (image files the scan did not take: one line per reason)."""
 
     def __init__(self, root: Path, rows: pd.DataFrame, content_hash: str, meta: dict[str, Any],
                  skipped: list[tuple[str, str]] | None = None) -> None:
@@ -94,6 +96,11 @@ class Manifest:
         self.content_hash = content_hash
         self.meta = meta
         self.skipped = list(skipped or [])
+
+    @property
+    def ignored_files(self) -> list[str]:
+        """'skipped 12 files: .bmp is not read (frames are .png|.jpg|.jpeg); e.g. PATH' per reason."""
+        return ignored_lines(self.meta.get("ignored_files", []))
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -116,7 +123,8 @@ def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestCon
     Raises LayoutError for a missing or unknown root, ManifestError for bad split files or (strict)
     any skipped frame."""
     root = Path(root)
-    records, skipped = scan(root, decode=config.decode)
+    found = scan_root(root, decode=config.decode)
+    records, skipped = found.records, found.skipped
     layout = records[0].layout if records else None
     if config.split_files:
         try:
@@ -135,13 +143,16 @@ def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestCon
         raise ManifestError(f"{len(skipped)} frame(s) skipped under --strict; first: {path}: {reason}")
     if not records:
         first = f"; first: {skipped[0][0]}: {skipped[0][1]}" if skipped else ""
-        raise ManifestError(f"{root}: no usable stereo frames ({len(skipped)} skipped{first})")
+        files = "".join(f"; {line}" for line in ignored_lines(found.ignored))
+        raise ManifestError(f"{root}: no usable stereo frames ({len(skipped)} skipped{first}{files})")
     rows = pd.DataFrame([{**rec.as_row(), "split": split_of[rec.frame_id]} for rec in records])[COLUMNS]
     body = _csv_body(rows)
+    # "ignored_files" only where there are some: a root of frames alone gives the sidecar as before
+    ignored = {"ignored_files": found.ignored} if found.ignored else {}
     meta = _seal(dict(
         root=str(root.resolve()), layout=layout or "", num_frames=len(rows),
         split_counts={s: int((rows["split"] == s).sum()) for s in SPLITS},
-        config=_config_dict(config), skipped=[list(s) for s in skipped], qseg_version=__version__,
+        config=_config_dict(config), skipped=[list(s) for s in skipped], qseg_version=__version__, **ignored,
     ), body)
     return Manifest(root.resolve(), _parse_body(body, "<memory>"), meta["content_hash"], meta, skipped)
 
@@ -185,6 +196,8 @@ def manifest_or_root(path: str | os.PathLike) -> Manifest:
         manifest = build_manifest(path)
         for skipped_path, reason in manifest.skipped:
             log.warning("skipped %s: %s", skipped_path, reason)
+        for line in manifest.ignored_files:
+            log.warning("%s", line)
         return manifest
     if not path.exists():
         raise ManifestError(f"{path}: neither a manifest file nor a KITTI root directory")

@@ -1,7 +1,9 @@
 """PNG reading and writing as KITTI stores it: RGB images, and uint16 maps scaled by 256.
 
 `png_size` checks a file without decoding it (signature, header, the closing IEND chunk), so a scan
-over tens of thousands of frames can refuse truncated files cheaply.  Writes are deterministic (fixed
+over tens of thousands of frames can refuse truncated files cheaply.  RGB frames may also be JPEG
+(KITTI raw converted as monodepth2 does): `image_size` and `read_rgb` take both, by file suffix;
+uint16 maps (GT) are PNG only.  Writes are deterministic (fixed
 compression level) and atomic (temporary name, then rename).
 """
 
@@ -16,9 +18,10 @@ import numpy as np
 
 from labels.errors import FrameError
 from pipeline.io_utils import atomic_path
+from pipeline.jpeg_header import JPEG_SUFFIXES, jpeg_size
 
 __all__ = [
-    "png_size", "read_rgb", "read_uint16_scaled", "write_rgb", "write_uint16_scaled", "write_gray",
+    "png_size", "image_size", "read_rgb", "read_uint16_scaled", "write_rgb", "write_uint16_scaled", "write_gray",
     "PNG_COMPRESSION",
 ]
 
@@ -51,16 +54,29 @@ def png_size(path: str | os.PathLike) -> tuple[int, int]:
     return int(width), int(height)
 
 
+def _is_jpeg(path: Path) -> bool:
+    return path.suffix.lower() in JPEG_SUFFIXES
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of a PNG, or of a JPEG (`.jpg`/`.jpeg`), checked without decoding; FrameError."""
+    path = Path(path)
+    return jpeg_size(path) if _is_jpeg(path) else png_size(path)
+
+
 def _imread(path: Path, flags: int) -> np.ndarray:
-    png_size(path)
-    image = cv2.imread(str(path), flags)
+    jpeg = _is_jpeg(path)
+    (jpeg_size if jpeg else png_size)(path)
+    # A JPEG's EXIF orientation is ignored: KITTI frames are stored as captured, and the pixels must
+    # keep the size its header gave the scan.
+    image = cv2.imread(str(path), flags | (cv2.IMREAD_IGNORE_ORIENTATION if jpeg else 0))
     if image is None:
-        raise FrameError(f"{path}: cannot decode PNG")
+        raise FrameError(f"{path}: cannot decode {'JPEG' if jpeg else 'PNG'}")
     return image
 
 
 def read_rgb(path: str | os.PathLike) -> np.ndarray:
-    """(H, W, 3) uint8 RGB (grey images are expanded to three channels)."""
+    """(H, W, 3) uint8 RGB from a PNG or JPEG (by suffix; grey images are expanded to three channels)."""
     image = _imread(Path(path), cv2.IMREAD_COLOR)
     return np.ascontiguousarray(image[:, :, ::-1])
 
@@ -68,6 +84,8 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
 def read_uint16_scaled(path: str | os.PathLike) -> np.ndarray:
     """KITTI uint16 map (disparity px or depth m) as (H, W) float32 value / 256; 0 stays 0 (invalid)."""
     path = Path(path)
+    if _is_jpeg(path):
+        raise FrameError(f"{path}: a uint16 map must be a PNG, not a JPEG")
     raw = _imread(path, cv2.IMREAD_UNCHANGED)
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise FrameError(f"{path}: expected a single-channel uint16 PNG, got {raw.dtype} {raw.shape}")

@@ -29,8 +29,9 @@ FORBIDDEN_THIRD_PARTY = {
 # named here is a stage; `pipeline.synth.*` are formats (they write the KITTI layout).
 PIPELINE_BASE = {"pipeline", "pipeline.errors", "pipeline.io_utils", "pipeline.frames", "pipeline.devices",
                  "pipeline.sizes", "pipeline.checkpoint_header", "pipeline.tensor_checksum", "pipeline.run_lock",
-                 "pipeline.run_interrupt", "pipeline.pngio", "pipeline.config_overrides"}
-PIPELINE_FORMATS = {"pipeline.calib", "pipeline.kitti", "pipeline.kitti_odometry", "pipeline.rig_checks",
+                 "pipeline.run_interrupt", "pipeline.pngio", "pipeline.jpeg_header", "pipeline.config_overrides"}
+PIPELINE_FORMATS = {"pipeline.calib", "pipeline.kitti", "pipeline.kitti_odometry", "pipeline.frame_files",
+                    "pipeline.rig_checks",
                     "pipeline.splits", "pipeline.manifest", "pipeline.shard_layout", "pipeline.shards",
                     "pipeline.shard_codec", "pipeline.draw", "pipeline.stereo_checkpoint"}
 PIPELINE_SUBFLOORS = ("base", "formats", "stages", "commands")

@@ -37,7 +37,9 @@ def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> 
       qseg-pipeline manifest /data/kitti_raw -o eigen.csv --split-file train=train_files.txt \\
           --split-file val=val_files.txt
 
-    Every skipped frame is listed with its reason; --strict makes any skip fatal.
+    Frames may be PNG or JPEG (KITTI raw converted as monodepth2 does; PNG first where a frame has
+    both). Every skipped frame is listed with its reason, and image files not read are counted per
+    reason on one line each; --strict makes any skipped frame fatal.
     """
     with user_errors():
         named = tuple(split_name_for(a) for a in split_files)
@@ -49,10 +51,13 @@ def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> 
     if as_json:
         click.echo(json.dumps(dict(output=output, sidecar=str(sidecar_path(output)), root=meta["root"],
                                    layout=meta["layout"], frames=meta["num_frames"], splits=meta["split_counts"],
-                                   content_hash=result.content_hash, skipped=meta["skipped"]), indent=1))
+                                   content_hash=result.content_hash, skipped=meta["skipped"],
+                                   ignored_files=meta.get("ignored_files", [])), indent=1))
         return
     for path, reason in result.skipped:
         click.echo(f"skipped {path}: {reason}", err=True)
+    for line in result.ignored_files:
+        click.echo(line, err=True)
     counts = ", ".join(f"{s} {n}" for s, n in meta["split_counts"].items())
     click.echo(f"wrote {output} (+ {sidecar_path(output).name}): {meta['num_frames']} frames ({counts}), "
                f"layout {meta['layout']}, {len(result.skipped)} skipped, content hash {result.content_hash[:12]}")
