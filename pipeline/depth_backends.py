@@ -23,6 +23,7 @@ from pipeline.io_utils import sha256_file
 from pipeline.stereo_checkpoint import load_model
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
+from stereonet.model import fast_cpu_inference
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
 from stereonet.uncertainty import UncertaintyConfig, disparity_sigma, edge_spread, frame_sigma_model, lr_inconsistency
 
@@ -77,6 +78,8 @@ class StereoNetBackend:
         self.device = resolve_device(device)
         self.checkpoint = Path(checkpoint)
         self.model, payload = load_model(self.checkpoint, self.device)
+        if self.device.type == "cpu":  # the same function, faster on CPU (values within float rounding)
+            fast_cpu_inference(self.model)
         self._sha256 = sha256_file(self.checkpoint)
         self._step = int(payload.get("step", -1))
 

@@ -96,11 +96,33 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tupl
     return np.where(valid, d_l, 0).astype(np.float32), valid
 
 
+# The last pair matched in this process and its two disparity maps, as one tuple (swapped atomically):
+# (left, right, cfg, d_left, d_right).  A labelling run scores its fused backend against SGBM on the
+# same frame the backend has just matched; this one entry makes that second match free.
+_LAST: tuple | None = None
+
+
 def sgbm_both_views(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 3) uint8 RGB pair -> the unchecked disparities of the left and of the right view,
-    (H, W) float32 px each, negative where the matcher found no match (before the LR check)."""
+    (H, W) float32 px each, negative where the matcher found no match (before the LR check).
+
+    The same pair (equal pixels) and config as the previous call returns that call's maps again
+    (read-only arrays) instead of matching twice: SGBM is deterministic, so the values are the same.
+    """
+    global _LAST
     if left.shape != right.shape or left.ndim != 3 or left.dtype != np.uint8:
         raise BackendError(f"sgbm needs two (H, W, 3) uint8 images of one size, got {left.shape} {right.shape}")
+    last = _LAST
+    if (last is not None and last[2] == cfg and last[0].shape == left.shape
+            and np.array_equal(last[0], left) and np.array_equal(last[1], right)):
+        return last[3], last[4]
+    d_l, d_r = _match_both(left, right, cfg)
+    d_l.flags.writeable = d_r.flags.writeable = False
+    _LAST = (left.copy(), right.copy(), cfg, d_l, d_r)
+    return d_l, d_r
+
+
+def _match_both(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tuple[np.ndarray, np.ndarray]:
     gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
     gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
     num = num_disparities_for(left.shape[1], cfg.num_disparities)
