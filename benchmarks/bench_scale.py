@@ -150,7 +150,7 @@ def run_labels(manifest: Path, total: int, out: Path, depth: str, workers: int, 
     row = _row(f"labels {depth} w{workers}", done, m, depth=depth, workers=workers)
     if summary and done:
         row["frames_per_s"] = round(done / summary["wall_seconds"], 3)  # the run itself, without start-up
-        row["ms_per_frame_steps"] = {k: round(v / done * 1000, 1) for k, v in summary.get("seconds", {}).items()}
+        row["ms_per_frame_steps"] = {k: round(v / done * 1000, 1) for k, v in summary.get("step_seconds", {}).items()}
         row["s_per_1000"] = round(summary["wall_seconds"] / done * 1000, 1)
     return row
 
@@ -165,6 +165,7 @@ def run_shard_stage(stage: str, shards: Path, frames: int, work: Path, env: dict
         m = measure(_cli("pipeline.cli", "verify", shards, "--json"), env, timeout)
     elif stage == "fit":
         out = work / f"fit-{frames}"
+        shutil.rmtree(out, ignore_errors=True)
         m = measure(_cli("train.cli", "fit", "--out", out, "--no-progress", *_fit_sets(shards, fit_steps)),
                     env, timeout, watch=(out, "train.csv"))
     else:  # eval of the fit run at the same size
@@ -195,6 +196,7 @@ def stereo_training_rows(manifest_small: Path, manifest_full: Path, work: Path, 
     rows = []
     for name, manifest in (("small", manifest_small), ("full", manifest_full)):
         out = work / f"stereo-train-{name}"
+        shutil.rmtree(out, ignore_errors=True)
         frames = _manifest_frames(manifest)
         args = ["stereonet", "train", manifest, "--out", out, "--steps", steps, "--split", "all", "--no-progress",
                 "--threads", 1, "--set", "train.log_every=1", *extra_args]
@@ -341,8 +343,11 @@ def _run(args, stages: set[str], work: Path) -> dict:
     rows: list[dict] = []
     manifests: dict[int, Path] = {}
     for n in sizes:  # manifest at every size; the full root's is needed by labels and training
-        root = args.root if n == len(frames) else sample_root(args.root, frames, n, work / f"root-{n}")
         manifests[n] = work / f"manifest-{n}.csv"
+        if "manifest" not in stages and manifests[n].is_file():
+            continue  # a --work folder of an earlier run: its manifests are reused when not measured
+        sub = work / f"root-{n}"
+        root = args.root if n == len(frames) else (sub if sub.is_dir() else sample_root(args.root, frames, n, sub))
         if "manifest" in stages or n == len(frames):
             rows.append(run_manifest(root, manifests[n], n, env, args.timeout))
     full = manifests[len(frames)]
@@ -359,6 +364,7 @@ def _run(args, stages: set[str], work: Path) -> dict:
             continue
         per_run = args.shard_frames * 2 if (depth, workers) == sampler else args.label_frames
         out = work / f"labels-{depth}-w{workers}"
+        shutil.rmtree(out, ignore_errors=True)
         row = run_labels(full, len(frames), out, depth, workers, per_run, args.checkpoint, env, args.timeout)
         if "labels" in stages or (depth, workers) == sampler:
             rows.append(row)
@@ -367,6 +373,7 @@ def _run(args, stages: set[str], work: Path) -> dict:
     if sample is not None:
         for n in sizes:
             shards = work / f"shards-{n}"
+            shutil.rmtree(shards, ignore_errors=True)
             have = replicate_shards(sample, n, shards)
             for stage in SHARD_STAGES:
                 if stage not in stages:
@@ -397,7 +404,9 @@ def _run(args, stages: set[str], work: Path) -> dict:
 def _small_manifest(root: Path, frames: list, work: Path, env: dict, timeout: float) -> Path:
     """The manifest of a 20-frame sample root (the stereo training's small case)."""
     path = work / "manifest-train-20.csv"
-    sub = sample_root(root, frames, min(20, len(frames)), work / "root-train-20")
+    sub = work / "root-train-20"
+    if not sub.is_dir():
+        sample_root(root, frames, min(20, len(frames)), sub)
     row = run_manifest(sub, path, 20, env, timeout)
     if not row["ok"]:
         raise SystemExit(f"manifest of the 20-frame sample failed: {row.get('error')}")
