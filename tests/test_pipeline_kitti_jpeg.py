@@ -16,7 +16,7 @@ import pytest
 from labels.errors import FrameError
 from pipeline.jpeg_header import jpeg_size
 from pipeline.kitti import detect_layout, load_frame, scan, scan_root
-from pipeline.manifest import build_manifest, read_manifest
+from pipeline.manifest import build_manifest, read_manifest, sidecar_path
 
 from _foundation_helpers import make_root, run_cli, to_object, to_odometry, to_stereo2012
 
@@ -82,7 +82,7 @@ def test_manifest_of_a_jpeg_raw_root_through_the_cli(roots, tmp_path):
     assert "4 frames" in result.output
     manifest = read_manifest(out)
     assert manifest.rows["left"].str.endswith(".jpg").all() and manifest.rows["has_gt"].all()
-    assert "ignored_files" not in json.loads(out.with_suffix(".json").read_text())
+    assert "ignored_files" not in json.loads(sidecar_path(out).read_text())
 
 
 def test_png_is_read_where_a_frame_has_both(roots, tmp_path):
