@@ -82,7 +82,8 @@ def check_image_file(path: str | os.PathLike) -> tuple[int, int]:
         raise FrameError(f"{path}: cannot read ({exc.strerror or exc})") from None
     size = header_size(head)
     if size is None:
-        raise FrameError(f"{path}: no image size in its header (not a PNG, JPEG, BMP or PPM file, or a damaged one)")
+        raise FrameError(f"{path}: not a readable image (no size in its header: not a PNG, JPEG, BMP or PPM "
+                         "file, or a damaged one)")
     problem = image_size_problem(*size)
     if problem:
         raise FrameError(f"{path}: its header says {problem}; not decoded")
