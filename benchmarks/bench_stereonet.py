@@ -4,9 +4,10 @@ Prints a table and writes benchmarks/out/stereonet.json.  Needs the checkpoint o
 (or any stereonet checkpoint).
     python benchmarks/bench_stereonet.py [--checkpoint runs/stereonet-real/stereonet.pt] [--synthetic]
 
-- real: KITTI 2015 000005_10, KITTI 2012 000070_10 and Middlebury 2003 Cones/Teddy from
-  ../shared/realdata (disparity only for Middlebury: it has no metric calibration).  These frames'
-  GT only scores: no recipe of this repository trains on them;
+- real: the five KITTI frames with GT (2015 000000, 000001, 000005; 2012 000000, 000070) and
+  Middlebury 2003 Cones/Teddy from ../shared/realdata (`benchmarks/real_frames.py`), one row per
+  frame (disparity only for Middlebury: it has no metric calibration).  These frames' GT only
+  scores: no recipe of this repository trains on them;
 - synthetic (`--synthetic`): frames rendered with a seed the training set never used (`--heldout`, made if missing);
 - speed: seconds per 1242x375 pair for each backend, the same frame, the same thread count.
 Invalid pixels are filled KITTI-style before scoring; `density` says how much each backend returned.
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -25,7 +27,6 @@ import numpy as np
 import torch
 from click.testing import CliRunner
 
-from labels.calibration import Calibration
 from pipeline import __version__
 from pipeline.cli import main as cli
 from pipeline.depth_backends import make_backend
@@ -35,11 +36,10 @@ from pipeline.io_utils import atomic_write_text
 from pipeline.manifest import manifest_or_root
 from stereonet.evaluate import summarize
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_frames import load_real_frame, metric, real_frame_names  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
-REAL = REPO.parent / "shared" / "realdata"
-KITTI = REAL / "kitti2015-huyaoyu-Tutorial2020_Stereo"
-KITTI2012 = REAL / "kitti2012-000070-rob501"
-MIDDLEBURY = REAL / "middlebury2003-beaupreda-semi-global-matching"
 
 
 def heldout_frames(root: Path, frames: int, seed: int) -> list[StereoFrame]:
@@ -50,16 +50,6 @@ def heldout_frames(root: Path, frames: int, seed: int) -> list[StereoFrame]:
             raise SystemExit(f"synth failed: {res.output}")
     man = manifest_or_root(root)
     return [man.load_frame(i) for i in range(min(frames, len(man)))]
-
-
-def middlebury_frame(name: str) -> StereoFrame:
-    """Cones / Teddy quarter size; GT = value / 4 px.  The calibration is a placeholder (no metric use)."""
-    folder = MIDDLEBURY / name
-    left = cv2.imread(str(folder / "im2.png"))[..., ::-1].copy()
-    right = cv2.imread(str(folder / "im6.png"))[..., ::-1].copy()
-    gt = cv2.imread(str(folder / "disp2.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) / 4.0
-    h, w = gt.shape
-    return StereoFrame(f"middlebury_{name}", "middlebury", left, right, Calibration(1, 1, w / 2, h / 2, 1, w, h), gt)
 
 
 def accuracy(backends: dict, frames: list[StereoFrame], metric_depth: bool = True) -> dict:
@@ -117,14 +107,10 @@ def main() -> None:
         raise SystemExit(f"{args.checkpoint}: no checkpoint; run `make stereonet-real` first")
     backends = {"sgbm": make_backend("sgbm"), "stereonet": make_backend("stereonet", args.checkpoint, "cpu"),
                 "fused": make_backend("fused", args.checkpoint, "cpu")}
-    kitti = manifest_or_root(KITTI).load_frame(0)
     load_average = os.getloadavg()[0]
-    accuracy_sets = {
-        "KITTI 2015 000005_10": accuracy(backends, [kitti]),
-        "KITTI 2012 000070_10": accuracy(backends, [manifest_or_root(KITTI2012).load_frame(0)]),
-        "Middlebury Cones": accuracy(backends, [middlebury_frame("cones")], metric_depth=False),
-        "Middlebury Teddy": accuracy(backends, [middlebury_frame("teddy")], metric_depth=False),
-    }
+    accuracy_sets = {name: accuracy(backends, [load_real_frame(name)], metric_depth=metric(name))
+                     for name in real_frame_names()}
+    kitti = load_real_frame("KITTI 2015 000005")
     if args.synthetic:
         accuracy_sets["synthetic held-out"] = accuracy(
             backends, heldout_frames(Path(args.heldout), args.frames, args.seed))
