@@ -106,6 +106,8 @@ def test_bad_geometry_is_an_error(error, match, call):
 
 
 def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
+    from stereonet.evaluate import fill_invalid
+
     ckpt = tmp_path / "net.pt"
     save_checkpoint(ckpt, build_model(SMALL), step=0)
     frame = make_frame(96, 256, seed=4, d_far=6, d_near=20, boxes=2)
@@ -115,17 +117,13 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     net = make_backend("stereonet", checkpoint=ckpt, device="cpu")(frame)
     assert fused.valid.all()  # every pixel answers, the left border included
     np.testing.assert_array_equal(fused.disparity[classic.valid], classic.disparity[classic.valid])
-    only_net = net.valid & ~classic.valid
-    np.testing.assert_array_equal(fused.disparity[only_net], net.disparity[only_net])
-    # where neither answers, the row's nearest answered neighbour (background fill) stands in
-    hole = ~(classic.valid | net.valid)
-    assert hole.any()
-    y, x = np.argwhere(hole)[0]
-    answered = np.flatnonzero(~hole[y])
-    right = answered[answered > x].min() if (answered > x).any() else None
-    left = answered[answered < x].max() if (answered < x).any() else None
-    expect = min(fused.disparity[y, i] for i in (left, right) if i is not None)
-    assert fused.disparity[y, x] == pytest.approx(expect)
+    # In SGBM's holes each pixel is either the network's value or SGBM's own row fill (stereonet.fusion).
+    filled = fill_invalid(classic.disparity, classic.valid)
+    hole = ~classic.valid & classic.valid.any(axis=1, keepdims=True)
+    took_net = np.isclose(fused.disparity, net.disparity)
+    took_fill = np.isclose(fused.disparity, filled)
+    assert (took_net | took_fill)[hole].all()
+    assert 0 < fused.confidence["confidence"] <= 1 and set(fused.confidence["terms"]) >= {"sgbm_density"}
 
 
 def test_an_uncertainty_config_is_for_the_fused_backend_only():

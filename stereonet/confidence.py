@@ -1,0 +1,143 @@
+"""A per-frame depth confidence without ground truth: how far a frame's depth can be trusted.
+
+A dark tunnel, a noisy or blurred or over-exposed frame gives every backend a wrong depth, and
+nothing in a labelling run says so.  This module sums up, for one frame and one backend's disparity,
+four signals that need no GT, each a share in [0, 1]:
+
+- `exposure`: pixels of the left image neither crushed to black nor saturated;
+- `texture`: pixels whose smoothed grey gradient is above `texture_gradient` (a matcher needs it);
+- `sgbm_density`: pixels whose SGBM match passes its left-right check;
+- `sgbm_density` is SGBM's left-right agreement: the share of the frame where the matches of the
+  two views agree;
+- `photometric`: among the textured pixels with a disparity, those whose 7 x 7 patch matches the
+  right image at that disparity (zero-mean normalised cross-correlation >= `zncc_min`), i.e. the
+  backend's own depth explains the images.
+
+and maps them to one number, `confidence = prod(term ** weight)` (a weighted geometric mean up to
+normalisation: any one term near 0 pulls the frame down, however good the others are).  The terms
+are computed by `confidence_terms`, the number by `frame_confidence` (pure).  The weights were chosen
+on synthetic scenes with exact GT and degraded copies of them (`benchmarks/bench_confidence.py
+--synthetic`), then checked on the real GT frames (`benchmarks/bench_confidence.py`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+
+from stereonet.errors import BackendError
+
+__all__ = ["ConfidenceConfig", "TERMS", "confidence_terms", "frame_confidence", "zncc_at_disparity"]
+
+TERMS = ("exposure", "texture", "sgbm_density", "photometric")
+
+
+@dataclass(frozen=True)
+class ConfidenceConfig:
+    """How a frame's depth confidence is computed (stereonet.confidence).
+
+    dark_level, bright_level: grey levels (0..255) at or below / at or above which a pixel counts
+        as crushed / saturated (`exposure`).
+    texture_gradient: grey levels per px of the 3 x 3-smoothed Sobel gradient above which a pixel
+        counts as textured (`texture`, and the pixels `photometric` looks at).
+    zncc_min: the 7 x 7 zero-mean normalised cross-correlation at or above which a pixel's disparity
+        explains the pair (`photometric`).
+    weights: the exponent of each term of TERMS in the product (0: not used).
+    """
+
+    dark_level: int = 10
+    bright_level: int = 245
+    texture_gradient: float = 6.0
+    zncc_min: float = 0.6
+    weights: tuple[float, ...] = (1.0, 0.0, 1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.dark_level < self.bright_level <= 255:
+            raise BackendError(f"confidence needs 0 <= dark_level < bright_level <= 255, got "
+                               f"{self.dark_level}, {self.bright_level}")
+        if not (math.isfinite(self.texture_gradient) and self.texture_gradient >= 0):
+            raise BackendError(f"confidence texture_gradient must be a finite number >= 0, got {self.texture_gradient}")
+        if not -1 <= self.zncc_min <= 1:
+            raise BackendError(f"confidence zncc_min must be in [-1, 1], got {self.zncc_min}")
+        weights = tuple(self.weights)
+        if len(weights) != len(TERMS) or not all(math.isfinite(w) and w >= 0 for w in weights):
+            raise BackendError(f"confidence weights must be {len(TERMS)} finite numbers >= 0 (one per term "
+                               f"{', '.join(TERMS)}), got {self.weights!r}")
+        object.__setattr__(self, "weights", tuple(float(w) for w in weights))
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["weights"] = dict(zip(TERMS, self.weights))
+        return out
+
+
+def frame_confidence(terms: dict[str, float], cfg: ConfidenceConfig) -> float:
+    """confidence in [0, 1] = prod over TERMS of clip(term, 0, 1) ** weight (terms with weight 0
+    may be missing).  Raises BackendError for a missing or non-finite weighted term."""
+    value = 1.0
+    for name, weight in zip(TERMS, cfg.weights):
+        if weight == 0:
+            continue
+        term = terms.get(name)
+        if term is None or not math.isfinite(term):
+            raise BackendError(f"frame confidence needs a finite {name!r} term, got {term!r}")
+        value *= min(1.0, max(0.0, float(term))) ** weight
+    return float(value)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    return image
+
+
+def _box(a: np.ndarray, size: int) -> np.ndarray:
+    return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+
+
+def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, size: int = 7) -> np.ndarray:
+    """(H, W) float32 zero-mean normalised cross-correlation of each left pixel's size x size patch
+    with the right image sampled at x - disparity (bilinear along the row); 0 where either patch is
+    flat.  left, right: (H, W) grey (any numeric dtype); disparity: (H, W) float px."""
+    h, w = disparity.shape
+    xs = np.arange(w, dtype=np.float32)[None, :] - np.where(np.isfinite(disparity), disparity, 0).astype(np.float32)
+    ys = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    warped = cv2.remap(right.astype(np.float32), np.ascontiguousarray(xs), np.ascontiguousarray(ys),
+                       cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    a = left.astype(np.float32)
+    ma, mb = _box(a, size), _box(warped, size)
+    va = _box(a * a, size) - ma * ma
+    vb = _box(warped * warped, size) - mb * mb
+    cov = _box(a * warped, size) - ma * mb
+    denom = np.sqrt(np.maximum(va, 0) * np.maximum(vb, 0))
+    return np.where(denom > 1e-3, cov / np.maximum(denom, 1e-3), 0).astype(np.float32)
+
+
+def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
+                     sgbm_trusted: np.ndarray, cfg: ConfidenceConfig) -> dict[str, float]:
+    """The four terms (TERMS) of one frame, each a share in [0, 1].
+
+    left, right: (H, W, 3) uint8 RGB (or (H, W) grey); disparity: (H, W) float px of the left view
+    (the backend's); valid: (H, W) bool where it answered; sgbm_trusted: (H, W) bool, SGBM's
+    left-right consistent pixels.
+    """
+    gl, gr = _grey(left), _grey(right)
+    if gl.shape != disparity.shape or gr.shape != gl.shape or valid.shape != gl.shape or sgbm_trusted.shape != gl.shape:
+        raise BackendError(f"confidence needs images, disparity and masks of one size, got {gl.shape}, {gr.shape}, "
+                           f"{disparity.shape}, {valid.shape}, {sgbm_trusted.shape}")
+    exposure = float(np.mean((gl > cfg.dark_level) & (gl < cfg.bright_level)))
+    smooth = cv2.GaussianBlur(gl.astype(np.float32), (3, 3), 0)
+    gx, gy = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3) / 8, cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3) / 8
+    textured = np.hypot(gx, gy) > np.float32(cfg.texture_gradient)
+    texture = float(textured.mean())
+    density = float(sgbm_trusted.mean())
+    look = textured & valid & np.isfinite(disparity)
+    if look.any():
+        zncc = zncc_at_disparity(gl, gr, np.where(valid, disparity, 0))
+        photometric = float(np.mean(zncc[look] >= np.float32(cfg.zncc_min)))
+    else:
+        photometric = 0.0
+    return {"exposure": exposure, "texture": texture, "sgbm_density": density, "photometric": photometric}

@@ -1,0 +1,178 @@
+"""Filling SGBM's holes: per pixel, the network's disparity or SGBM's own row fill, by a confidence.
+
+SGBM's left-right trusted matches are right on all but 2-3 % of the pixels they cover; the rest of
+the frame (its holes: occlusions, textureless road and walls, reflections) needs a value.  Two
+candidates are there: the network's disparity `N`, and SGBM's own fill `F` (each hole pixel takes
+the smaller, i.e. farther, of the two trusted disparities that bound its row run: the KITTI devkit's
+background fill, `stereonet.evaluate.fill_invalid`).  Neither is always better: in an occlusion
+beside a foreground object the background fill is right and the network smears the foreground over
+it; in a long hole across a slanted or textured surface the network follows the surface and the
+fill does not.  Where SGBM is already dense the holes are mostly occlusions and the network's values
+lose against the fill (KITTI 2012 000000: SGBM-filled D1-all 7.3 %, the old fused 10.9 %).
+
+So each hole pixel gets the probability that the network is the better candidate, a logistic model
+of evidence that needs no ground truth (`fusion_features`):
+
+- the photometric match of each candidate: the 7 x 7 zero-mean normalised cross-correlation of the
+  left patch with the right image at that disparity (`stereonet.confidence.zncc_at_disparity`),
+  weighted by how textured the patch is (a flat patch matches at any disparity);
+- the network's left-right inconsistency, split by sign: its right view seeing a nearer surface at
+  the match (an occlusion: the fill's case) or a farther one;
+- SGBM's own evidence: whether its unchecked match (which failed the left-right check or the
+  uniqueness test) agrees with either candidate, and how dense SGBM's trusted matches are around
+  the pixel;
+- the hole's size and shape: the run's width, whether its two bounding disparities agree (the fill
+  then bridges one surface) and whether the run is open at the image border (the fill copies one
+  side);
+- how far apart the candidates are.
+
+The network is taken where that probability exceeds `threshold`, the fill elsewhere (`fuse_holes`).
+The coefficients were fitted on synthetic scenes with exact GT and on the 20 unlabelled odometry
+pairs, where a second, wider SGBM's left-right consistent matches inside the default SGBM's holes
+stand in for the truth; the real GT frames were only scored afterwards
+(`benchmarks/calibrate_fusion.py`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+
+from stereonet.confidence import zncc_at_disparity
+from stereonet.errors import BackendError
+
+__all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "fuse_holes"]
+
+FEATURES = ("bias", "zncc_gain", "zncc_net", "zncc_fill", "texture", "lr_occluded", "lr_other",
+            "raw_net", "raw_fill", "density", "log_width", "bounds_gap", "open_run", "log_gap_nf")
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """How the fused backend fills SGBM's holes (stereonet.fusion).
+
+    coefficients: the logistic model's weight of each feature of FEATURES (the first is the bias);
+        fitted by `benchmarks/calibrate_fusion.py` on synthetic scenes and the odometry pairs.
+    threshold: the network is taken where its probability of being the better candidate exceeds this.
+    density_radius: half side [px] of the square window in which SGBM's trusted density is measured.
+
+    texture_std: grey-level patch standard deviation at which a patch counts as fully textured (the
+        photometric features are scaled by min(1, std / texture_std)).
+    """
+
+    # Fitted by benchmarks/calibrate_fusion.py (12 synthetic scenes, seed 2020, and the 20 odometry
+    # pairs; the `make stereonet-real` checkpoint of 300 steps), without the real GT frames.
+    coefficients: tuple[float, ...] = (
+        0.287, 1.848, 1.243, -0.605, -0.619, -0.536, -0.863, 1.760, -1.326, 0.049, -0.003, 0.427, 1.904, -0.240)
+    threshold: float = 0.5
+    density_radius: int = 7
+    texture_std: float = 8.0
+
+    def __post_init__(self) -> None:
+        coefficients = tuple(float(c) for c in self.coefficients)
+        if len(coefficients) != len(FEATURES) or not all(math.isfinite(c) for c in coefficients):
+            raise BackendError(f"fusion coefficients must be {len(FEATURES)} finite numbers (one per feature "
+                               f"{', '.join(FEATURES)}), got {self.coefficients!r}")
+        object.__setattr__(self, "coefficients", coefficients)
+        if not 0 < self.threshold < 1:
+            raise BackendError(f"fusion threshold must be in (0, 1), got {self.threshold}")
+        for name in ("density_radius",):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BackendError(f"fusion {name} must be an integer >= 1, got {value!r}")
+        if not (math.isfinite(self.texture_std) and self.texture_std > 0):
+            raise BackendError(f"fusion texture_std must be a finite number > 0, got {self.texture_std}")
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["coefficients"] = dict(zip(FEATURES, self.coefficients))
+        return out
+
+
+def hole_runs(disparity: np.ndarray, trusted: np.ndarray) -> dict[str, np.ndarray]:
+    """Per pixel, its row run of untrusted pixels: (H, W) arrays `fill` (float32 px: the smaller of
+    the two bounding trusted disparities, or the one there is; 0 in a row without any), `width`
+    (int: the run's length; 0 on trusted pixels), `gap` (float32 px: |left bound - right bound|,
+    0 where a bound is missing) and `open` (bool: the run touches the image border)."""
+    h, w = disparity.shape
+    cols = np.broadcast_to(np.arange(w), (h, w))
+    last = np.maximum.accumulate(np.where(trusted, cols, -1), axis=1)
+    nxt = np.minimum.accumulate(np.where(trusted, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    has_l, has_r = last >= 0, nxt < w
+    left_v = np.where(has_l, disparity[rows, np.clip(last, 0, w - 1)], np.inf)
+    right_v = np.where(has_r, disparity[rows, np.clip(nxt, 0, w - 1)], np.inf)
+    fill = np.minimum(left_v, right_v)
+    fill = np.where(np.isfinite(fill), fill, 0).astype(np.float32)
+    width = np.where(trusted, 0, nxt - last - 1)
+    both = has_l & has_r
+    gap = np.where(both, np.abs(np.where(both, left_v, 0) - np.where(both, right_v, 0)), 0).astype(np.float32)
+    return {"fill": np.where(trusted, disparity, fill).astype(np.float32), "width": width,
+            "gap": np.where(trusted, 0, gap).astype(np.float32), "open": ~trusted & ~both}
+
+
+def _patch_std(grey: np.ndarray, size: int = 7) -> np.ndarray:
+    a = grey.astype(np.float32)
+    m = cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+    m2 = cv2.boxFilter(a * a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+    return np.sqrt(np.maximum(m2 - m * m, 0))
+
+
+def _window_mean(a: np.ndarray, radius: int) -> np.ndarray:
+    size = 2 * radius + 1
+    return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+
+
+def fusion_features(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, trusted: np.ndarray,
+                    raw: np.ndarray, net: np.ndarray, net_right: np.ndarray, cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """((H, W, len(FEATURES)) float32 features, (H, W) float32 fill) of every pixel.
+
+    left, right: (H, W) grey images; trusted_disp: (H, W) float px, SGBM's disparity (read where
+    `trusted`); raw: (H, W) SGBM's unchecked left disparity (<= 0: no match); net, net_right: (H, W)
+    the network's disparity of the left and of the right view.
+    """
+    runs = hole_runs(trusted_disp, trusted)
+    fill = runs["fill"]
+    tex = np.minimum(1.0, _patch_std(left) / np.float32(cfg.texture_std))
+    z_net = zncc_at_disparity(left, right, net) * tex
+    z_fill = zncc_at_disparity(left, right, fill) * tex
+    h, w = net.shape
+    xs = np.arange(w)[None, :] - np.round(net).astype(np.int64)
+    inside = (xs >= 0) & (xs < w)
+    signed = np.where(inside, net_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)] - net, 0)
+    density = _window_mean(trusted.astype(np.float32), cfg.density_radius)
+    matched = raw > 0
+    feats = [np.ones_like(net), z_net - z_fill, z_net, z_fill, tex,
+             np.log1p(np.clip(signed, 0, 50)), np.log1p(np.clip(-signed, 0, 50)),
+             (matched & (np.abs(raw - net) <= 1.5)).astype(np.float32),
+             (matched & (np.abs(raw - fill) <= 1.5)).astype(np.float32), density,
+             np.log1p(runs["width"]).astype(np.float32), np.log1p(np.minimum(runs["gap"], 50)),
+             runs["open"].astype(np.float32), np.log1p(np.minimum(np.abs(net - fill), 50))]
+    return np.stack(feats, axis=-1).astype(np.float32), fill
+
+
+def network_probability(features: np.ndarray, cfg: FusionConfig) -> np.ndarray:
+    """(H, W) float32 probability that the network is the better candidate: sigmoid(features . coefficients)."""
+    z = features @ np.asarray(cfg.coefficients, np.float32)
+    return (1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))).astype(np.float32)
+
+
+def fuse_holes(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, trusted: np.ndarray,
+               raw: np.ndarray, net: np.ndarray, net_right: np.ndarray, net_valid: np.ndarray,
+               cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """((H, W) float32 fused disparity px, (H, W) bool: pixels that took the network).
+
+    SGBM's value where trusted; in its holes the network where `network_probability` exceeds the
+    threshold and the network answered (`net_valid`), SGBM's row fill elsewhere.
+    """
+    if not (left.shape == right.shape == trusted_disp.shape == trusted.shape == raw.shape == net.shape
+            == net_right.shape == net_valid.shape):
+        raise BackendError(f"fuse_holes needs (H, W) arrays of one size, got {left.shape}, {net.shape}, {trusted.shape}")
+    feats, fill = fusion_features(left, right, trusted_disp, trusted, raw, net, net_right, cfg)
+    # A row without any trusted pixel has no fill: there the network is all there is.
+    no_fill = ~trusted.any(axis=1, keepdims=True)
+    take = ~trusted & net_valid & (no_fill | (network_probability(feats, cfg) > np.float32(cfg.threshold)))
+    return np.where(take, net, fill).astype(np.float32), take

@@ -1,0 +1,72 @@
+"""Filling SGBM's holes (stereonet.fusion): the row runs, and the pick between network and fill."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stereonet.errors import BackendError
+from stereonet.fusion import FEATURES, FusionConfig, fuse_holes, hole_runs
+
+
+def test_hole_runs_give_the_background_fill_width_gap_and_openness():
+    disp = np.array([[5, 0, 0, 9, 0, 0], [0, 0, 0, 0, 0, 0]], np.float32)
+    trusted = disp > 0
+    runs = hole_runs(disp, trusted)
+    assert runs["fill"][0].tolist() == [5, 5, 5, 9, 9, 9]  # min of the bounds; the open end copies its one bound
+    assert runs["width"][0].tolist() == [0, 2, 2, 0, 2, 2]
+    assert runs["gap"][0].tolist() == [0, 4, 4, 0, 0, 0]
+    assert runs["open"][0].tolist() == [False, False, False, False, True, True]
+    assert runs["fill"][1].tolist() == [0] * 6 and runs["open"][1].all()  # no trusted pixel in the row
+
+
+def _scene(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    h, w, d = 24, 64, 4
+    wide = rng.integers(30, 220, (h, w + d)).astype(np.uint8)
+    left, right = wide[:, :w].copy(), wide[:, d:d + w].copy()
+    truth = np.full((h, w), float(d), np.float32)
+    trusted = np.ones((h, w), bool)
+    trusted[:, 20:40] = False  # a hole
+    trusted[5] = False  # a row SGBM matched nowhere
+    return left, right, np.where(trusted, truth, 0), trusted, truth
+
+
+def _coefficients(bias: float) -> tuple[float, ...]:
+    return (bias,) + (0.0,) * (len(FEATURES) - 1)
+
+
+def test_fuse_holes_takes_the_network_or_the_fill_as_the_model_says():
+    left, right, sgbm, trusted, truth = _scene()
+    net = truth + 2.0  # the network is off by 2 px everywhere
+    valid = np.ones_like(trusted)
+    for bias, expect_net in ((-5.0, False), (5.0, True)):
+        cfg = FusionConfig(coefficients=_coefficients(bias))
+        fused, took = fuse_holes(left, right, sgbm, trusted, -np.ones_like(net), net, net, valid, cfg)
+        assert (fused[trusted] == truth[trusted]).all()  # SGBM's trusted pixels are never replaced
+        hole = ~trusted
+        hole[5] = False
+        assert (took[hole] == expect_net).all()
+        assert np.allclose(fused[hole], (net if expect_net else truth)[hole])
+        assert took[5].all() and np.allclose(fused[5], net[5])  # no fill in that row: the network
+    # The default model prefers the candidate that explains the images: here the fill is exact.
+    fused, took = fuse_holes(left, right, sgbm, trusted, -np.ones_like(net), truth + 6.0, truth + 6.0, valid,
+                             FusionConfig())
+    assert np.mean(took[:, 22:38][np.arange(24) != 5]) < 0.1
+
+
+def test_fuse_holes_leaves_the_fill_where_the_network_did_not_answer():
+    left, right, sgbm, trusted, truth = _scene()
+    valid = np.zeros_like(trusted)
+    fused, took = fuse_holes(left, right, sgbm, trusted, -np.ones_like(truth), truth + 2, truth + 2, valid,
+                             FusionConfig(coefficients=_coefficients(5.0)))
+    assert not took.any()
+    with pytest.raises(BackendError, match="one size"):
+        fuse_holes(left, right, sgbm, trusted, truth[:3], truth, truth, valid, FusionConfig())
+
+
+@pytest.mark.parametrize("bad", [{"coefficients": (1.0,)}, {"threshold": 1.0}, {"density_radius": 0},
+                                 {"texture_std": 0.0}, {"coefficients": (float("nan"),) * len(FEATURES)}])
+def test_config_refuses_bad_values(bad):
+    with pytest.raises(BackendError, match="fusion"):
+        FusionConfig(**bad)
