@@ -38,7 +38,7 @@ from pipeline.labelling_output import (
     verified_kept, write_cause,
 )
 from pipeline.labelling_pool import WorkerLost, outcomes
-from pipeline.labelling_work import STEPS, FrameOutcome, FrameWork, target_size
+from pipeline.labelling_work import LOW_CONFIDENCE, STEPS, FrameOutcome, FrameWork, target_size
 from pipeline.run_interrupt import interrupt_guard
 from pipeline.run_lock import RunLocked, hold_run_lock, lock_name
 from pipeline.shards import (
@@ -47,7 +47,12 @@ from pipeline.shards import (
 )
 
 __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
-           "check_writable"]  # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
+           "check_writable", "DEFAULT_MIN_CONFIDENCE", "summarize_confidence"]
+# LabellingError, part_index_name, check_writable: from pipeline.labelling_output
+
+# The default of --min-confidence: chosen on synthetic scenes and degraded copies of them, checked on
+# the real GT frames and their degraded copies (benchmarks/bench_confidence.py, README "Depth confidence").
+DEFAULT_MIN_CONFIDENCE = 0.3
 
 
 @dataclass(frozen=True)
@@ -60,7 +65,9 @@ class LabelRunConfig:
     scoring (pipeline.depth_scores): the first `score_per_shard` frames with GT of each shard are
     scored (0: none), with SGBM beside a backend that is not SGBM when `score_sgbm`.  A sample,
     because scoring is not free: KITTI-style hole filling plus one SGBM pass cost about half a
-    second per 1242x375 frame on one core."""
+    second per 1242x375 frame on one core.  Unlike the rest, `min_confidence` changes which frames
+    are labelled (frames whose depth confidence is below it are left out and listed as failures),
+    so it is part of the run's config (section `filter`)."""
 
     frames_per_shard: int = field(default=256, metadata={"help": "Frames per shard file (K)."})
     workers: int = field(default=1, metadata={"help": "Parallel worker processes."})
@@ -77,8 +84,13 @@ class LabelRunConfig:
         "help": "Score the depth on the first N frames with GT of each shard (0: none)."})
     score_sgbm: bool = field(default=True, metadata={
         "help": "SGBM scored beside the backend on frames with GT (the depth gate's reference)."})
+    min_confidence: float = field(default=DEFAULT_MIN_CONFIDENCE, metadata={
+        "help": "Leave out (list in failures.csv) the frames whose depth confidence without GT is below "
+                "this (0..1; 0: keep all; see stereonet.confidence)."})
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.min_confidence, (int, float)) and 0 <= self.min_confidence <= 1):
+            raise LabellingError(f"min_confidence must be a number in [0, 1], got {self.min_confidence!r}")
         if self.score_per_shard < 0:
             raise LabellingError(f"score_per_shard must be >= 0, got {self.score_per_shard}")
         if self.frames_per_shard < 1 or self.workers < 1:
@@ -107,9 +119,15 @@ class RunSummary:
     index_path: Path | None = None
     notes: list[str] = field(default_factory=list)  # what the run did that the user must know
 
+    @property
+    def low_confidence(self) -> list[tuple[str, str]]:
+        """The failures that are frames left out for a depth confidence below min_confidence."""
+        return [f for f in self.failures if str(f[1]).startswith(LOW_CONFIDENCE)]
+
     def as_dict(self) -> dict[str, Any]:
         return {"out": str(self.out), "groups": len(self.groups), "kept": len(self.kept),
                 "written": len(self.written), "frames": self.frames, "failed": len(self.failures),
+                "low_confidence": len(self.low_confidence),
                 "wall_seconds": round(self.wall_seconds, 3),
                 "frames_per_second": round(self.frames / self.wall_seconds, 3) if self.wall_seconds else None,
                 "step_seconds": {k: round(v, 4) for k, v in self.seconds.items()},
@@ -157,7 +175,8 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     k = run.frames_per_shard
     stage_config = {"labels": config.to_dict(), "depth": {"backend": backend.name, **backend.config()},
                     "shards": {"frames_per_shard": k, "store_depth": run.store_depth, "image_gzip": run.image_gzip,
-                               "schema_version": SCHEMA_VERSION}}
+                               "schema_version": SCHEMA_VERSION},
+                    "filter": {"min_confidence": run.min_confidence}}
     chash, mhash = config_hash(stage_config), manifest.content_hash
     num_groups = math.ceil(len(rows) / k)
     groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
@@ -172,7 +191,8 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     for i in _scored_rows(rows, k, run.score_per_shard):
         records[i]["score"] = True
     work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors,
-                     scorer=DepthScorer(backend.name, run.score_sgbm), image_gzip=run.image_gzip)
+                     scorer=DepthScorer(backend.name, run.score_sgbm), image_gzip=run.image_gzip,
+                     min_confidence=run.min_confidence)
     attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
     indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
     with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
@@ -242,6 +262,7 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
                 bar: tqdm) -> None:
     failures: list[list[str]] = []
     scores: list[list] = []  # [frame_id, score row] of the group's frames with GT
+    confidences: list[list] = []  # [frame_id, {"confidence", "terms"}] of the group's frames that have one
     width, height = target
     writer = ShardWriter(path, height=height, width=width, num_levels=config.num_levels,
                          attrs=attrs, store_depth=run.store_depth, image_gzip=run.image_gzip)
@@ -251,6 +272,8 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
             for step, sec in outcome.seconds.items():
                 summary.seconds[step] = summary.seconds.get(step, 0.0) + sec
             tick = time.perf_counter()
+            if outcome.confidence is not None:
+                confidences.append([outcome.frame_id, outcome.confidence])
             if outcome.frame is None:
                 failures.append([outcome.frame_id, outcome.error])
             else:
@@ -262,6 +285,7 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
             bar.update(1)
         writer.attrs["failures"] = failures
         writer.attrs["depth_scores"] = scores
+        writer.attrs["depth_confidence"] = confidences
         tick = time.perf_counter()
     summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
 
@@ -301,6 +325,20 @@ def _finish(out: Path, groups: list[int], stage_config: dict, chash: str, mhash:
     return path
 
 
+def summarize_confidence(rows: list[list[Any]], min_confidence: float) -> dict[str, Any] | None:
+    """index.json's `depth_confidence` from the shards' [frame_id, {"confidence", "terms"}] rows:
+    min_confidence, frames (with a confidence), kept / dropped (below min_confidence), mean and min
+    of the kept frames, and `frames_confidence` {frame_id: confidence} of every frame; None when no
+    frame has one (shards written before the confidence existed)."""
+    if not rows:
+        return None
+    values = {fid: float(c["confidence"]) for fid, c in rows}
+    kept = [v for v in values.values() if v >= min_confidence]
+    return {"min_confidence": min_confidence, "frames": len(values), "kept": len(kept),
+            "dropped": len(values) - len(kept), "mean": float(sum(kept) / len(kept)) if kept else None,
+            "min": min(kept) if kept else None, "frames_confidence": dict(sorted(values.items()))}
+
+
 def merge_index(directory: str | Path) -> Path:
     """Join `index-*-of-M.json` parts into failures.csv and then index.json; returns its path."""
     out = Path(directory)
@@ -333,7 +371,10 @@ def merge_index(directory: str | Path) -> Path:
     # Scores come from the shards themselves, so kept shards of a resumed run count too.
     scores = [row for s in shards for row in (shard_status(out / s["file"]) or {}).get("depth_scores", [])]
     depth_scores = summarize_scores(scores, first["config"]["depth"]["backend"])
+    confidences = [row for s in shards for row in (shard_status(out / s["file"]) or {}).get("depth_confidence", [])]
+    min_confidence = first["config"].get("filter", {}).get("min_confidence", 0.0)
     index = {**{k: first[k] for k in keep}, "num_frames": sum(s["frames"] for s in shards),
              "num_failures": len(failures), "shards": shards, "depth_scores": depth_scores,
+             "depth_confidence": summarize_confidence(confidences, min_confidence),
              "quality_gates": [g.to_dict() for g in labels_gates(depth_scores)]}
     return write_index(out, index)  # last: the commit of the whole run

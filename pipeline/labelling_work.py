@@ -22,9 +22,20 @@ from labels.segment import segment_depth
 from pipeline.frames import StereoFrame
 from pipeline.shards import IMAGE_GZIP_LEVEL, LabelledFrame, encode_frame
 
-__all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry"]
+__all__ = ["FrameOutcome", "FrameWork", "target_size", "frame_geometry", "LOW_CONFIDENCE", "low_confidence_reason"]
 
 STEPS = ("read", "depth", "segment", "quadtree", "score", "encode")
+LOW_CONFIDENCE = "LowConfidence"  # the failure reason's first word for a frame dropped by min_confidence
+
+
+def low_confidence_reason(confidence: dict | None, min_confidence: float) -> str | None:
+    """The failure reason of a frame whose depth confidence is below `min_confidence`, else None
+    (also for a backend that reports no confidence)."""
+    if not confidence or min_confidence <= 0 or confidence["confidence"] >= min_confidence:
+        return None
+    terms = ", ".join(f"{k} {v:.3f}" for k, v in confidence.get("terms", {}).items())
+    return (f"{LOW_CONFIDENCE}: depth confidence {confidence['confidence']:.3f} is below min_confidence "
+            f"{min_confidence:g}; not labelled" + (f" ({terms})" if terms else ""))
 
 
 def target_size(sizes: list[tuple[int, int]], config: LabelConfig) -> tuple[int, int]:
@@ -71,6 +82,8 @@ class FrameOutcome:
 
     Between the steps of a split run `frame` holds the step's product (see FrameWork.read/depth).
     scores: the depth scores of a frame with GT (pipeline.depth_scores), else None.
+    confidence: the depth backend's frame confidence (DepthResult.confidence), also of a frame it
+    dropped for being below the run's min_confidence.
     """
 
     index: int
@@ -79,6 +92,7 @@ class FrameOutcome:
     error: str | None
     seconds: dict[str, float]
     scores: dict | None = None
+    confidence: dict | None = None  # the depth's frame confidence {"confidence", "terms"}, if it has one
 
 
 class FrameWork:
@@ -88,16 +102,18 @@ class FrameWork:
     frame_id, drive and split the shards record; errors: the exception types that mark one frame
     as failed (anything else is a bug and stops the run); scorer: (frame, depth result) -> score
     row or None (pipeline.depth_scores.DepthScorer), called for the rows marked `"score": True`;
-    image_gzip: the image chunk's gzip level (None: no deflate), as the shard writer's.
+    image_gzip: the image chunk's gzip level (None: no deflate), as the shard writer's;
+    min_confidence: a frame whose depth confidence is below this is not labelled but fails with a
+    reason starting LOW_CONFIDENCE (0: none is dropped).
     """
 
     def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
                  config: LabelConfig, target: tuple[int, int], store_depth: bool,
                  errors: tuple[type[BaseException], ...], scorer: Callable | None = None,
-                 image_gzip: int | None = IMAGE_GZIP_LEVEL) -> None:
+                 image_gzip: int | None = IMAGE_GZIP_LEVEL, min_confidence: float = 0.0) -> None:
         self.load, self.backend, self.rows = load, backend, rows
         self.config, self.target, self.store_depth, self.errors = config, target, store_depth, errors
-        self.scorer, self.image_gzip = scorer, image_gzip
+        self.scorer, self.image_gzip, self.min_confidence = scorer, image_gzip, min_confidence
 
     def __call__(self, index: int) -> FrameOutcome:
         """All three steps in this process (CPU backends: each worker runs its own depth)."""
@@ -122,12 +138,16 @@ class FrameWork:
         if part.error is not None:
             return part
         frame, result = part.frame
+        confidence = getattr(result, "confidence", None)
+        low = low_confidence_reason(confidence, self.min_confidence)
+        if low is not None:
+            return FrameOutcome(part.index, part.frame_id, None, low, part.seconds, confidence=confidence)
         done = self._guard(part.index, part.seconds,
                            lambda: self._label(frame, result, self.rows[part.index], part.seconds))
         if done.error is not None:
-            return done
+            return replace(done, confidence=confidence)
         encoded, scores = done.frame
-        return replace(done, frame=encoded, scores=scores)
+        return replace(done, frame=encoded, scores=scores, confidence=confidence)
 
     def _guard(self, index: int, seconds: dict[str, float], step: Callable[[], Any]) -> FrameOutcome:
         """Run one step; an expected per-frame error becomes a failed outcome naming its cause."""

@@ -46,7 +46,7 @@ FILTERS = ("gzip", "shuffle", "fletcher32")
 
 REQUIRED_ATTRS = ("schema_version", "num_frames", "num_levels", "image_height", "image_width", "config",
                   "config_hash", "manifest_hash", "qseg_version", "class_names", "class_colors")
-JSON_ATTRS = ("class_names", "class_colors", "config", "failures", "depth_scores")  # stored as JSON text
+JSON_ATTRS = ("class_names", "class_colors", "config", "failures", "depth_scores", "depth_confidence")  # stored as JSON text
 
 
 def level_group(level: int) -> str:

@@ -396,7 +396,9 @@ class ShardReader:
 
     def frame_table(self) -> pd.DataFrame:
         """One row per frame from the small datasets only: frame_id, drive, split, ground_source,
-        count_<class> and count_ignore (pixels), nodes_q<l>, leaves_q<l>, leaf_area_q<l>."""
+        count_<class> and count_ignore (pixels), nodes_q<l>, leaves_q<l>, leaf_area_q<l>, and
+        `confidence`, the depth's frame confidence from the `depth_confidence` attribute (NaN in
+        shards written before it existed)."""
         f = self._h5()
         table = {k: [s.decode() for s in f[k][:]] for k in ("frame_id", "drive", "split")}
         table["ground_source"] = f["ground_source"][:]
@@ -408,6 +410,8 @@ class ShardReader:
             data = f[key][:]
             for j in range(L):
                 table[f"{prefix}_q{L - 1 - j}"] = data[:, j]
+        confidence = {fid: c["confidence"] for fid, c in self.attrs.get("depth_confidence", [])}
+        table["confidence"] = np.array([confidence.get(fid, np.nan) for fid in table["frame_id"]], dtype=np.float64)
         return pd.DataFrame(table)
 
 

@@ -104,6 +104,13 @@ def summarize(table: pd.DataFrame, by: str | None = None) -> pd.DataFrame:
             out[f"{prefix}_{lv}"] = totals[f"{prefix}_{lv}"] / scale
     leaves = totals[[f"leaves_{lv}" for lv in levels]].sum(axis=1)
     out["pixels_per_leaf"] = pixels / leaves.where(leaves > 0)
+    if "confidence" in table.columns:  # the depth's frame confidence (NaN: not recorded)
+        conf = table["confidence"].astype(np.float64)
+        keys = pd.Series("all", index=table.index) if by is None else table[by]
+        stats = conf.groupby(keys, sort=True).agg(["count", "mean", "min"])
+        out["confidence_frames"] = stats["count"].reindex(out.index).fillna(0).astype(np.int64).to_numpy()
+        out["confidence_mean"] = stats["mean"].reindex(out.index).to_numpy()
+        out["confidence_min"] = stats["min"].reindex(out.index).to_numpy()
     out.index.name = by or "group"
     return out
 
@@ -119,13 +126,16 @@ def _row_to_json(row: pd.Series, levels: list[str]) -> dict:
         "level_nodes": {lv: num(row[f"nodes_{lv}"]) for lv in levels},
         "level_leaves": {lv: num(row[f"leaves_{lv}"]) for lv in levels},
         "pixels_per_leaf": num(row["pixels_per_leaf"]),
+        "depth_confidence": {"frames": int(row.get("confidence_frames", 0)), "mean": num(row.get("confidence_mean")),
+                             "min": num(row.get("confidence_min"))},
     }
 
 
 def summary_to_json(overall: pd.DataFrame, grouped: pd.DataFrame | None = None) -> dict:
     """The `--json` document: the overall numbers at the top level (keys `frames`,
     `class_fraction`, `ignore_fraction`, `level_area_fraction`, `level_nodes`, `level_leaves`,
-    `pixels_per_leaf`) and, with a breakdown, `by` (its column) and `groups` {name: same keys}."""
+    `pixels_per_leaf`, `depth_confidence` {frames, mean, min}: the depth's frame confidence over the
+    frames that record one) and, with a breakdown, `by` (its column) and `groups` {name: same keys}."""
     levels = [c[len("area_"):] for c in overall.columns if c.startswith("area_")]
     doc = _row_to_json(overall.iloc[0], levels)
     if grouped is not None:
@@ -155,11 +165,19 @@ def format_summary(overall: pd.DataFrame, grouped: pd.DataFrame | None = None) -
         nodes[f"{name} nodes"] = table[f"nodes_{name}"].to_numpy()
         nodes[f"{name} leaves"] = table[f"leaves_{name}"].to_numpy()
     counts = nodes.to_string(float_format=lambda x: f"{x:.1f}")
-    return "\n".join([
+    blocks = [
         "class distribution (classes: % of valid pixels; ignore: % of all pixels)", classes, "",
         "quadtree levels: % of image area decided (leaves) at each level", areas, "",
         "nodes and leaves per frame", counts,
-    ])
+    ]
+    if "confidence_frames" in table.columns and table["confidence_frames"].sum() > 0:
+        conf = pd.DataFrame(index=pct.index)
+        conf["frames"] = table["confidence_frames"].to_numpy()
+        conf["mean"] = table["confidence_mean"].to_numpy()
+        conf["min"] = table["confidence_min"].to_numpy()
+        blocks += ["", "depth confidence without GT (0..1, per frame; stereonet.confidence)",
+                   conf.to_string(float_format=lambda x: f"{x:.3f}")]
+    return "\n".join(blocks)
 
 
 @dataclass

@@ -13,13 +13,15 @@ from pipeline.commands.cli_errors import user_errors
 from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import device_option, json_option, progress_option
 from pipeline.labelling import LabelRunConfig
+from stereonet.confidence import ConfidenceConfig
+from stereonet.fusion import FusionConfig
 from stereonet.uncertainty import UncertaintyConfig
 
 # The fields with a flag of their own (every field is reachable with --set / --config).
 LABEL_FLAGS = ("num_levels", "close_max", "middle_max", "distance", "ground_tolerance", "disparity_tolerance",
                "camera_height", "resize")
 RUN_FLAGS = ("frames_per_shard", "workers", "num_shards", "shard_index", "store_depth", "image_gzip", "overwrite",
-             "score_per_shard", "score_sgbm")
+             "score_per_shard", "score_sgbm", "min_confidence")
 
 
 def _report_depth(index: dict, as_json: bool) -> None:
@@ -50,8 +52,9 @@ def _report_depth(index: dict, as_json: bool) -> None:
 @click.option("--allow-failures", default=0, show_default=True, help="Exit 0 despite up to N failed frames.")
 @json_option()
 @progress_option()
-@config_options({"labels": LabelConfig, "run": LabelRunConfig, "uncertainty": UncertaintyConfig},
-                {"run": RUN_FLAGS, "labels": LABEL_FLAGS, "uncertainty": ()},
+@config_options({"labels": LabelConfig, "run": LabelRunConfig, "uncertainty": UncertaintyConfig,
+                 "fusion": FusionConfig, "confidence": ConfidenceConfig},
+                {"run": RUN_FLAGS, "labels": LABEL_FLAGS, "uncertainty": (), "fusion": (), "confidence": ()},
                 example="labels.fit_iterations=200",
                 rename={"run.score_per_shard": "--score-frames", "run.score_sgbm": "--no-sgbm-score"},
                 shown={"labels.disparity_tolerance": f"per --depth: {disparity_tolerance_help()}"})
@@ -68,7 +71,11 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     Every field of LabelConfig ([labels]) and LabelRunConfig ([run]) can be set with --set or
     --config, also those without a flag (e.g. --set labels.fit_iterations=200); so can the fused
     backend's disparity uncertainty ([uncertainty], stereonet.uncertainty.UncertaintyConfig: e.g.
-    --set uncertainty.edge_radius=0, or uncertainty.enabled=false for labels without it).
+    --set uncertainty.edge_radius=0, or uncertainty.enabled=false for labels without it), how it
+    fills SGBM's holes ([fusion], stereonet.fusion.FusionConfig), and every backend's frame
+    confidence ([confidence], stereonet.confidence.ConfidenceConfig).  Frames whose depth
+    confidence is below --min-confidence are left out and listed in failures.csv (they do not make
+    the exit status 1).
 
     \b
     Example:
@@ -88,12 +95,17 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     uncertainty: UncertaintyConfig | None = config.build("uncertainty") if "uncertainty" in config.raw else None
     if uncertainty is not None and depth != "fused":
         raise click.ClickException(f"[uncertainty] is set, but --depth {depth} reports no uncertainty (only fused does)")
+    fusion: FusionConfig | None = config.build("fusion") if "fusion" in config.raw else None
+    if fusion is not None and depth != "fused":
+        raise click.ClickException(f"[fusion] is set, but --depth {depth} fuses nothing (only fused does)")
+    confidence: ConfidenceConfig | None = config.build("confidence") if "confidence" in config.raw else None
     try:
         with user_errors():
             check_writable(Path(out))  # before scanning a large root, not after
             with interrupt_guard():  # from here on a SIGINT always ends the command (exit 130)
                 manifest = manifest_or_root(source)
-                backend = make_backend(depth, checkpoint=checkpoint, device=device, uncertainty=uncertainty)
+                backend = make_backend(depth, checkpoint=checkpoint, device=device, uncertainty=uncertainty,
+                                       fusion=fusion, confidence=confidence)
                 summary = run_labelling(manifest, out, backend, label_config, run,
                                         frame_errors=(FrameError, BackendError))
     except KeyboardInterrupt:
@@ -101,10 +113,15 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
         click.echo(f"labels: interrupted; the complete shards in {out} are kept, rerun to resume", err=True)
         raise SystemExit(130) from None
     _report_run(summary, out, as_json)
-    if summary.failures:
-        click.echo(f"{len(summary.failures)} frames failed (see {out}/failures.csv or the index parts); "
-                   f"first: {summary.failures[0][0]}: {summary.failures[0][1]}", err=True)
-        if len(summary.failures) > allow_failures:
+    low = summary.low_confidence
+    if low:
+        click.echo(f"{len(low)} frames left out: depth confidence below --min-confidence {run.min_confidence:g} "
+                   f"(see {out}/failures.csv); first: {low[0][0]}: {low[0][1]}", err=True)
+    failed = [f for f in summary.failures if f not in low]
+    if failed:
+        click.echo(f"{len(failed)} frames failed (see {out}/failures.csv or the index parts); "
+                   f"first: {failed[0][0]}: {failed[0][1]}", err=True)
+        if len(failed) > allow_failures:
             raise SystemExit(1)
 
 

@@ -1,0 +1,158 @@
+"""The per-frame depth confidence (stereonet.confidence) against the real D1-all, on frames and degraded copies.
+
+For each frame (default: the five real KITTI frames with GT in ../shared/realdata; `--synthetic ROOT`:
+synthetic scenes with exact GT instead) and its degraded copies (`benchmarks/degrade.py`: darkened,
+noisy, blurred, over-exposed, two levels each, both views alike) it runs each backend asked for,
+scores its disparity against the GT (D1-all, holes filled KITTI-style) and records the frame
+confidence the backend computed without GT.  It reports, per backend:
+
+- Spearman's rank correlation between the confidence and D1-all, sign flipped (1: the confidence
+  orders the frames exactly by how wrong their depth is; the target is >= 0.8);
+- the threshold check: at the run's `--min-confidence` (default: labels' default) every untouched
+  frame must be kept and every copy whose D1-all is over 40 % dropped;
+- with `--fit`, the weights of the confidence's terms (a grid) that give the best worst-case
+  Spearman over the backends, and the threshold halfway (geometric mean) between the lowest
+  confidence of an untouched frame and the highest of a copy over 40 %: how the defaults of
+  ConfidenceConfig.weights and labels' --min-confidence were chosen, on `--synthetic` frames.
+
+Prints a table and writes benchmarks/out/confidence.json (`--out`).  Usage:
+
+    python benchmarks/bench_confidence.py --checkpoint runs/stereonet-real/stereonet.pt
+    python benchmarks/bench_confidence.py --checkpoint CKPT --synthetic runs/fusion-synth --fit
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import torch
+
+from pipeline.depth_backends import make_backend
+from pipeline.io_utils import atomic_write_text
+from pipeline.labelling import DEFAULT_MIN_CONFIDENCE
+from pipeline.manifest import manifest_or_root
+from stereonet.confidence import TERMS, ConfidenceConfig, frame_confidence
+from stereonet.evaluate import disparity_metrics, fill_invalid
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from degrade import degraded_copies  # noqa: E402
+from real_frames import load_real_frame, real_frame_names  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "out" / "confidence.json"
+BAD_D1 = 0.40  # copies above this D1-all must be dropped
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation (average ranks for ties)."""
+    ra, rb = pd.Series(a).rank().to_numpy(), pd.Series(b).rank().to_numpy()
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def frames_of(args) -> list[tuple[str, object]]:
+    if args.synthetic:
+        man = manifest_or_root(args.synthetic)
+        return [(man.rows["frame_id"][i], man.load_frame(i)) for i in range(min(args.frames, len(man)))]
+    names = [n for n in real_frame_names(kitti_only=True) if not args.only or n in args.only]
+    return [(name, load_real_frame(name)) for name in names]
+
+
+def measure(backends: dict, frames: list) -> list[dict]:
+    rows = []
+    for name, frame in frames:
+        for tag, copy in [("untouched", frame)] + degraded_copies(frame):
+            for backend_name, backend in backends.items():
+                result = backend(copy)
+                d1 = disparity_metrics(fill_invalid(result.disparity, result.valid), copy.gt_disparity)["d1_all"]
+                rows.append({"frame": str(name), "copy": tag, "backend": backend_name, "d1_all": d1,
+                             "confidence": result.confidence["confidence"], **result.confidence["terms"]})
+                print(f"{name:<28} {tag:<10} {backend_name:<9} D1-all {100 * d1:5.1f} %  confidence "
+                      f"{rows[-1]['confidence']:.3f}  " + " ".join(f"{t} {rows[-1][t]:.3f}" for t in TERMS), flush=True)
+    return rows
+
+
+def check(rows: pd.DataFrame, cfg: ConfidenceConfig, threshold: float) -> dict:
+    """Spearman and the threshold outcome per backend, with confidences recomputed from the terms by cfg."""
+    out = {}
+    for backend, part in rows.groupby("backend", sort=False):
+        conf = np.array([frame_confidence(r, cfg) for r in part[list(TERMS)].to_dict("records")])
+        untouched = (part["copy"] == "untouched").to_numpy()
+        bad = (~untouched) & (part["d1_all"].to_numpy() > BAD_D1)
+        out[backend] = {
+            "frames": int(len(part)), "spearman": -spearman(conf, part["d1_all"].to_numpy()),
+            "untouched_kept": int((conf[untouched] >= threshold).sum()), "untouched": int(untouched.sum()),
+            "bad_dropped": int((conf[bad] < threshold).sum()), "bad": int(bad.sum()),
+            "other_dropped": int((conf[~untouched & ~bad] < threshold).sum()),
+            "lowest_untouched": float(conf[untouched].min()), "highest_bad": float(conf[bad].max()) if bad.any() else None,
+        }
+        out[backend]["passed"] = bool(out[backend]["spearman"] >= 0.8 and out[backend]["untouched_kept"] == untouched.sum()
+                                      and out[backend]["bad_dropped"] == bad.sum())
+    return out
+
+
+def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, float]:
+    """The grid weights with the best worst-case Spearman over the backends, and their threshold."""
+    grid = [0.0, 0.5, 1.0, 2.0]
+    best = None
+    for weights in itertools.product(grid, repeat=len(TERMS)):
+        if not any(weights):
+            continue
+        cfg = ConfidenceConfig(**{**base.to_dict(), "weights": weights})
+        res = check(rows, cfg, 0.0)
+        score = min(r["spearman"] for r in res.values())
+        if best is None or score > best[0] + 1e-9:
+            best = (score, cfg, res)
+    _, cfg, res = best
+    lows = [r["lowest_untouched"] for r in res.values()]
+    highs = [r["highest_bad"] for r in res.values() if r["highest_bad"] is not None]
+    threshold = float(np.sqrt(min(lows) * max(highs))) if highs and max(highs) > 0 else min(lows) / 2
+    return cfg, round(threshold, 2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint (backends stereonet, fused)")
+    parser.add_argument("--backend", action="append", default=None, help="sgbm, stereonet, fused (repeatable; default: fused and sgbm)")
+    parser.add_argument("--synthetic", default=None, help="a synthetic root instead of the real GT frames")
+    parser.add_argument("--frames", type=int, default=6, help="synthetic frames used")
+    parser.add_argument("--min-confidence", type=float, default=DEFAULT_MIN_CONFIDENCE)
+    parser.add_argument("--fit", action="store_true", help="choose the term weights and the threshold on these frames")
+    parser.add_argument("--only", action="append", default=None, help="only this real frame (repeatable; to split a run)")
+    parser.add_argument("--rows", action="append", default=None,
+                        help="reuse the rows of earlier runs' JSON (repeatable: their rows are joined; no backend runs)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=str(OUT))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    names = args.backend or ["fused", "sgbm"]
+    if args.rows:
+        rows = pd.DataFrame([r for path in args.rows for r in json.loads(Path(path).read_text())["rows"]])
+    else:
+        backends = {n: make_backend(n, args.checkpoint, "cpu") for n in names}
+        rows = pd.DataFrame(measure(backends, frames_of(args)))
+    cfg, threshold = ConfidenceConfig(), args.min_confidence
+    report: dict = {"set": args.synthetic or "real KITTI GT frames", "rows": rows.to_dict("records")}
+    if args.fit:
+        cfg, threshold = fit(rows, cfg)
+        report["fitted"] = {"weights": dict(zip(TERMS, cfg.weights)), "min_confidence": threshold}
+        print(f"\nfitted weights {dict(zip(TERMS, cfg.weights))}, threshold {threshold}")
+    report["config"], report["min_confidence"] = cfg.to_dict(), threshold
+    report["check"] = check(rows, cfg, threshold)
+    print(f"\nat min_confidence {threshold} (copies over {100 * BAD_D1:.0f} % D1-all must be dropped, untouched frames kept):")
+    print(f"{'backend':<10}{'frames':>7}{'Spearman':>10}{'untouched kept':>16}{'>40% dropped':>14}{'others dropped':>16}  passed")
+    for backend, r in report["check"].items():
+        print(f"{backend:<10}{r['frames']:>7}{r['spearman']:>10.3f}{r['untouched_kept']:>10}/{r['untouched']:<5}"
+              f"{r['bad_dropped']:>8}/{r['bad']:<5}{r['other_dropped']:>16}  {r['passed']}")
+    atomic_write_text(args.out, json.dumps(report, indent=1, default=float))
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
