@@ -42,7 +42,7 @@ from stereonet.confidence import TERMS, ConfidenceConfig, frame_confidence
 from stereonet.evaluate import disparity_metrics, fill_invalid
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from degrade import degraded_copies  # noqa: E402
+from degrade import KINDS, degraded_copies  # noqa: E402
 from real_frames import load_real_frame, real_frame_names  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "confidence.json"
@@ -63,10 +63,11 @@ def frames_of(args) -> list[tuple[str, object]]:
     return [(name, load_real_frame(name)) for name in names]
 
 
-def measure(backends: dict, frames: list) -> list[dict]:
+def measure(backends: dict, frames: list, kinds: list[str] | None = None, untouched: bool = True) -> list[dict]:
     rows = []
+    chosen = {k: v for k, v in KINDS.items() if kinds is None or k in kinds}
     for name, frame in frames:
-        for tag, copy in [("untouched", frame)] + degraded_copies(frame):
+        for tag, copy in [("untouched", frame)] * untouched + degraded_copies(frame, chosen):
             for backend_name, backend in backends.items():
                 result = backend(copy)
                 d1 = disparity_metrics(fill_invalid(result.disparity, result.valid), copy.gt_disparity)["d1_all"]
@@ -123,6 +124,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=6, help="synthetic frames used")
     parser.add_argument("--min-confidence", type=float, default=DEFAULT_MIN_CONFIDENCE)
     parser.add_argument("--fit", action="store_true", help="choose the term weights and the threshold on these frames")
+    parser.add_argument("--kinds", default=None, help="only these degradations, comma-separated (to split a run)")
+    parser.add_argument("--no-untouched", action="store_true", help="only the degraded copies (to split a run)")
     parser.add_argument("--only", action="append", default=None, help="only this real frame (repeatable; to split a run)")
     parser.add_argument("--rows", action="append", default=None,
                         help="reuse the rows of earlier runs' JSON (repeatable: their rows are joined; no backend runs)")
@@ -136,7 +139,8 @@ def main() -> None:
         rows = pd.DataFrame([r for path in args.rows for r in json.loads(Path(path).read_text())["rows"]])
     else:
         backends = {n: make_backend(n, args.checkpoint, "cpu") for n in names}
-        rows = pd.DataFrame(measure(backends, frames_of(args)))
+        kinds = args.kinds.split(",") if args.kinds else None
+        rows = pd.DataFrame(measure(backends, frames_of(args), kinds, not args.no_untouched))
     cfg, threshold = ConfidenceConfig(), args.min_confidence
     report: dict = {"set": args.synthetic or "real KITTI GT frames", "rows": rows.to_dict("records")}
     if args.fit:

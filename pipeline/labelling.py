@@ -50,9 +50,11 @@ __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "m
            "check_writable", "DEFAULT_MIN_CONFIDENCE", "summarize_confidence"]
 # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
-# The default of --min-confidence: chosen on synthetic scenes and degraded copies of them, checked on
-# the real GT frames and their degraded copies (benchmarks/bench_confidence.py, README "Depth confidence").
-DEFAULT_MIN_CONFIDENCE = 0.3
+# The default of --min-confidence: on 6 synthetic scenes and 72 degraded copies (SGBM's depth), the
+# geometric mean of the lowest untouched frame's confidence and the highest of a copy over 40 % D1-all
+# (benchmarks/bench_confidence.py --synthetic ... --fit), chosen without the real GT frames; checked on
+# them and their degraded copies after (README "Depth confidence").
+DEFAULT_MIN_CONFIDENCE = 0.41
 
 
 @dataclass(frozen=True)

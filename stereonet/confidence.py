@@ -13,8 +13,8 @@ four signals that need no GT, each a share in [0, 1]:
   right image at that disparity (zero-mean normalised cross-correlation >= `zncc_min`), i.e. the
   backend's own depth explains the images.
 
-and maps them to one number, `confidence = prod(term ** weight)` (a weighted geometric mean up to
-normalisation: any one term near 0 pulls the frame down, however good the others are).  The terms
+and maps them to one number, their weighted geometric mean `confidence = prod(term ** weight) ** (1 /
+sum(weight))` (any one term near 0 pulls the frame down, however good the others are).  The terms
 are computed by `confidence_terms`, the number by `frame_confidence` (pure).  The weights were chosen
 on synthetic scenes with exact GT and degraded copies of them (`benchmarks/bench_confidence.py
 --synthetic`), then checked on the real GT frames (`benchmarks/bench_confidence.py`).
@@ -45,14 +45,17 @@ class ConfidenceConfig:
         counts as textured (`texture`, and the pixels `photometric` looks at).
     zncc_min: the 7 x 7 zero-mean normalised cross-correlation at or above which a pixel's disparity
         explains the pair (`photometric`).
-    weights: the exponent of each term of TERMS in the product (0: not used).
+    weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default
+        (0.5, 0.5, 2, 2): the best worst-case Spearman rank correlation with D1-all on 6 synthetic
+        scenes and 72 degraded copies of them (a grid of 0, 0.5, 1, 2 per term;
+        `benchmarks/bench_confidence.py --synthetic ... --fit`), chosen without the real GT frames.
     """
 
     dark_level: int = 10
     bright_level: int = 245
     texture_gradient: float = 6.0
     zncc_min: float = 0.6
-    weights: tuple[float, ...] = (1.0, 0.0, 1.0, 1.0)
+    weights: tuple[float, ...] = (0.5, 0.5, 2.0, 2.0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.dark_level < self.bright_level <= 255:
@@ -63,8 +66,8 @@ class ConfidenceConfig:
         if not -1 <= self.zncc_min <= 1:
             raise BackendError(f"confidence zncc_min must be in [-1, 1], got {self.zncc_min}")
         weights = tuple(self.weights)
-        if len(weights) != len(TERMS) or not all(math.isfinite(w) and w >= 0 for w in weights):
-            raise BackendError(f"confidence weights must be {len(TERMS)} finite numbers >= 0 (one per term "
+        if len(weights) != len(TERMS) or not all(math.isfinite(w) and w >= 0 for w in weights) or not any(weights):
+            raise BackendError(f"confidence weights must be {len(TERMS)} finite numbers >= 0, not all 0 (one per term "
                                f"{', '.join(TERMS)}), got {self.weights!r}")
         object.__setattr__(self, "weights", tuple(float(w) for w in weights))
 
@@ -75,8 +78,9 @@ class ConfidenceConfig:
 
 
 def frame_confidence(terms: dict[str, float], cfg: ConfidenceConfig) -> float:
-    """confidence in [0, 1] = prod over TERMS of clip(term, 0, 1) ** weight (terms with weight 0
-    may be missing).  Raises BackendError for a missing or non-finite weighted term."""
+    """confidence in [0, 1] = (prod over TERMS of clip(term, 0, 1) ** weight) ** (1 / sum of the
+    weights) (terms with weight 0 may be missing).  Raises BackendError for a missing or non-finite
+    weighted term."""
     value = 1.0
     for name, weight in zip(TERMS, cfg.weights):
         if weight == 0:
@@ -85,7 +89,7 @@ def frame_confidence(terms: dict[str, float], cfg: ConfidenceConfig) -> float:
         if term is None or not math.isfinite(term):
             raise BackendError(f"frame confidence needs a finite {name!r} term, got {term!r}")
         value *= min(1.0, max(0.0, float(term))) ** weight
-    return float(value)
+    return float(value ** (1.0 / sum(cfg.weights)))
 
 
 def _grey(image: np.ndarray) -> np.ndarray:

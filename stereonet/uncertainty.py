@@ -43,7 +43,8 @@ __all__ = ["UncertaintyConfig", "lr_inconsistency", "disparity_sigma", "fit_sigm
 class UncertaintyConfig:
     """How the fused backend bounds the error of its disparity, per pixel (px, one sigma).
 
-    enabled: False gives no uncertainty (labels exactly as without it; one network pass, not two).
+    enabled: False gives no uncertainty (labels exactly as without it; the fused backend still makes its
+        second, mirrored network pass: its hole rule reads the network's left-right consistency).
     quantile: the share of a frame's SGBM-trusted pixels whose |d_net - d_sgbm| the fitted sigma
         covers (0.68: one standard deviation of a normal error).
     bands: the number of equally populated bands of left-right inconsistency the fit uses.

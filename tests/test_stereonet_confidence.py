@@ -17,11 +17,13 @@ def _pair(shift: int = 4, size: tuple[int, int] = (40, 80), seed: int = 0) -> tu
     return wide[:, :w].copy(), wide[:, shift:shift + w].copy()
 
 
-def test_frame_confidence_is_the_weighted_product_of_clipped_terms():
+def test_frame_confidence_is_the_weighted_geometric_mean_of_clipped_terms():
     cfg = ConfidenceConfig(weights=(1.0, 0.0, 2.0, 0.5))
     terms = {"exposure": 0.9, "sgbm_density": 0.5, "photometric": 0.64}  # texture: weight 0, may be missing
-    assert frame_confidence(terms, cfg) == pytest.approx(0.9 * 0.25 * 0.8)
-    assert frame_confidence({**terms, "exposure": 1.7}, cfg) == pytest.approx(0.25 * 0.8)  # clipped to 1
+    assert frame_confidence(terms, cfg) == pytest.approx((0.9 * 0.25 * 0.8) ** (1 / 3.5))
+    assert frame_confidence({**terms, "exposure": 1.7}, cfg) == pytest.approx((0.25 * 0.8) ** (1 / 3.5))  # clipped
+    assert frame_confidence({"exposure": 0.7, "texture": 0.7, "sgbm_density": 0.7, "photometric": 0.7},
+                            ConfidenceConfig()) == pytest.approx(0.7)  # equal terms: that value
     assert frame_confidence({**terms, "photometric": -0.2}, cfg) == 0.0
     # Monotone: a worse term never raises the confidence.
     assert frame_confidence({**terms, "sgbm_density": 0.3}, cfg) < frame_confidence(terms, cfg)
@@ -31,7 +33,7 @@ def test_frame_confidence_is_the_weighted_product_of_clipped_terms():
         frame_confidence({**terms, "photometric": float("nan")}, cfg)
 
 
-@pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0)},
+@pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0)}, {"weights": (0,) * 4},
                                  {"dark_level": 200, "bright_level": 100}, {"zncc_min": 1.5},
                                  {"texture_gradient": float("inf")}])
 def test_config_refuses_bad_values_naming_them(bad):
