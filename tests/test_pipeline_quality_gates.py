@@ -105,8 +105,11 @@ def test_labels_with_a_random_weights_network_warns_loudly(gt_root, tmp_path):
     torch.manual_seed(0)
     ckpt = tmp_path / "random.pt"
     save_checkpoint(ckpt, build_model(small_config()), step=0)
+    # --min-confidence 0: the depth confidence filter would leave such frames out; here they must be
+    # labelled and scored so that the gate can warn.
     res = CliRunner().invoke(main, ["labels", str(gt_root), "--out", str(tmp_path / "s"), "--depth", "stereonet",
-                                    "--checkpoint", str(ckpt), "--no-progress", "--num-levels", "4"])
+                                    "--checkpoint", str(ckpt), "--no-progress", "--num-levels", "4",
+                                    "--min-confidence", "0"])
     assert res.exit_code == 0, res.output  # the shards are intact; the warning is about their quality
     assert "WARNING: the depth reference looks broken" in res.stderr
     assert "FAILED depth: D1-all against SGBM" in res.stderr
