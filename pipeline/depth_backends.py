@@ -261,24 +261,9 @@ class FusedBackend:
         return np.where(classic.valid, np.float32(self.uncertainty.sgbm_sigma), sigma).astype(np.float32)
 
 
-def _make_stereonet(checkpoint: str | os.PathLike | None, device: str | None,
-                    confidence: ConfidenceConfig | None = None) -> StereoNetBackend:
-    if checkpoint is None:
-        raise BackendError("backend 'stereonet' needs a checkpoint file (e.g. runs/stereonet/stereonet.pt)")
-    return StereoNetBackend(checkpoint, device, confidence)
-
-
-def _make_fused(checkpoint: str | os.PathLike | None, device: str | None,
-                uncertainty: UncertaintyConfig | None = None, fusion: FusionConfig | None = None,
-                confidence: ConfidenceConfig | None = None) -> FusedBackend:
-    if checkpoint is None:
-        raise BackendError("backend 'fused' needs a stereonet checkpoint file (e.g. runs/stereonet-real/stereonet.pt)")
-    return FusedBackend(checkpoint, device, uncertainty=uncertainty, fusion=fusion, confidence=confidence)
-
-
-BACKENDS: dict[str, Callable[..., Any]] = {
-    "stereonet": _make_stereonet,
-    "fused": _make_fused,
+BACKENDS: dict[str, Callable[..., Any]] = {  # (checkpoint, device, confidence) -> backend
+    "stereonet": lambda checkpoint, device, confidence=None: StereoNetBackend(checkpoint, device, confidence),
+    "fused": lambda checkpoint, device, confidence=None: FusedBackend(checkpoint, device, confidence=confidence),
     "sgbm": lambda checkpoint, device, confidence=None: SgbmBackend(confidence=confidence),
     "gt": lambda checkpoint, device, confidence=None: GtBackend(),
 }
@@ -300,7 +285,7 @@ def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device:
     if name in ("stereonet", "fused"):
         checkpoint = default_checkpoint(checkpoint)  # None: the network that ships with qseg
     if name == "fused":
-        return _make_fused(checkpoint, device, uncertainty, fusion, confidence)
+        return FusedBackend(checkpoint, device, uncertainty=uncertainty, fusion=fusion, confidence=confidence)
     if uncertainty is not None:
         raise BackendError(f"depth backend {name!r} reports no uncertainty: the uncertainty settings are for 'fused'")
     if fusion is not None:

@@ -83,7 +83,7 @@ def test_stereonet_backend_shapes_any_size(tmp_path):
 
 
 @pytest.mark.parametrize("name, checkpoint, match", [("mono", None, "unknown depth backend 'mono'"),
-                                                     ("stereonet", None, "needs a checkpoint"),
+                                                     ("fused", "missing.pt", "no such checkpoint"),
                                                      ("stereonet", "missing.pt", "no such checkpoint")])
 def test_make_backend_errors(tmp_path, name, checkpoint, match):
     with pytest.raises(BackendError, match=match):

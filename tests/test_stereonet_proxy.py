@@ -59,14 +59,13 @@ def test_proxy_term_is_zero_on_the_proxy_and_positive_off_it():
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
 
 
-def test_fused_backend_is_sgbm_where_trusted_and_the_network_elsewhere(tmp_path):
+def test_fused_backend_is_sgbm_where_trusted_and_dense(tmp_path):
+    """SGBM's trusted pixels pass through unchanged; every other pixel gets a value (the hole rule
+    that picks the network or SGBM's fill is tested in test_stereonet_fusion and test_pipeline_depth_backends)."""
     frame = make_frame(64, 128, seed=4)
     ckpt = tmp_path / "net.pt"
     save_checkpoint(ckpt, build_model(small_config()))
     fused = make_backend("fused", ckpt)(frame)
     sgbm = make_backend("sgbm")(frame)
-    net = make_backend("stereonet", ckpt)(frame)
     np.testing.assert_array_equal(fused.disparity[sgbm.valid], sgbm.disparity[sgbm.valid])
-    rest = ~sgbm.valid & net.valid
-    np.testing.assert_array_equal(fused.disparity[rest], net.disparity[rest])
-    assert fused.valid.sum() >= max(sgbm.valid.sum(), net.valid.sum())
+    assert fused.valid.all() and (fused.disparity > 0).all()
