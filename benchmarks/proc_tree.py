@@ -2,7 +2,8 @@
 whole process tree (main process + workers), the time to its first output.
 
 Used by bench_scale.py.  Linux only (reads /proc).  Memory is sampled every `interval` s:
-`peak_rss_mb` sums each process's RSS (pages a forked worker shares with its parent count twice),
+`peak_rss_mb` sums each process's RSS (pages a forked worker shares with its parent count twice;
+at least the main process's own peak from wait4, so a run shorter than one sample is covered),
 `peak_pss_mb` sums the proportional set sizes (shared pages split between their users), the
 better answer to "how much memory does this run take".  The first output is the first line on
 stdout/stderr or the first new file under `watch` (a stage's product, e.g. a shard), whichever
@@ -108,7 +109,11 @@ def measure(cmd: list[str], env: dict | None = None, timeout: float = 600.0,
     peak_rss = peak_pss = 0.0
     first_file = probe_s = None
     killed = ""
-    while proc.poll() is None:
+    status = usage = None
+    while True:
+        done, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if done:
+            break
         rss, pss = _memory(tree_pids(proc.pid))
         peak_rss, peak_pss = max(peak_rss, rss), max(peak_pss, pss)
         now = time.perf_counter() - start
@@ -122,9 +127,12 @@ def measure(cmd: list[str], env: dict | None = None, timeout: float = 600.0,
             killed = f"process tree RSS {rss:.0f} MB over the cap {rss_cap_mb:.0f} MB"
         if killed:
             os.killpg(proc.pid, signal.SIGKILL)  # its own session: the workers go too
+            _, status, usage = os.wait4(proc.pid, 0)
             break
         time.sleep(interval)
-    rc = proc.wait()
+    rc = proc.returncode = os.waitstatus_to_exitcode(status)
+    # the main process's own peak, exact even for a run shorter than one sampling interval
+    peak_rss = max(peak_rss, usage.ru_maxrss / 1024)
     reader.join(timeout=5)
     wall = time.perf_counter() - start
     if first_file is None and watch is not None and set(_files(watch)) - before:
