@@ -113,6 +113,9 @@ ADAPT_STEPS ?= 100
 ADAPT_DIR ?= $(OUT)-stereonet-adapt
 ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threads 1 --workers 1
 CHECKPOINT ?=
+# Frames whose depth confidence (no GT) is below this are listed in failures.csv and left out
+# (pipeline/labelling.py KITTI_MIN_CONFIDENCE; 0 keeps every frame, as `qseg-pipeline labels` does).
+MIN_CONFIDENCE ?= 0.41
 NEEDS_NET = $(filter stereonet fused,$(DEPTH))
 ADAPTING = $(if $(NEEDS_NET),$(if $(CHECKPOINT),,$(filter-out 0,$(ADAPT_STEPS))))
 LABEL_CKPT = $(if $(CHECKPOINT),$(CHECKPOINT),$(if $(ADAPTING),$(ADAPT_DIR)/stereonet.pt,$(SHIPPED_CKPT)))
@@ -126,7 +129,7 @@ $(ADAPT_DIR)/stereonet.pt:
 labels:
 	$(NEED_ROOT)
 	$(if $(ADAPTING),$(MAKE) --no-print-directory $(ADAPT_DIR)/stereonet.pt)
-	qseg-pipeline labels $(KITTI_ROOT) --out $(OUT) --depth $(DEPTH) \
+	qseg-pipeline labels $(KITTI_ROOT) --out $(OUT) --depth $(DEPTH) --min-confidence $(MIN_CONFIDENCE) \
 		$(if $(NEEDS_NET),--checkpoint $(LABEL_CKPT)) $(LABELS_ARGS)
 
 train:
@@ -179,10 +182,10 @@ $(D)/stereonet-eval.json: $(D)/stereonet/.complete
 
 $(D)/shards-stereonet/index.json: $(D)/stereonet/.complete
 	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-stereonet DEPTH=stereonet \
-		CHECKPOINT=$(D)/stereonet/stereonet.pt LABELS_ARGS="--frames-per-shard 64 --no-progress"
+		CHECKPOINT=$(D)/stereonet/stereonet.pt MIN_CONFIDENCE=0 LABELS_ARGS="--frames-per-shard 64 --no-progress"
 
 $(D)/shards-gt/index.json: $(D)/scenes/.complete
-	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-gt DEPTH=gt \
+	$(MAKE) --no-print-directory labels KITTI_ROOT=$(D)/scenes OUT=$(D)/shards-gt DEPTH=gt MIN_CONFIDENCE=0 \
 		LABELS_ARGS="--frames-per-shard 64 --no-progress"
 
 $(D)/stats.json: $(D)/shards-stereonet/index.json $(D)/shards-gt/index.json

@@ -36,7 +36,7 @@ import torch
 
 from pipeline.depth_backends import make_backend
 from pipeline.io_utils import atomic_write_text
-from pipeline.labelling import DEFAULT_MIN_CONFIDENCE
+from pipeline.labelling import KITTI_MIN_CONFIDENCE
 from pipeline.manifest import manifest_or_root
 from stereonet.confidence import TERMS, ConfidenceConfig, frame_confidence
 from stereonet.evaluate import disparity_metrics, fill_invalid
@@ -122,7 +122,7 @@ def main() -> None:
     parser.add_argument("--backend", action="append", default=None, help="sgbm, stereonet, fused (repeatable; default: fused and sgbm)")
     parser.add_argument("--synthetic", default=None, help="a synthetic root instead of the real GT frames")
     parser.add_argument("--frames", type=int, default=6, help="synthetic frames used")
-    parser.add_argument("--min-confidence", type=float, default=DEFAULT_MIN_CONFIDENCE)
+    parser.add_argument("--min-confidence", type=float, default=KITTI_MIN_CONFIDENCE)
     parser.add_argument("--fit", action="store_true", help="choose the term weights and the threshold on these frames")
     parser.add_argument("--kinds", default=None, help="only these degradations, comma-separated (to split a run)")
     parser.add_argument("--no-untouched", action="store_true", help="only the degraded copies (to split a run)")

@@ -48,14 +48,17 @@ from pipeline.shards import (
 )
 
 __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "merge_index", "part_index_name",
-           "check_writable", "DEFAULT_MIN_CONFIDENCE", "summarize_confidence"]
+           "check_writable", "DEFAULT_MIN_CONFIDENCE", "KITTI_MIN_CONFIDENCE", "summarize_confidence"]
 # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
-# The default of --min-confidence: on 6 synthetic scenes and 72 degraded copies (SGBM's depth), the
-# geometric mean of the lowest untouched frame's confidence and the highest of a copy over 40 % D1-all
-# (benchmarks/bench_confidence.py --synthetic ... --fit), chosen without the real GT frames; checked on
-# them and their degraded copies after (README "Depth confidence").
-DEFAULT_MIN_CONFIDENCE = 0.41
+# The threshold `make labels` passes (MIN_CONFIDENCE) for real KITTI roots: on 6 synthetic scenes and
+# 72 degraded copies (SGBM's depth), the geometric mean of the lowest untouched frame's confidence and
+# the highest of a copy over 40 % D1-all (benchmarks/bench_confidence.py --synthetic ... --fit), chosen
+# without the real GT frames; checked on them and their degraded copies after (README "Depth
+# confidence").  The command's own default keeps every frame: the confidence ranks real frames only
+# roughly (Spearman 0.69) and a barely trained network or tiny synthetic scenes score below it.
+KITTI_MIN_CONFIDENCE = 0.41
+DEFAULT_MIN_CONFIDENCE = 0.0
 
 
 # Bounds of the run's size-like fields: a shard's quadtree nodes are held in memory until it is

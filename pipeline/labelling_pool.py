@@ -19,7 +19,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import ctypes
-import ctypes.util
 import multiprocessing as mp
 import os
 import signal
@@ -54,7 +53,7 @@ def die_with_parent(parent: int) -> None:
     """Ask for SIGKILL when the parent process ends (Linux; elsewhere a no-op), and exit at once if
     `parent` is already gone (it died between the fork and this call)."""
     if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc = ctypes.CDLL(None, use_errno=True)  # the process's own symbols, libc's prctl among them
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent:
         os._exit(1)
@@ -63,9 +62,9 @@ def die_with_parent(parent: int) -> None:
 def _init_worker(parent: int) -> None:
     """Worker start: die with the parent, ignore SIGINT, and the default SIGTERM (the parent's
     handler, inherited through fork, would turn it into an exception sent back as a result)."""
-    die_with_parent(parent)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # first: a signal during the start must not raise here
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    die_with_parent(parent)
 
 
 def _call(step: str, arg: Any) -> FrameOutcome:

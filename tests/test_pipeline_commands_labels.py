@@ -123,9 +123,10 @@ def test_bad_output_dir_is_one_line_error(synth_root, tmp_path):
     assert result.exit_code == 1 and "not writable" in result.output
 
 
-def test_stereonet_without_checkpoint_is_refused(synth_root, tmp_path):
-    result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(tmp_path), "--depth", "stereonet"])
-    assert result.exit_code == 1 and "checkpoint" in result.output
+def test_a_missing_stereonet_checkpoint_is_refused(synth_root, tmp_path):
+    result = CliRunner().invoke(main, ["labels", str(synth_root), "--out", str(tmp_path), "--depth", "stereonet",
+                                       "--checkpoint", str(tmp_path / "nope.pt")])
+    assert result.exit_code == 2 and "nope.pt" in result.output
 
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti2015-huyaoyu-Tutorial2020_Stereo"
@@ -165,7 +166,7 @@ def test_uncertainty_settings_reach_the_fused_backend_and_its_record(synth_root,
 
 @pytest.mark.parametrize("depth, item, words", [
     ("gt", "uncertainty.edge_radius=3", "--depth gt reports no uncertainty"),
-    ("fused", "uncertainty.edge_radius=-1", "edge_radius must be an integer >= 0, got -1"),
+    ("fused", "uncertainty.edge_radius=-1", "edge_radius must be an integer within 0..64 px, got -1"),
     ("fused", "uncertainty.edge_jump=0", "edge_jump must be a finite number > 0"),
 ])
 def test_bad_uncertainty_settings_are_one_line_before_any_work(synth_root, tiny_checkpoint, tmp_path, depth, item, words):

@@ -286,10 +286,11 @@ def test_two_process_gloo_stereo_training(tiny_root, tmp_path):
     root, toml = tiny_root
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           *_cli_train(root, out, toml, "--steps", "4", "--workers", "0")[1:]]
+           *_cli_train(root, out, toml, "--steps", "4", "--workers", "0", "--set", "train.log_every=1")[1:]]
     proc = subprocess.run(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     payload = read_checkpoint(out / "stereonet.pt")
     assert payload["world_size"] == 2 and payload["step"] == 4
     assert proc.stdout.count("checkpoint:") == 1  # only rank 0 reports and writes
     assert sorted(p.name for p in out.iterdir()) == ["last.pt", "loss.csv", "stereonet.pt"]
+    assert [line.split(",")[0] for line in (out / "loss.csv").read_text().splitlines()] == ["step", "1", "2", "3", "4"]

@@ -76,7 +76,8 @@ def test_cli_eval_json(synth_root, backend):
 
 
 def test_cli_eval_errors(synth_root, tmp_path):
-    res = CliRunner().invoke(main, ["stereonet", "eval", str(synth_root), "--backend", "stereonet"])
-    assert res.exit_code == 1 and "needs a checkpoint" in res.output
+    res = CliRunner().invoke(main, ["stereonet", "eval", str(synth_root), "--backend", "stereonet",
+                                    "--checkpoint", str(tmp_path / "nope.pt")])
+    assert res.exit_code == 1 and "nope.pt: no such checkpoint file" in res.output
     res = CliRunner().invoke(main, ["stereonet", "eval", str(synth_root), "--backend", "sgbm", "--split", "nope"])
     assert res.exit_code == 1 and "no frames in split 'nope'" in res.output
