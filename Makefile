@@ -33,7 +33,7 @@ help:
 	@echo "make stereonet               train the self-supervised stereo network -> STEREONET_CKPT"
 	@echo "make stereonet-real          adapt the stereo network to REAL_ROOT's own pairs (no labels), score it"
 	@echo "make stereonet-ship          build the shipped stereo checkpoint (synthetic + 20 real odometry pairs)"
-	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=fused|stereonet|sgbm|gt [ADAPT_STEPS=200]   write per-level HDF5 shards"
+	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=fused|stereonet|sgbm|gt [ADAPT_STEPS=100]   write per-level HDF5 shards"
 	@echo "make train SHARDS=.. ARCH=sparse|dense|dense-lite ENCODER=resnet18|resnet50   train the network"
 	@echo "make demo                    the whole method end to end on synthetic scenes -> demo_out/REPORT.md"
 	@echo "make bench                   run every benchmark in benchmarks/"
@@ -136,8 +136,9 @@ train:
 	qseg-train fit --set data.shards=$(SHARDS) --set model.arch=$(ARCH) --set model.encoder=$(ENCODER) \
 		--out $(TRAIN_OUT) $(TRAIN_ARGS)
 
+# bench_scale.py needs a big root: python benchmarks/bench_scale.py ROOT (README "Cost at scale")
 bench:
-	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PYTHON) $$b || exit 1; done
+	@for b in $(filter-out benchmarks/bench_scale.py,$(wildcard benchmarks/bench_*.py)); do echo "== $$b"; $(PYTHON) $$b || exit 1; done
 
 # ---------------------------------------------------------------------------------------------
 # make demo: the whole method on synthetic scenes.  Every step is a file target, so a rerun
