@@ -97,5 +97,5 @@ def gather_floats(values: list[float], ctx: DistContext) -> list[list[float]]:
 
 
 def unwrap(model: torch.nn.Module) -> torch.nn.Module:
-    """The network inside a DDP wrapper (or the model itself)."""
-    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
+    """The network inside a DDP wrapper (its `.module`), or the model itself."""
+    return model.module if hasattr(model, "module") else model

@@ -31,6 +31,7 @@ import torch
 
 from pipeline.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
 from pipeline.errors import CheckpointError
+from pipeline.distributed import unwrap
 from pipeline.io_utils import atomic_path, canonical_json, config_hash, first_sentence
 from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
 from train.errors import TrainError
@@ -82,7 +83,7 @@ def save_checkpoint(path: str | Path, *, config: dict, model: torch.nn.Module, o
     raw = {
         **checkpoint_header(FORMAT, VERSION),
         "config": text, "config_hash": config_hash(config),
-        WEIGHTS_KEY: _unwrap(model).state_dict(),
+        WEIGHTS_KEY: unwrap(model).state_dict(),
         "optimizer": optimizer.state_dict() if optimizer is not None else {},
         "scaler": scaler.state_dict() if scaler is not None else {},
         "step": int(step), "epoch": int(epoch), "batch_in_epoch": int(batch_in_epoch),
@@ -136,7 +137,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
 
 def load_model_weights(model: torch.nn.Module, ckpt: Checkpoint) -> None:
     """Load the weights strictly; a mismatch names the first missing/unexpected/mis-shaped keys."""
-    target = _unwrap(model)
+    target = unwrap(model)
     own = target.state_dict()
     state = ckpt.raw[WEIGHTS_KEY]
     missing = [k for k in own if k not in state]
@@ -162,7 +163,3 @@ def restore_rng(ckpt: Checkpoint) -> None:
         torch.set_rng_state(rng["torch"])
     if "cuda" in rng and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(rng["cuda"])
-
-
-def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
-    return model.module if hasattr(model, "module") else model
