@@ -296,20 +296,22 @@ def _run(source: FrameSource, out: Path, cfg: TrainConfig, model_cfg: StereoNetC
          ctx: DistContext, sizes: list[tuple[int, int]], show_progress: bool, log: Callable[[str], None],
          warn: Callable[[str], None]) -> Path | None:
     writer = ctx.is_main
+    if not writer:
+        log = lambda s: None  # noqa: E731  (only rank 0 reports)
     if writer:
         out.mkdir(parents=True, exist_ok=True)
     lock = hold_run_lock(out, LOCK, what="stereonet training run") if writer else contextlib.nullcontext()
     with lock:
         if writer and not resume:
             (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
-        model, opt, state = _setup(out, cfg, model_cfg, resume, init, ctx.device, log if writer else lambda s: None)
+        model, opt, state = _setup(out, cfg, model_cfg, resume, init, ctx.device, log)
         if writer and resume:
             _trim_log(out / LOG, state.step)
         crop, note = plan_crop(cfg.crop, sizes, model.cfg.factor)
         if note and writer and state.step == 0:
             warn(note)
         return _loop(source, out, cfg, loss_cfg, provenance, model, opt, state, ctx, crop, init, proxies,
-                     show_progress and writer, log if writer else (lambda s: None), warn, sizes)
+                     show_progress and writer, log, warn, sizes)
 
 
 def _loop(source: FrameSource, out: Path, cfg: TrainConfig, loss_cfg: LossConfig, provenance: dict[str, Any],
