@@ -1,4 +1,4 @@
-"""Helpers of the fault tests: 'failed in one line' checks and damaging a checkpoint file."""
+"""Helpers of the fault tests: 'failed in one line' checks and damaging a checkpoint or shard file."""
 
 from __future__ import annotations
 
@@ -26,4 +26,16 @@ def flip_tensor_byte(path, tensor: torch.Tensor) -> None:
     at = data.find(raw[:256])
     assert at >= 0, "tensor bytes not found in the file"
     data[at + 100] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def flip_chunk_byte(path, dataset: str, chunk: int = 0) -> None:
+    """Flip one bit in the middle of stored chunk `chunk` of HDF5 `dataset` in the file at `path`
+    (what fletcher32 must catch)."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        info = f[dataset].id.get_chunk_info(chunk)
+    data = bytearray(path.read_bytes())
+    data[info.byte_offset + info.size // 2] ^= 0x10
     path.write_bytes(bytes(data))

@@ -109,15 +109,12 @@ def test_a_flipped_byte_in_a_shard_is_one_line_naming_it(runs, tmp_path):
     # Issue 21 item 19: main raised OSError "filter returned failure" from frame_confusions.
     import shutil
 
-    import h5py
+    from tests._faults_helpers import flip_chunk_byte
+
     copy = tmp_path / "gt"
     shutil.copytree(runs["gt"], copy)
     path = copy / read_index(copy)["shards"][0]["file"]
-    with h5py.File(path, "r") as f:
-        info = f["label"].id.get_chunk_info(1)
-    data = bytearray(path.read_bytes())
-    data[info.byte_offset + info.size // 2] ^= 0x10
-    path.write_bytes(bytes(data))
+    flip_chunk_byte(path, "label", 1)
     res = CliRunner().invoke(main, ["compare", str(copy), str(runs["sgbm"])])
     assert res.exit_code == 1 and "Traceback" not in res.output, res.output
     error = [line for line in res.output.splitlines() if line.startswith("Error:")]

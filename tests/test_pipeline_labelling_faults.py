@@ -11,7 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-import h5py
 import pytest
 from click.testing import CliRunner
 
@@ -20,6 +19,7 @@ from pipeline.labelling import LabellingError
 from pipeline.labelling_output import user_path, write_cause
 from pipeline.shards import ShardReader, ShardWriter, read_index
 from pipeline.synth import SynthConfig, write_synth
+from tests._faults_helpers import flip_chunk_byte
 from tests._labels_helpers import FakeManifest
 
 from tests.test_pipeline_labelling import REPO, file_hashes, run  # run: FakeManifest(8), 3 frames per shard, gt
@@ -197,11 +197,7 @@ def test_resume_relabels_a_shard_whose_bytes_differ_from_the_index(tmp_path, syn
     assert labels_cli(synth_root, out).exit_code == 0
     good = file_hashes(out)
     path = out / "shard-00001.h5"
-    with h5py.File(path, "r") as f:
-        info = f["label"].id.get_chunk_info(0)
-    data = bytearray(path.read_bytes())
-    data[info.byte_offset + info.size // 2] ^= 0x10
-    path.write_bytes(bytes(data))
+    flip_chunk_byte(path, "label", 0)
     result = labels_cli(synth_root, out)
     assert result.exit_code == 0, result.output
     assert "shard-00001.h5: bytes differ from the index" in result.output and "relabelling" in result.output
@@ -218,11 +214,7 @@ def test_resume_without_an_index_reads_a_kept_shard_back_before_trusting_it(tmp_
     (out / "index.json").unlink()
     (out / "index-0-of-1.json").unlink()
     path = out / "shard-00001.h5"
-    with h5py.File(path, "r") as f:
-        info = f["image"].id.get_chunk_info(0)
-    data = bytearray(path.read_bytes())
-    data[info.byte_offset + info.size // 2] ^= 0x10
-    path.write_bytes(bytes(data))
+    flip_chunk_byte(path, "image", 0)
     result = labels_cli(synth_root, out)
     assert result.exit_code == 0, result.output
     assert "shard-00001.h5: not listed in an index and fails verify" in result.output, result.output

@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from _shards_helpers import write_shards
+from tests._faults_helpers import flip_chunk_byte
 from labels.quadtree import MIXED
 from pipeline.cli import main
 from pipeline.verify import verify_paths
@@ -45,11 +46,7 @@ def test_good_shards_pass(shards):
 
 def test_flipped_byte_inside_a_dataset(shards):
     path = shards / "shard-00000.h5"
-    with h5py.File(path, "r") as f:
-        info = f["label"].id.get_chunk_info(1)  # frame 1's chunk of the dense maps
-    data = bytearray(path.read_bytes())
-    data[info.byte_offset + info.size // 2] ^= 0x10
-    path.write_bytes(bytes(data))
+    flip_chunk_byte(path, "label", 1)  # frame 1's chunk of the dense maps
     result = _verify(shards)
     assert result.exit_code == 1
     hits = [p for p in _problems(path) if p.dataset == "label"]
