@@ -82,7 +82,7 @@ stereonet-real: $(REAL_DIR)/stereonet.pt
 # --checkpoint of --depth stereonet|fused.  Two stages, step budgets only, bit-reproducible weights:
 #  1. synthetic scenes at KITTI's size with exact GT (supervised: the matcher learns what a match is);
 #  2. the 20 real odometry pairs of REAL_ROOT without labels (SGBM proxies + photometric terms),
-#     starting from stage 1.  The real GT frames in ../shared/realdata only score it (README).
+#     starting from stage 1.  The real GT frames in ../shared/realdata only score it (docs/BENCHMARKS.md).
 SHIP_DIR ?= runs/stereonet-ship
 SHIPPED_CKPT ?= pipeline/weights/stereonet-kitti.pt
 SHIP_SYNTH_FRAMES ?= 40
@@ -114,7 +114,7 @@ ADAPT_DIR ?= $(OUT)-stereonet-adapt
 ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threads 1 --workers 1
 CHECKPOINT ?=
 # Frames whose depth confidence (no GT) is below this are listed in failures.csv and left out
-# (pipeline/labelling.py KITTI_MIN_CONFIDENCE; 0 keeps every frame, as `qseg-pipeline labels` does).
+# (pipeline/labelling/run.py KITTI_MIN_CONFIDENCE; 0 keeps every frame, as `qseg-pipeline labels` does).
 MIN_CONFIDENCE ?= 0.41
 NEEDS_NET = $(filter stereonet fused,$(DEPTH))
 ADAPTING = $(if $(NEEDS_NET),$(if $(CHECKPOINT),,$(filter-out 0,$(ADAPT_STEPS))))
@@ -136,7 +136,7 @@ train:
 	qseg-train fit --set data.shards=$(SHARDS) --set model.arch=$(ARCH) --set model.encoder=$(ENCODER) \
 		--out $(TRAIN_OUT) $(TRAIN_ARGS)
 
-# bench_scale.py needs a big root: python benchmarks/bench_scale.py ROOT (README "Cost at scale")
+# bench_scale.py needs a big root: python benchmarks/bench_scale.py ROOT (docs/BENCHMARKS.md "Cost at scale")
 bench:
 	@for b in $(filter-out benchmarks/bench_scale.py,$(wildcard benchmarks/bench_*.py)); do echo "== $$b"; $(PYTHON) $$b || exit 1; done
 
@@ -156,7 +156,7 @@ DEMO_TRAIN_STEPS ?= 60
 DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=1
 DEMO_EVAL_ARGS ?=
 # fail: `make demo` exits 1 when a quality gate fails (REPORT.md is still written, with a warning
-# block on top); warn: only the warning block (pipeline/quality_gates.py holds the thresholds).
+# block on top); warn: only the warning block (pipeline/report/quality_gates.py holds the thresholds).
 DEMO_GATES ?= fail
 D := $(DEMO_OUT)
 DEMO_TRAIN = $(MAKE) --no-print-directory train SHARDS=$(D)/shards-stereonet ENCODER=resnet18 \
@@ -221,7 +221,7 @@ $(D)/REPORT.md: $(D)/stereonet-eval.json $(D)/stats.json $(D)/label-noise.json \
 
 # Written only when the gates pass (or DEMO_GATES=warn), so a failed check runs again next time.
 $(D)/quality-gates.json: $(D)/REPORT.md
-	$(PYTHON) -m pipeline.demo_gates $(D) --on-failure $(DEMO_GATES)
+	$(PYTHON) -m pipeline.report.demo_gates $(D) --on-failure $(DEMO_GATES)
 
 clean-demo:
 	rm -rf $(D)

@@ -34,10 +34,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.depth_backends import make_backend
-from pipeline.io_utils import atomic_write_text
-from pipeline.labelling import KITTI_MIN_CONFIDENCE
-from pipeline.manifest import manifest_or_root
+from pipeline.depth.backends import make_backend
+from pipeline.base.io_utils import atomic_write_text
+from pipeline.labelling.run import KITTI_MIN_CONFIDENCE
+from pipeline.inputs.manifest import manifest_or_root
 from stereonet.confidence import TERMS, ConfidenceConfig, frame_confidence
 from stereonet.evaluate import disparity_metrics, fill_invalid
 

@@ -9,7 +9,7 @@ and that root goes through the README's headline command exactly as a user's wou
 i.e. the shipped network adapted for N steps to the root's own pair without labels (SGBM proxies;
 N = 0 uses the shipped network as it is), then fused depth, then labels.  Scores per frame: D1-all
 of the adapted network alone and of the fused depth (`stereonet eval`; pixels filled KITTI-style),
-and IoU per class on the painted quadtree leaves against the GT-depth labels (`pipeline.compare`).
+and IoU per class on the painted quadtree leaves against the GT-depth labels (`pipeline.shard_tools.compare`).
 The GT only scores: nothing here trains on it.  Prints a markdown table, writes
 benchmarks/out/default_labels.json.
 
@@ -26,7 +26,7 @@ import tempfile
 from pathlib import Path
 
 from labels.classes import CLASS_NAMES
-from pipeline.compare import compare_label_dirs
+from pipeline.shard_tools.compare import compare_label_dirs
 
 REPO = Path(__file__).resolve().parents[1]
 REAL = REPO.parent / "shared" / "realdata"

@@ -22,7 +22,7 @@ import numpy as np
 from bench_labels import ODOMETRY, chunk_before, class_counts_before, fletcher32_before
 from labels.quadtree import class_counts
 from pipeline import __version__
-from pipeline.shard_codec import encode_chunk, fletcher32
+from pipeline.shards.codec import encode_chunk, fletcher32
 
 OUT = Path(__file__).resolve().parent / "out" / "image_codecs.json"
 WIDTH, HEIGHT = 1216, 352

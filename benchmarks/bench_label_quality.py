@@ -4,9 +4,9 @@ For each real KITTI frame with GT in ../shared/realdata (KITTI 2015 000000, 0000
 2012 000000, 000070: `benchmarks/real_frames.py`) it labels the frame's root with `--depth gt` and
 with each backend asked for (through the `qseg-pipeline`
 CLI, so another checkout's executable can label with its own code: `--qseg PATH`), then scores the
-backend's labels against the GT labels with `pipeline.compare` (this checkout): IoU per class on
+backend's labels against the GT labels with `pipeline.shard_tools.compare` (this checkout): IoU per class on
 the /label pixels and on the painted quadtree leaves, and coverage, per GT class, of the GT-labelled
-pixels the backend gives any class, one row per frame (`pipeline.compare.frame_confusions`).  The GT labels only exist where the GT disparity does (LiDAR:
+pixels the backend gives any class, one row per frame (`pipeline.shard_tools.compare.frame_confusions`).  The GT labels only exist where the GT disparity does (LiDAR:
 about a fifth of the pixels), so all of this is measured on GT-valid pixels.
 Prints markdown tables and writes benchmarks/out/label_quality.json.  Usage:
 
@@ -27,8 +27,8 @@ import tempfile
 from pathlib import Path
 
 from labels.classes import CLASS_NAMES as CLASSES
-from pipeline.compare import ClassAgreement, frame_confusions
-from pipeline.shards import ShardReader, read_index
+from pipeline.shard_tools.compare import ClassAgreement, frame_confusions
+from pipeline.shards.store import ShardReader, read_index
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from real_frames import KITTI_FRAMES, REALDATA  # noqa: E402

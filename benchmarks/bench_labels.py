@@ -43,14 +43,14 @@ from labels.ground import frame_seed
 from labels.quadtree import IGNORE, CLASS_NAMES, compile_quadtree
 from labels.segment import segment_depth
 from pipeline import __version__
-from pipeline.backend_registry import BACKEND_SPECS
-from pipeline.depth_backends import make_backend
-from pipeline.kitti import LAYOUTS, LayoutError, detect_layout
-from pipeline.labelling import LabelRunConfig, run_labelling
-from pipeline.labelling_work import frame_geometry, target_size
-from pipeline.manifest import Manifest, manifest_or_root
-from pipeline.shards import LabelledFrame, ShardReader, ShardWriter, encode_frame, index_entry, read_index, write_index
-import pipeline.shards
+from pipeline.depth.registry import BACKEND_SPECS
+from pipeline.depth.backends import make_backend
+from pipeline.inputs.kitti import LAYOUTS, LayoutError, detect_layout
+from pipeline.labelling.run import LabelRunConfig, run_labelling
+from pipeline.labelling.work import frame_geometry, target_size
+from pipeline.inputs.manifest import Manifest, manifest_or_root
+from pipeline.shards.store import LabelledFrame, ShardReader, ShardWriter, encode_frame, index_entry, read_index, write_index
+import pipeline.shards.store
 from pipeline.synth import SynthConfig, load_truth, write_synth
 from train.data import Augment, ShardDataset
 
@@ -68,7 +68,7 @@ def ms(seconds: list[float]) -> float:
 
 def real_root(tmp: Path, frames: int) -> Path | None:
     """The odometry frames as a KITTI root the scanner reads (None when they are not beside the
-    repo): the odometry layout itself once pipeline.kitti knows it, until then links in the
+    repo): the odometry layout itself once pipeline.inputs.kitti knows it, until then links in the
     `object` layout (image_2/3, calib/P2 P3, which the odometry calib.txt holds)."""
     sequence = ODOMETRY / "dataset" / "sequences" / "00"
     if not sequence.is_dir():
@@ -123,7 +123,7 @@ def label_frames(root: Path, frames: int) -> tuple[dict[str, float], list[Labell
 # --- the baseline: the encoding and counts as the code had them (only here, to be measured) -------
 
 def fletcher32_before(data: bytes) -> int:
-    """HDF5's Fletcher-32 as pipeline.shard_codec computed it before: one int64 pass over weights."""
+    """HDF5's Fletcher-32 as pipeline.shards.codec computed it before: one int64 pass over weights."""
     b = np.frombuffer(data, dtype=np.uint8)
     if len(b) % 2:
         b = np.concatenate([b, np.zeros(1, np.uint8)])
@@ -150,13 +150,13 @@ def class_counts_before(label: np.ndarray) -> np.ndarray:
 @contextlib.contextmanager
 def writer_as(name: str):
     """The shard writer's class counts as encoding `name` had them."""
-    current = pipeline.shards.class_counts
+    current = pipeline.shards.store.class_counts
     if name == "before":
-        pipeline.shards.class_counts = class_counts_before
+        pipeline.shards.store.class_counts = class_counts_before
     try:
         yield
     finally:
-        pipeline.shards.class_counts = current
+        pipeline.shards.store.class_counts = current
 
 
 def encode(frame: LabelledFrame, name: str) -> LabelledFrame:

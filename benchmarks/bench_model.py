@@ -2,7 +2,7 @@
 
 For each image size, encoder and active-set source (quadtrees of synthetic road-scene label maps
 compiled by labels.quadtree, and random trees with the level distribution of the paper's Table III
-for that encoder: pipeline.paper_figures.table3_leaf_area), batch 1:
+for that encoder: pipeline.report.paper_figures.table3_leaf_area), batch 1:
   FLOPs (torch.utils.flop_counter.FlopCounterMode: convs and the gather-matmuls; BN/ReLU not counted),
   wall-clock (best of --reps, median beside it, after one warm-up) of the decoder alone and of the whole model,
   peak memory (peak RSS rise over the RSS before the call, measured after all timings with glibc told to
@@ -34,9 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from model_scenes import distribution_targets, level_stats, road_scene_labels, tree_targets  # noqa: E402
 
 import pipeline  # noqa: E402
-from pipeline.io_utils import atomic_write_text  # noqa: E402
-from pipeline.paper_figures import table3_leaf_area  # noqa: E402
-from pipeline.sizes import SizeError, parse_size  # noqa: E402
+from pipeline.base.io_utils import atomic_write_text  # noqa: E402
+from pipeline.report.paper_figures import table3_leaf_area  # noqa: E402
+from pipeline.base.sizes import SizeError, parse_size  # noqa: E402
 from train.config import ModelConfig  # noqa: E402
 from train.loss import quadtree_loss  # noqa: E402
 from train.model import build_model  # noqa: E402

@@ -29,9 +29,9 @@ import numpy as np
 
 from labels.quadtree import IGNORE, class_counts, compile_quadtree, level_counts
 from pipeline import __version__
-from pipeline.io_utils import atomic_write_text
-from pipeline.shards import LabelledFrame, ShardReader, ShardWriter, index_entry, shard_name, write_index
-from pipeline.stats import load_frames, summarize
+from pipeline.base.io_utils import atomic_write_text
+from pipeline.shards.store import LabelledFrame, ShardReader, ShardWriter, index_entry, shard_name, write_index
+from pipeline.shard_tools.stats import load_frames, summarize
 
 OUT = Path(__file__).resolve().parent / "out"
 

@@ -29,11 +29,11 @@ from click.testing import CliRunner
 
 from pipeline import __version__
 from pipeline.cli import main as cli
-from pipeline.depth_backends import make_backend
-from pipeline.depth_scores import evaluate_frames
-from pipeline.frames import StereoFrame
-from pipeline.io_utils import atomic_write_text
-from pipeline.manifest import manifest_or_root
+from pipeline.depth.backends import make_backend
+from pipeline.depth.scores import evaluate_frames
+from pipeline.base.frames import StereoFrame
+from pipeline.base.io_utils import atomic_write_text
+from pipeline.inputs.manifest import manifest_or_root
 from stereonet.evaluate import summarize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import __version__
-from pipeline.kitti import load_frame, scan
-from pipeline.sizes import parse_size
+from pipeline.inputs.kitti import load_frame, scan
+from pipeline.base.sizes import parse_size
 from pipeline.synth import SynthConfig, write_synth
 from pipeline.synth.render import render_frame
 from pipeline.synth.scene import drive_style, sample_scene

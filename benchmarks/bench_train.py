@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 from labels.classes import CLASS_NAMES  # noqa: E402
 from labels.metrics import CLASS_NAMES  # noqa: E402
 from pipeline import __version__  # noqa: E402
-from pipeline import paper_figures as paper  # noqa: E402
-from pipeline.io_utils import atomic_write_text  # noqa: E402
+from pipeline.report import paper_figures as paper  # noqa: E402
+from pipeline.base.io_utils import atomic_write_text  # noqa: E402
 from train.data import Augment, ShardDataset, collate  # noqa: E402
 from train.dense_lite import DenseOutput, dense_lite_loss  # noqa: E402
 from train.evaluate import EvalConfig, evaluate, model_from_checkpoint, predict_maps  # noqa: E402

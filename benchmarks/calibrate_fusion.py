@@ -32,9 +32,9 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main as cli
-from pipeline.depth_backends import StereoNetBackend
-from pipeline.io_utils import atomic_write_text
-from pipeline.manifest import manifest_or_root
+from pipeline.depth.backends import StereoNetBackend
+from pipeline.base.io_utils import atomic_write_text
+from pipeline.inputs.manifest import manifest_or_root
 from stereonet.fusion import FEATURES, FusionConfig, fusion_features
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
 

@@ -41,8 +41,8 @@ import torch
 
 from labels.config import LabelConfig
 from labels.ground import fit_ground, frame_seed
-from pipeline.manifest import manifest_or_root
-from pipeline.depth_backends import FusedBackend
+from pipeline.inputs.manifest import manifest_or_root
+from pipeline.depth.backends import FusedBackend
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
 from stereonet.uncertainty import disparity_edges, disparity_sigma, fit_sigma_model, lr_inconsistency
 

@@ -15,7 +15,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from pipeline.frames import StereoFrame
+from pipeline.base.frames import StereoFrame
 
 __all__ = ["KINDS", "degrade_image", "degraded_copies"]
 

@@ -42,10 +42,10 @@ from model_scenes import road_scene_labels, tree_targets  # noqa: E402
 
 from pipeline import __version__  # noqa: E402
 from pipeline.cli import main as pipeline_cli  # noqa: E402
-from pipeline.depth_backends import StereoNetBackend  # noqa: E402
-from pipeline.devices import DeviceError, resolve_device  # noqa: E402
-from pipeline.io_utils import atomic_write_text  # noqa: E402
-from pipeline.stereo_checkpoint import save_checkpoint  # noqa: E402
+from pipeline.depth.backends import StereoNetBackend  # noqa: E402
+from pipeline.base.devices import DeviceError, resolve_device  # noqa: E402
+from pipeline.base.io_utils import atomic_write_text  # noqa: E402
+from pipeline.depth.checkpoint import save_checkpoint  # noqa: E402
 from stereonet.config import StereoNetConfig  # noqa: E402
 from stereonet.model import build_model as build_stereonet  # noqa: E402
 from train.config import ModelConfig  # noqa: E402

@@ -1,6 +1,6 @@
 """Active sets for the model benchmark: quadtrees of synthetic road-scene label maps, and random
 trees with a prescribed per-level leaf-area distribution (the paper's Table III, per encoder:
-`pipeline.paper_figures.table3_leaf_area`).  Outputs are batched LevelTargets."""
+`pipeline.report.paper_figures.table3_leaf_area`).  Outputs are batched LevelTargets."""
 
 from __future__ import annotations
 

@@ -2,8 +2,8 @@
 
     python benchmarks/profile_fused.py MANIFEST_OR_ROOT --checkpoint runs/stereonet-real/stereonet.pt --frames 5
 
-Runs the steps of the fused backend (pipeline.depth_backends.FusedBackend) and of the labelling
-(pipeline.labelling_work) one by one on the first FRAMES frames and prints, per step, the median
+Runs the steps of the fused backend (pipeline.depth.backends.FusedBackend) and of the labelling
+(pipeline.labelling.work) one by one on the first FRAMES frames and prints, per step, the median
 milliseconds per frame of wall-clock and of this process's CPU time (CPU time is what a worker
 costs on a shared machine; wall time is what a user waits).  SGBM, the network and the sigma are
 timed as FusedBackend calls them; the whole backend call and the labelling FrameWork are timed as
@@ -24,9 +24,9 @@ import torch
 
 from labels.config import LabelConfig
 from labels.errors import FrameError
-from pipeline.depth_backends import FusedBackend
-from pipeline.labelling_work import FrameWork, target_size
-from pipeline.manifest import manifest_or_root
+from pipeline.depth.backends import FusedBackend
+from pipeline.labelling.work import FrameWork, target_size
+from pipeline.inputs.manifest import manifest_or_root
 import stereonet.sgbm as sgbm_module
 from stereonet.evaluate import fill_invalid
 from stereonet.sgbm import lr_check, sgbm_both_views

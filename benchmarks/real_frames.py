@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 
 from labels.calibration import Calibration
-from pipeline.frames import StereoFrame
-from pipeline.manifest import manifest_or_root
+from pipeline.base.frames import StereoFrame
+from pipeline.inputs.manifest import manifest_or_root
 
 __all__ = ["REALDATA", "KITTI_FRAMES", "MIDDLEBURY_FRAMES", "real_frame_names", "load_real_frame", "metric"]
 

@@ -5,7 +5,7 @@ The StereoNet-style network (`stereonet.config`, `stereonet.model`), its losses 
 targets (`stereonet.sgbm`, `stereonet.proxy`), depth metrics (`stereonet.evaluate`), disparity
 pictures (`stereonet.colorize`) and the errors (`stereonet.errors`).  Nothing here reads or writes
 files: the stereo training run, its checkpoints and the named depth backends are in `pipeline`
-(`pipeline.stereo_training`, `pipeline.stereo_checkpoint`, `pipeline.depth_backends`).
+(`pipeline.depth.training`, `pipeline.depth.checkpoint`, `pipeline.depth.backends`).
 
 Imports nothing on import, so that `stereonet.errors` stays cheap for the CLI's `--help`.
 """

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from labels.quadtree import IGNORE, compile_quadtree
-from pipeline.shards import LabelledFrame
+from pipeline.shards.store import LabelledFrame
 
 
 def make_labelled_frame(seed: int, height: int = 64, width: int = 96, num_levels: int = 6,
@@ -34,7 +34,7 @@ import pandas as pd  # noqa: E402
 
 from labels.calibration import Calibration  # noqa: E402
 from labels.errors import FrameError  # noqa: E402
-from pipeline.frames import StereoFrame  # noqa: E402
+from pipeline.base.frames import StereoFrame  # noqa: E402
 
 FX, BASELINE, CAMERA_HEIGHT = 721.5377, 0.5327, 1.65
 

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 
 from labels.quadtree import IGNORE, compile_quadtree
-from pipeline.io_utils import config_hash
-from pipeline.shards import LabelledFrame, ShardWriter, index_entry, shard_name, write_index
+from pipeline.base.io_utils import config_hash
+from pipeline.shards.store import LabelledFrame, ShardWriter, index_entry, shard_name, write_index
 
 HEIGHT, WIDTH, LEVELS = 64, 128, 6
 CONFIG = {"labels": {"close_m": 10.0, "middle_m": 20.0}}

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from labels.calibration import Calibration
-from pipeline.frames import StereoFrame
+from pipeline.base.frames import StereoFrame
 
 
 def texture(h: int, w: int, rng: np.random.Generator, blur: float = 1.2) -> np.ndarray:

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from labels.quadtree import IGNORE, compile_quadtree
-from pipeline.shards import LabelledFrame, ShardWriter, index_entry, write_index
+from pipeline.shards.store import LabelledFrame, ShardWriter, index_entry, write_index
 
 ATTRS = {"config": {"test": True}, "config_hash": "test", "manifest_hash": "test", "depth_backend": "gt"}
 # Colour of each class in the images, so that the label is learnable from the pixels.

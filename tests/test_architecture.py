@@ -25,28 +25,41 @@ FORBIDDEN_THIRD_PARTY = {
     "stereonet": {"h5py", "click", "pandas"},
 }
 
-# Inside `pipeline`, modules sit on sub-floors: base < formats < stages < commands.  A module not
-# named here is a stage; `pipeline.synth.*` are formats (they write the KITTI layout).
-PIPELINE_BASE = {"pipeline", "pipeline.errors", "pipeline.io_utils", "pipeline.frames", "pipeline.devices",
-                 "pipeline.sizes", "pipeline.checkpoint_header", "pipeline.tensor_checksum", "pipeline.run_lock",
-                 "pipeline.run_interrupt", "pipeline.pngio", "pipeline.image_header", "pipeline.jpeg_header",
-                 "pipeline.config_overrides", "pipeline.distributed", "pipeline.shipped"}
-PIPELINE_FORMATS = {"pipeline.calib", "pipeline.kitti", "pipeline.kitti_odometry", "pipeline.frame_files",
-                    "pipeline.rig_checks",
-                    "pipeline.splits", "pipeline.manifest", "pipeline.shard_layout", "pipeline.shards",
-                    "pipeline.shard_codec", "pipeline.draw", "pipeline.stereo_checkpoint"}
+# Inside `pipeline`, each folder is one sub-floor: base < formats < stages < commands.  A folder says
+# which in its __init__.py (`FLOOR = "formats"`); the test reads that, so the tree is the architecture.
+# The two files directly in pipeline/ are `__init__` (the version: base) and `cli` (the entry point).
 PIPELINE_SUBFLOORS = ("base", "formats", "stages", "commands")
+PIPELINE_TOP_FILES = {"pipeline": "base", "pipeline.cli": "commands"}
+
+
+def folder_floors() -> dict[str, str]:
+    """pipeline sub-package (e.g. "pipeline.depth") -> the FLOOR its __init__.py declares."""
+    floors = {}
+    for init in sorted((ROOT / "pipeline").glob("*/__init__.py")):
+        declared = [node.value.value for node in ast.parse(init.read_text()).body
+                    if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in node.targets] == ["FLOOR"]
+                    and isinstance(node.value, ast.Constant)]
+        floors[f"pipeline.{init.parent.name}"] = declared[0] if len(declared) == 1 else None
+    return floors
+
+
+FOLDER_FLOORS = folder_floors()
 
 
 def pipeline_subfloor(module: str) -> int:
-    """0 base, 1 formats, 2 stages, 3 commands (the CLI)."""
-    if module in PIPELINE_BASE:
-        return 0
-    if module in PIPELINE_FORMATS or module.startswith("pipeline.synth"):
-        return 1
-    if module == "pipeline.cli" or module.startswith("pipeline.commands"):
-        return 3
-    return 2
+    """0 base, 1 formats, 2 stages, 3 commands: the floor of the folder the module is in."""
+    if module in PIPELINE_TOP_FILES:
+        return PIPELINE_SUBFLOORS.index(PIPELINE_TOP_FILES[module])
+    return PIPELINE_SUBFLOORS.index(FOLDER_FLOORS[".".join(module.split(".")[:2])])
+
+
+def test_every_pipeline_folder_declares_its_floor():
+    """Each sub-package of pipeline/ names one of the four floors, and no module sits loose in
+    pipeline/ beside __init__ and cli (a new module goes into the folder of its concern)."""
+    assert {pkg: floor for pkg, floor in FOLDER_FLOORS.items() if floor not in PIPELINE_SUBFLOORS} == {}
+    loose = sorted(p.name for p in (ROOT / "pipeline").glob("*.py"))
+    assert loose == ["__init__.py", "cli.py"]
+    assert set(FOLDER_FLOORS.values()) == set(PIPELINE_SUBFLOORS)
 
 
 def module_name(path: Path) -> str:
@@ -107,12 +120,20 @@ def test_the_scan_sees_an_upward_import(tmp_path):
     importing a stage, are both reported."""
     modules = package_modules()
     fake_labels = tmp_path / "labels_fake.py"
-    fake_labels.write_text("def f():\n    from pipeline.frames import StereoFrame\n")
+    fake_labels.write_text("def f():\n    from pipeline.base.frames import StereoFrame\n")
     fake_format = tmp_path / "format_fake.py"
-    fake_format.write_text("import pipeline.labelling\n")
-    found = upward_imports({**modules, "labels.fake": fake_labels, "pipeline.shard_codec": fake_format})
-    assert sorted(found) == ["format_fake.py:1 imports pipeline.labelling (pipeline stages module from a formats module)",
-                             "labels_fake.py:2 imports pipeline.frames (package pipeline is above labels)"]
+    fake_format.write_text("import pipeline.labelling.run\n")
+    found = upward_imports({**modules, "labels.fake": fake_labels, "pipeline.shards.codec": fake_format})
+    assert sorted(found) == ["format_fake.py:1 imports pipeline.labelling.run (pipeline stages module from a formats module)",
+                             "labels_fake.py:2 imports pipeline.base.frames (package pipeline is above labels)"]
+
+
+def test_the_floors_come_from_the_folders(monkeypatch):
+    """Declaring a folder one floor lower is enough for the scan to report its imports of the
+    floors above: the FLOOR lines are what is checked, not a list kept in this file."""
+    monkeypatch.setitem(FOLDER_FLOORS, "pipeline.labelling", "base")
+    found = upward_imports(package_modules())
+    assert found and all(line.startswith("pipeline/labelling/") and "from a base module" in line for line in found)
 
 
 def _definitions() -> dict[str, list[str]]:
@@ -171,20 +192,20 @@ CONTRACTS = {
     "crop_to": "labels.geometry",
     "floor_to_cell": "labels.geometry",
     "quadtree_cell": "labels.quadtree",
-    "FRAME_DATASETS": "pipeline.shard_layout",  # the shard layout table (writer, verify, inspect)
-    "ROW_DATASETS": "pipeline.shard_layout",
-    "LEVEL_DATASETS": "pipeline.shard_layout",
-    "SCHEMA_VERSION": "pipeline.shard_layout",
-    "JSON_ATTRS": "pipeline.shard_layout",
-    "REQUIRED_ATTRS": "pipeline.shard_layout",
-    "SPLITS": "pipeline.splits",
-    "checkpoint_header": "pipeline.checkpoint_header",  # the header both trainers' checkpoints start with
-    "read_header": "pipeline.checkpoint_header",
-    "HEADER_KEYS": "pipeline.checkpoint_header",
-    "parse_size": "pipeline.sizes",           # WIDTHxHEIGHT
-    "resolve_device": "pipeline.devices",     # --device / run.device
+    "FRAME_DATASETS": "pipeline.shards.layout",  # the shard layout table (writer, verify, inspect)
+    "ROW_DATASETS": "pipeline.shards.layout",
+    "LEVEL_DATASETS": "pipeline.shards.layout",
+    "SCHEMA_VERSION": "pipeline.shards.layout",
+    "JSON_ATTRS": "pipeline.shards.layout",
+    "REQUIRED_ATTRS": "pipeline.shards.layout",
+    "SPLITS": "pipeline.inputs.splits",
+    "checkpoint_header": "pipeline.base.checkpoint_header",  # the header both trainers' checkpoints start with
+    "read_header": "pipeline.base.checkpoint_header",
+    "HEADER_KEYS": "pipeline.base.checkpoint_header",
+    "parse_size": "pipeline.base.sizes",           # WIDTHxHEIGHT
+    "resolve_device": "pipeline.base.devices",     # --device / run.device
     "RunConfig": "train.fit_config",
-    "LabelRunConfig": "pipeline.labelling",
+    "LabelRunConfig": "pipeline.labelling.run",
 }
 
 

@@ -15,10 +15,10 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main as pipeline_main
-from pipeline.devices import DeviceError, resolve_device
-from pipeline.errors import CheckpointError
-from pipeline.io_utils import atomic_path, write_error
-from pipeline.stereo_checkpoint import load_model, read_checkpoint, save_checkpoint as save_stereonet
+from pipeline.base.devices import DeviceError, resolve_device
+from pipeline.base.errors import CheckpointError
+from pipeline.base.io_utils import atomic_path, write_error
+from pipeline.depth.checkpoint import load_model, read_checkpoint, save_checkpoint as save_stereonet
 from stereonet.model import build_model as build_stereonet
 from tests._faults_helpers import flip_tensor_byte, one_line_error
 from tests._train_helpers import fast_overrides, make_train_shards
@@ -121,7 +121,7 @@ def test_atomic_path_errors_name_the_real_path(tmp_path):
 
 
 def test_a_manifest_on_a_full_disk_names_the_csv(tmp_path, monkeypatch):
-    import pipeline.io_utils as io_utils
+    import pipeline.base.io_utils as io_utils
 
     real = io_utils.os.replace
 

@@ -9,7 +9,7 @@ from click.testing import CliRunner
 from labels.config import LabelConfig
 from labels.errors import LabelConfigError
 from pipeline.cli import main
-from pipeline.labelling import LabellingError, LabelRunConfig
+from pipeline.labelling.run import LabellingError, LabelRunConfig
 from stereonet.errors import BackendError
 from stereonet.uncertainty import UncertaintyConfig
 from tests._faults_helpers import one_line_error

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from labels import quadtree
-from pipeline import draw
-from pipeline.shards import ShardReader
+from pipeline.base import draw
+from pipeline.shards.store import ShardReader
 
 from _shards_helpers import write_shards
 

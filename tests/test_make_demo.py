@@ -18,9 +18,9 @@ from pathlib import Path
 import cv2
 import pytest
 
-from pipeline.shards import read_index
-from pipeline.stereo_checkpoint import load_model
-from pipeline.verify import verify_paths
+from pipeline.shards.store import read_index
+from pipeline.depth.checkpoint import load_model
+from pipeline.shard_tools.verify import verify_paths
 from train.checkpoint import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]

@@ -10,10 +10,10 @@ import pytest
 from click.testing import CliRunner
 
 from labels.errors import FrameError
-from pipeline.calib import stereo_calibration
+from pipeline.inputs.calib import stereo_calibration
 from pipeline.cli import main
-from pipeline.kitti import load_frame
-from pipeline.manifest import build_manifest
+from pipeline.inputs.kitti import load_frame
+from pipeline.inputs.manifest import build_manifest
 from pipeline.synth import SynthConfig, write_synth
 
 KITTI_P2 = "P_rect_02: 7.215377e+02 0 6.095593e+02 0 0 7.215377e+02 1.728540e+02 0 0 0 1 0"

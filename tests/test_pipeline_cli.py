@@ -15,21 +15,21 @@ from click.testing import CliRunner
 
 from labels.config import LabelConfig
 from labels.errors import LabelConfigError
-from pipeline.backend_registry import BACKEND_SPECS
+from pipeline.depth.registry import BACKEND_SPECS
 from pipeline.cli import COMMANDS, main
 from pipeline.commands.cli_errors import OutputError, user_errors, writing
 from pipeline.commands.labels import LABEL_FLAGS, RUN_FLAGS
 from pipeline.commands.stereonet import TRAIN_FLAGS
-from pipeline.labelling import LabelRunConfig
-from pipeline.manifest import ManifestConfig
-from pipeline.shards import read_index
-from pipeline.stereo_training import TrainConfig
+from pipeline.labelling.run import LabelRunConfig
+from pipeline.inputs.manifest import ManifestConfig
+from pipeline.shards.store import read_index
+from pipeline.depth.training import TrainConfig
 from pipeline.synth import SynthConfig
 from stereonet.config import StereoNetConfig
 
 from _foundation_helpers import make_root
 
-HEAVY = ("torch", "pipeline.depth_backends", "train")
+HEAVY = ("torch", "pipeline.depth.backends", "train")
 
 
 def _imports_after(args: list[str], cwd) -> list[str]:
@@ -63,7 +63,7 @@ def test_help_lists_every_command_in_order():
 
 
 def test_backend_registry_names_every_backend():
-    from pipeline.depth_backends import BACKENDS
+    from pipeline.depth.backends import BACKENDS
 
     assert set(BACKEND_SPECS) == set(BACKENDS)
     labels_cmd = main.get_command(None, "labels")
@@ -189,7 +189,7 @@ def test_package_errors_are_one_line_and_bugs_keep_their_traceback():
 
 
 def test_stereonet_train_set_and_config_reach_the_checkpoint(tiny_root, tmp_path):
-    from pipeline.stereo_checkpoint import read_checkpoint
+    from pipeline.depth.checkpoint import read_checkpoint
 
     toml = tmp_path / "s.toml"
     toml.write_text("[train]\nlr_drop_at = 0.5\nsteps = 5\n")
@@ -255,7 +255,7 @@ def test_synth_size_wins_over_the_config_file(tmp_path):
     result = CliRunner().invoke(main, ["synth", str(tmp_path / "k"), "--frames", "1", "--layout", "stereo2015",
                                        "--config", str(toml), "--size", "64x32", "--json"])
     assert result.exit_code == 0, result.output
-    from pipeline.pngio import png_size
+    from pipeline.base.pngio import png_size
     sizes = {png_size(p) for p in (tmp_path / "k").rglob("image_2/*.png")}
     assert sizes == {(64, 32)}  # main: 100x40, the file over the flag
 

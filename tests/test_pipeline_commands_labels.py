@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from labels.quadtree import IGNORE, decode_quadtree
 from pipeline.cli import main
-from pipeline.shards import ShardReader, read_index
+from pipeline.shards.store import ShardReader, read_index
 from pipeline.synth import SynthConfig, load_truth, write_synth
 
 
@@ -145,7 +145,7 @@ def test_real_kitti_frame_through_the_cli(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory) -> Path:
-    from pipeline.stereo_checkpoint import save_checkpoint
+    from pipeline.depth.checkpoint import save_checkpoint
     from stereonet.model import build_model
 
     from _stereonet_helpers import small_config

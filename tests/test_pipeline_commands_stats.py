@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from _shards_helpers import LEVELS, brute_force_counts, write_shards
 from pipeline.cli import main
-from pipeline.stats import PLOT_PANEL, load_frames, summarize
+from pipeline.shard_tools.stats import PLOT_PANEL, load_frames, summarize
 
 
 @pytest.fixture(scope="module")

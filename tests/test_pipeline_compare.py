@@ -12,9 +12,9 @@ from click.testing import CliRunner
 
 from labels.quadtree import IGNORE, decode_quadtree
 from pipeline.cli import main
-from pipeline.compare import ClassAgreement, compare_label_dirs
-from pipeline.manifest import build_manifest, write_manifest
-from pipeline.shards import ShardReader, read_index
+from pipeline.shard_tools.compare import ClassAgreement, compare_label_dirs
+from pipeline.inputs.manifest import build_manifest, write_manifest
+from pipeline.shards.store import ShardReader, read_index
 from pipeline.synth import SynthConfig, write_synth
 
 

@@ -1,4 +1,4 @@
-"""The shared `--config FILE.toml` / `--set SECTION.KEY=VALUE` machinery (pipeline.config_overrides)."""
+"""The shared `--config FILE.toml` / `--set SECTION.KEY=VALUE` machinery (pipeline.base.config_overrides)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import dataclasses
 
 import pytest
 
-from pipeline.config_overrides import build_section, check_sections, coerce, parse_overrides, read_sections
-from pipeline.errors import ConfigFileError
+from pipeline.base.config_overrides import build_section, check_sections, coerce, parse_overrides, read_sections
+from pipeline.base.errors import ConfigFileError
 
 
 @dataclasses.dataclass(frozen=True)

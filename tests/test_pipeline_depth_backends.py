@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from labels.errors import FrameError
-from pipeline.depth_backends import BACKENDS, DepthResult, depth_from_disparity, make_backend
-from pipeline.frames import StereoFrame
-from pipeline.stereo_checkpoint import save_checkpoint
+from pipeline.depth.backends import BACKENDS, DepthResult, depth_from_disparity, make_backend
+from pipeline.base.frames import StereoFrame
+from pipeline.depth.checkpoint import save_checkpoint
 from stereonet.errors import BackendError
 from stereonet.model import build_model
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_disparity

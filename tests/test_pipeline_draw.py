@@ -1,4 +1,4 @@
-"""pipeline.draw: class colours, cell borders, level panels, bar charts, PNG output."""
+"""pipeline.base.draw: class colours, cell borders, level panels, bar charts, PNG output."""
 
 from types import SimpleNamespace
 
@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline import draw
+from pipeline.base import draw
 
 
 def _lvl(level, yx, value):

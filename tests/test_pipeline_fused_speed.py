@@ -16,9 +16,9 @@ from click.testing import CliRunner
 
 import stereonet.sgbm as sgbm
 from pipeline.cli import main
-from pipeline.depth_backends import make_backend
-from pipeline.shards import read_index
-from pipeline.stereo_checkpoint import save_checkpoint
+from pipeline.depth.backends import make_backend
+from pipeline.shards.store import read_index
+from pipeline.depth.checkpoint import save_checkpoint
 from pipeline.synth import SynthConfig, write_synth
 from stereonet.model import build_model, fast_cpu_inference
 

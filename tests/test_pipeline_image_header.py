@@ -15,8 +15,8 @@ from labels.config import LabelConfig
 from labels.errors import FrameError, LabelConfigError
 from labels.geometry import MAX_IMAGE_PIXELS
 from pipeline.cli import main
-from pipeline.image_header import check_image_file, header_size
-from pipeline.pngio import read_rgb
+from pipeline.base.image_header import check_image_file, header_size
+from pipeline.base.pngio import read_rgb
 from pipeline.synth import SynthConfig, write_synth
 from tests._faults_helpers import one_line_error
 

@@ -9,9 +9,9 @@ from click.testing import CliRunner
 
 from _shards_helpers import HEIGHT, LEVELS, WIDTH, write_shards
 from pipeline.cli import main
-from pipeline.draw import CLASS_COLORS, IGNORE_COLOR, MIXED_COLOR, quadtree_border_mask
-from pipeline.inspect_shard import figure_size, panel_origin
-from pipeline.shards import ShardReader
+from pipeline.base.draw import CLASS_COLORS, IGNORE_COLOR, MIXED_COLOR, quadtree_border_mask
+from pipeline.shard_tools.inspect_shard import figure_size, panel_origin
+from pipeline.shards.store import ShardReader
 
 
 @pytest.fixture(scope="module")

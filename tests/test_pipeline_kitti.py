@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.kitti import detect_layout, load_frame, scan
-from pipeline.manifest import build_manifest
+from pipeline.inputs.kitti import detect_layout, load_frame, scan
+from pipeline.inputs.manifest import build_manifest
 
 from _foundation_helpers import KITTI2015_REAL, make_root, to_object, to_stereo2012
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from labels.errors import FrameError
-from pipeline.kitti import load_frame, scan
+from pipeline.inputs.kitti import load_frame, scan
 
 from _foundation_helpers import copy_root, make_root, run_cli
 

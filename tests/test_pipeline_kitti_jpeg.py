@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from labels.errors import FrameError
-from pipeline.jpeg_header import jpeg_size
-from pipeline.kitti import detect_layout, load_frame, scan, scan_root
-from pipeline.manifest import build_manifest, read_manifest, sidecar_path
+from pipeline.base.jpeg_header import jpeg_size
+from pipeline.inputs.kitti import detect_layout, load_frame, scan, scan_root
+from pipeline.inputs.manifest import build_manifest, read_manifest, sidecar_path
 
 from _foundation_helpers import make_root, run_cli, to_object, to_odometry, to_stereo2012
 

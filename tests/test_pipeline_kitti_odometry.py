@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.kitti import LayoutError, detect_layout, load_frame, scan
-from pipeline.manifest import ManifestConfig, build_manifest, read_manifest
-from pipeline.shards import read_index
+from pipeline.inputs.kitti import LayoutError, detect_layout, load_frame, scan
+from pipeline.inputs.manifest import ManifestConfig, build_manifest, read_manifest
+from pipeline.shards.store import read_index
 
 from _foundation_helpers import ODOMETRY_REAL, make_root, run_cli, to_odometry
 

@@ -14,9 +14,9 @@ import h5py
 import pytest
 
 from labels.config import LabelConfig
-from pipeline.depth_backends import make_backend
-from pipeline.labelling import LabellingError, LabelRunConfig, merge_index, run_labelling
-from pipeline.shards import ShardReader, read_index
+from pipeline.depth.backends import make_backend
+from pipeline.labelling.run import LabellingError, LabelRunConfig, merge_index, run_labelling
+from pipeline.shards.store import ShardReader, read_index
 from tests._labels_helpers import FakeManifest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -92,8 +92,8 @@ def test_resume_keeps_complete_shards_and_redoes_the_rest(reference, tmp_path):
 KILL_SCRIPT = """
 import sys
 from labels.config import LabelConfig
-from pipeline.depth_backends import make_backend
-from pipeline.labelling import LabelRunConfig, run_labelling
+from pipeline.depth.backends import make_backend
+from pipeline.labelling.run import LabelRunConfig, run_labelling
 from tests._labels_helpers import FakeManifest
 run_labelling(FakeManifest(8, delay=0.25), sys.argv[1], make_backend("gt"), LabelConfig(disparity_tolerance=0.1),
               LabelRunConfig(frames_per_shard=3, progress=False))

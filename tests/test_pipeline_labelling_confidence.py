@@ -11,10 +11,10 @@ from click.testing import CliRunner
 
 from labels.config import LabelConfig
 from pipeline.cli import main
-from pipeline.depth_backends import GtBackend
-from pipeline.labelling import LabellingError, LabelRunConfig, run_labelling
-from pipeline.shards import ShardReader, read_index
-from pipeline.stats import load_frames, summarize
+from pipeline.depth.backends import GtBackend
+from pipeline.labelling.run import LabellingError, LabelRunConfig, run_labelling
+from pipeline.shards.store import ShardReader, read_index
+from pipeline.shard_tools.stats import load_frames, summarize
 from tests._labels_helpers import FakeManifest
 
 CONFIG = LabelConfig(disparity_tolerance=0.1)

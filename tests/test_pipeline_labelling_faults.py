@@ -15,9 +15,9 @@ import pytest
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.labelling import LabellingError
-from pipeline.labelling_output import user_path, write_cause
-from pipeline.shards import ShardReader, ShardWriter, read_index
+from pipeline.labelling.run import LabellingError
+from pipeline.labelling.output import user_path, write_cause
+from pipeline.shards.store import ShardReader, ShardWriter, read_index
 from pipeline.synth import SynthConfig, write_synth
 from tests._faults_helpers import flip_chunk_byte
 from tests._labels_helpers import FakeManifest
@@ -71,8 +71,8 @@ def labels_cli(root: Path, out: Path, *extra: str):
 RUN_SCRIPT = """
 import sys
 from labels.config import LabelConfig
-from pipeline.depth_backends import make_backend
-from pipeline.labelling import LabellingError, LabelRunConfig, run_labelling
+from pipeline.depth.backends import make_backend
+from pipeline.labelling.run import LabellingError, LabelRunConfig, run_labelling
 from tests._labels_helpers import FakeManifest
 try:
     run_labelling(FakeManifest(int(sys.argv[2]), delay=float(sys.argv[3])), sys.argv[1], make_backend("gt"),
@@ -115,9 +115,9 @@ def test_killed_worker_fails_fast_names_frames_and_resumes(tmp_path):
 
 CLI_SCRIPT = """
 import sys
-import pipeline.manifest
+import pipeline.inputs.manifest
 from tests._labels_helpers import FakeManifest
-pipeline.manifest.manifest_or_root = lambda source: FakeManifest(40, delay=0.2)
+pipeline.inputs.manifest.manifest_or_root = lambda source: FakeManifest(40, delay=0.2)
 from pipeline.cli import main
 main(["labels", sys.argv[1], "--out", sys.argv[2], "--depth", "gt", "--workers", "2", "--no-progress",
       "--frames-per-shard", "3"])
@@ -161,7 +161,7 @@ def test_second_run_into_the_same_out_is_refused_naming_the_holder(tmp_path):
 
 
 def test_lock_refusal_through_the_cli_is_one_line(tmp_path, synth_root):
-    from pipeline.run_lock import hold_run_lock
+    from pipeline.base.run_lock import hold_run_lock
     out = tmp_path / "out"
     out.mkdir()
     with hold_run_lock(out):
@@ -282,7 +282,7 @@ def test_the_same_checkpoint_by_another_path_resumes_and_another_file_does_not(t
 
     import torch
 
-    from pipeline.stereo_checkpoint import save_checkpoint
+    from pipeline.depth.checkpoint import save_checkpoint
     from stereonet.model import build_model
     from tests._stereonet_helpers import small_config
 

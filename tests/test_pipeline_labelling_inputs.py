@@ -16,14 +16,14 @@ from click.testing import CliRunner
 from labels.calibration import Calibration
 from labels.config import LabelConfig
 from labels.errors import FrameError
-from pipeline.calib import stereo_calibration
+from pipeline.inputs.calib import stereo_calibration
 from pipeline.cli import main
-from pipeline.depth_backends import make_backend
-from pipeline.frames import StereoFrame
-from pipeline.labelling import LabelRunConfig, run_labelling
-from pipeline.labelling_work import target_size
-from pipeline.manifest import build_manifest, write_manifest
-from pipeline.shards import ShardReader, read_index
+from pipeline.depth.backends import make_backend
+from pipeline.base.frames import StereoFrame
+from pipeline.labelling.run import LabelRunConfig, run_labelling
+from pipeline.labelling.work import target_size
+from pipeline.inputs.manifest import build_manifest, write_manifest
+from pipeline.shards.store import ShardReader, read_index
 from pipeline.synth import SynthConfig, write_synth
 from pipeline.synth.writer import calib_text
 from tests._labels_helpers import FakeManifest

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.run_lock import RunLocked, hold_run_lock
+from pipeline.base.run_lock import RunLocked, hold_run_lock
 from tests.test_pipeline_labelling import REPO, file_hashes
 from tests.test_pipeline_labelling_faults import children, leftovers, wait_for
 
@@ -21,9 +21,9 @@ from tests.test_pipeline_labelling_faults import children, leftovers, wait_for
 # run going long enough to be killed in the middle.  Frames, delay and --out come from argv.
 CLI_SCRIPT = """
 import sys
-import pipeline.manifest
+import pipeline.inputs.manifest
 from tests._labels_helpers import FakeManifest
-pipeline.manifest.manifest_or_root = lambda source: FakeManifest(int(sys.argv[3]), delay=float(sys.argv[4]))
+pipeline.inputs.manifest.manifest_or_root = lambda source: FakeManifest(int(sys.argv[3]), delay=float(sys.argv[4]))
 from pipeline.cli import main
 main(["labels", sys.argv[1], "--out", sys.argv[2], "--depth", "gt", "--workers", "2", "--no-progress",
       "--frames-per-shard", "3"])
@@ -97,7 +97,7 @@ def test_killed_main_process_leaves_nothing_and_the_rerun_resumes_exactly(tmp_pa
 
 def test_a_lock_held_by_the_orphans_of_a_dead_pid_is_named_as_such(tmp_path, monkeypatch):
     # A dead holder whose child still holds the lock (a child that did not die with it): refused, said so.
-    code = ("import os, sys, time\nfrom pipeline.run_lock import hold_run_lock\n"
+    code = ("import os, sys, time\nfrom pipeline.base.run_lock import hold_run_lock\n"
             "with hold_run_lock(sys.argv[1]):\n"
             "    child = os.fork()\n"
             "    if child == 0:\n        time.sleep(30)\n        os._exit(0)\n"
@@ -106,7 +106,7 @@ def test_a_lock_held_by_the_orphans_of_a_dead_pid_is_named_as_such(tmp_path, mon
     child = int(proc.stdout.readline())
     try:
         proc.wait(timeout=10)
-        monkeypatch.setattr("pipeline.run_lock.DEAD_HOLDER_WAIT_S", 0.2)
+        monkeypatch.setattr("pipeline.base.run_lock.DEAD_HOLDER_WAIT_S", 0.2)
         with pytest.raises(RunLocked, match=f"pid {proc.pid} .*that process is gone, but processes it started"):
             with hold_run_lock(tmp_path):
                 pass

@@ -8,10 +8,10 @@ import json
 import pandas as pd
 import pytest
 
-from pipeline.io_utils import canonical_json
-from pipeline.manifest import (COLUMNS, MAGIC, Manifest, ManifestConfig, ManifestError, build_manifest,
+from pipeline.base.io_utils import canonical_json
+from pipeline.inputs.manifest import (COLUMNS, MAGIC, Manifest, ManifestConfig, ManifestError, build_manifest,
                                manifest_or_root, read_manifest, sidecar_path, write_manifest)
-from pipeline.splits import assign_splits
+from pipeline.inputs.splits import assign_splits
 
 from _foundation_helpers import make_root, run_cli
 

@@ -10,13 +10,13 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.demo_gates import GATES_FILE, demo_gate_results
-from pipeline.demo_gates import main as gates_main
-from pipeline.quality_gates import (
+from pipeline.report.demo_gates import GATES_FILE, demo_gate_results
+from pipeline.report.demo_gates import main as gates_main
+from pipeline.report.quality_gates import (
     QualityThresholds, budget_gate, depth_gate, failed, label_noise_gate, warning_block,
 )
-from pipeline.shards import read_index
-from pipeline.stereo_checkpoint import save_checkpoint
+from pipeline.shards.store import read_index
+from pipeline.depth.checkpoint import save_checkpoint
 from pipeline.synth import SynthConfig, write_synth
 from stereonet.model import build_model
 

@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.inspect_shard import figure_size
-from pipeline.shards import ShardReader
+from pipeline.shard_tools.inspect_shard import figure_size
+from pipeline.shards.store import ShardReader
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti2015-huyaoyu-Tutorial2020_Stereo"
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from labels.quadtree import decode_quadtree
-from pipeline.io_utils import sha256_file
-from pipeline.shards import (
+from pipeline.base.io_utils import sha256_file
+from pipeline.shards.store import (
     ShardError, ShardReader, ShardWriter, encode_frame, index_entry, read_index, shard_status, write_index,
 )
 from tests._labels_helpers import make_labelled_frame
@@ -185,7 +185,7 @@ def test_index_round_trip(tmp_path):
 @pytest.mark.parametrize("shape", [(1, 3, 5), (1, 7), (1, 64, 96), (1, 8192), (1, 8195), (1, 176, 608, 3)])
 @pytest.mark.parametrize("fill", ["random", "zeros", "ones"])
 def test_fletcher32_matches_hdf5(tmp_path, shape, fill):
-    from pipeline.shard_codec import fletcher32
+    from pipeline.shards.codec import fletcher32
 
     data = {"random": np.random.default_rng(1).integers(0, 256, shape, dtype=np.uint8),
             "zeros": np.zeros(shape, np.uint8), "ones": np.full(shape, 255, np.uint8)}[fill]
@@ -196,7 +196,7 @@ def test_fletcher32_matches_hdf5(tmp_path, shape, fill):
 
 
 def test_encoded_chunks_decode_through_hdf5(tmp_path):
-    from pipeline.shard_codec import encode_chunk
+    from pipeline.shards.codec import encode_chunk
 
     depth = np.random.default_rng(2).uniform(0, 80, (1, 16, 32)).astype(np.float16)
     with h5py.File(tmp_path / "c.h5", "w") as f:
@@ -213,7 +213,7 @@ def test_encoded_chunks_decode_through_hdf5(tmp_path):
 
 def test_stored_chunks_decode_through_hdf5(tmp_path):
     """The image's encoding without deflate: raw bytes + our checksum, under fletcher32 alone."""
-    from pipeline.shard_codec import encode_chunk
+    from pipeline.shards.codec import encode_chunk
 
     image = np.random.default_rng(3).integers(0, 256, (1, 40, 56, 3), dtype=np.uint8)
     with h5py.File(tmp_path / "i.h5", "w") as f:

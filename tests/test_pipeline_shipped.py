@@ -8,9 +8,9 @@ import json
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.depth_backends import make_backend
-from pipeline.shipped import SHIPPED_STEREONET
-from pipeline.stereo_checkpoint import read_checkpoint
+from pipeline.depth.backends import make_backend
+from pipeline.depth.shipped import SHIPPED_STEREONET
+from pipeline.depth.checkpoint import read_checkpoint
 
 
 def test_the_shipped_network_loads_and_records_how_it_was_made():

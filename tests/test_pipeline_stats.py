@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from _shards_helpers import frame_table
-from pipeline.stats import StatsError, format_summary, level_names, summarize, summary_to_json
+from pipeline.shard_tools.stats import StatsError, format_summary, level_names, summarize, summary_to_json
 
 
 def _table():

@@ -8,8 +8,8 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.errors import StereoCheckpointError
-from pipeline.stereo_checkpoint import load_model, save_checkpoint
+from pipeline.base.errors import StereoCheckpointError
+from pipeline.depth.checkpoint import load_model, save_checkpoint
 from pipeline.synth import SynthConfig, write_synth
 from stereonet.model import build_model
 from tests._faults_helpers import one_line_error

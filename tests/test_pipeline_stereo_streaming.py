@@ -16,16 +16,16 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import pipeline.proxy_cache as proxy_module
-import pipeline.stereo_training as train_module
+import pipeline.depth.proxy_cache as proxy_module
+import pipeline.depth.training as train_module
 from labels.errors import FrameError
 from pipeline.cli import main
-from pipeline.errors import StereoCheckpointError
-from pipeline.proxy_cache import ProxyCache
-from pipeline.run_lock import RunLocked, hold_run_lock
-from pipeline.stereo_checkpoint import export_checkpoint, load_model, read_checkpoint, save_checkpoint
-from pipeline.stereo_data import FrameListSource, ManifestSource, draw_batch, step_generator
-from pipeline.stereo_training import LAST, LOCK, StereoRunError, TrainConfig, plan_crop, train
+from pipeline.base.errors import StereoCheckpointError
+from pipeline.depth.proxy_cache import ProxyCache
+from pipeline.base.run_lock import RunLocked, hold_run_lock
+from pipeline.depth.checkpoint import export_checkpoint, load_model, read_checkpoint, save_checkpoint
+from pipeline.depth.training_data import FrameListSource, ManifestSource, draw_batch, step_generator
+from pipeline.depth.training import LAST, LOCK, StereoRunError, TrainConfig, plan_crop, train
 from stereonet.model import build_model
 from stereonet.objective import LossConfig
 from stereonet.proxy import proxy_disparities

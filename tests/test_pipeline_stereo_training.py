@@ -10,12 +10,12 @@ import torch
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.errors import CheckpointError, TrainingDiverged
-from pipeline.stereo_checkpoint import load_model, read_checkpoint, save_checkpoint
-from pipeline.stereo_data import FrameListSource, draw_batch
-from pipeline.stereo_training import TrainConfig, train
-import pipeline.stereo_training as train_module
-from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
+from pipeline.base.errors import CheckpointError, TrainingDiverged
+from pipeline.depth.checkpoint import load_model, read_checkpoint, save_checkpoint
+from pipeline.depth.training_data import FrameListSource, draw_batch
+from pipeline.depth.training import TrainConfig, train
+import pipeline.depth.training as train_module
+from pipeline.base.tensor_checksum import CHECKSUM_KEY, tensor_checksum
 from stereonet.losses import photometric_loss
 from stereonet.model import build_model
 from stereonet.objective import LossConfig, compute_loss

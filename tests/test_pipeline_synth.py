@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.kitti import scan, load_frame
-from pipeline.manifest import read_manifest
+from pipeline.inputs.kitti import scan, load_frame
+from pipeline.inputs.manifest import read_manifest
 from pipeline.synth import SEM_OBSTACLE, SEM_ROAD, SEM_SKY, SynthConfig, load_truth, write_synth
 
 from _foundation_helpers import file_bytes, run_cli

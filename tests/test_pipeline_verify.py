@@ -12,7 +12,7 @@ from _shards_helpers import write_shards
 from tests._faults_helpers import flip_chunk_byte
 from labels.quadtree import MIXED
 from pipeline.cli import main
-from pipeline.verify import verify_paths
+from pipeline.shard_tools.verify import verify_paths
 
 
 @pytest.fixture(scope="module")

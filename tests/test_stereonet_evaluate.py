@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from pipeline.cli import main
-from pipeline.depth_backends import make_backend
-from pipeline.depth_scores import evaluate_frames
+from pipeline.depth.backends import make_backend
+from pipeline.depth.scores import evaluate_frames
 from stereonet.evaluate import depth_metrics, disparity_metrics, fill_invalid, frame_metrics, summarize
 
 from _stereonet_helpers import make_frame

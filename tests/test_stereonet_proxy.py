@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.depth_backends import make_backend
-from pipeline.stereo_checkpoint import save_checkpoint
-from pipeline.proxy_cache import ProxyCache
-from pipeline.stereo_data import FrameListSource, draw_batch
+from pipeline.depth.backends import make_backend
+from pipeline.depth.checkpoint import save_checkpoint
+from pipeline.depth.proxy_cache import ProxyCache
+from pipeline.depth.training_data import FrameListSource, draw_batch
 from stereonet.model import build_model
 from stereonet.objective import LossConfig, compute_loss
 from stereonet.proxy import proxy_disparities

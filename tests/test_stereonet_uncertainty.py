@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.depth_backends import FusedBackend, make_backend
-from pipeline.stereo_checkpoint import save_checkpoint
+from pipeline.depth.backends import FusedBackend, make_backend
+from pipeline.depth.checkpoint import save_checkpoint
 from stereonet.errors import BackendError
 from stereonet.model import build_model
 from stereonet.uncertainty import (UncertaintyConfig, disparity_sigma, edge_spread, fit_sigma_model,

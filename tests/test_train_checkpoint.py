@@ -70,8 +70,8 @@ def test_mismatched_model(saved):
 
 def test_both_trainers_write_the_shared_header(saved, tmp_path):
     from _stereonet_helpers import small_config
-    from pipeline.checkpoint_header import HEADER_KEYS, WEIGHTS_KEY
-    from pipeline.stereo_checkpoint import save_checkpoint as save_stereonet
+    from pipeline.base.checkpoint_header import HEADER_KEYS, WEIGHTS_KEY
+    from pipeline.depth.checkpoint import save_checkpoint as save_stereonet
     from stereonet.model import build_model as build_stereonet
 
     save_stereonet(tmp_path / "s.pt", build_stereonet(small_config()))
@@ -83,7 +83,7 @@ def test_both_trainers_write_the_shared_header(saved, tmp_path):
 def test_a_checkpoint_with_the_old_key_names_still_loads(saved, tmp_path):
     """Before the header was shared, qseg-train wrote `version` and `model` (now `format_version`
     and `state_dict`); such a file, checksum and all, loads as before."""
-    from pipeline.tensor_checksum import CHECKSUM_KEY, tensor_checksum
+    from pipeline.base.tensor_checksum import CHECKSUM_KEY, tensor_checksum
 
     path, cfg, model = saved
     raw = torch.load(path, weights_only=True)

@@ -12,7 +12,7 @@ import torch
 from click.testing import CliRunner
 
 from labels.quadtree import QuadtreeLevel, decode_quadtree
-from pipeline.shards import ShardReader
+from pipeline.shards.store import ShardReader
 import train.trainer as trainer
 from tests._train_helpers import fast_overrides, make_train_shards, set_args
 from train.checkpoint import load_checkpoint

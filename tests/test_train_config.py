@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from pipeline.errors import ConfigFileError
+from pipeline.base.errors import ConfigFileError
 from train.config import ModelConfig
 from train.errors import TrainConfigError
 from train.fit_config import FitConfig, load_fit_config
@@ -39,7 +39,7 @@ def test_round_trip_through_dict():
 
 
 # Out of range: the trainer's own TrainConfigError; not a key or not the key's type: the shared
-# machinery's ConfigFileError (pipeline.config_overrides).
+# machinery's ConfigFileError (pipeline.base.config_overrides).
 @pytest.mark.parametrize("override, error, match", [
     ("optim.lr=-1", TrainConfigError, "optim.lr=-1"),
     ("run.epochs=1.5", ConfigFileError, "run.epochs"),
@@ -59,6 +59,6 @@ def test_bad_values_name_the_key(override, error, match):
 
 @pytest.mark.parametrize("device", ["auto", "cpu", "cuda", "cuda:1", "CUDA:0"])
 def test_run_device_takes_every_name_the_device_flag_takes(device):
-    """run.device is checked by the same spelling rule as --device (pipeline.devices): whether the
+    """run.device is checked by the same spelling rule as --device (pipeline.base.devices): whether the
     GPU exists is asked only when training starts, where the one-line DeviceError names it."""
     assert load_fit_config(None, [f"run.device={device}"]).run.device == device

@@ -8,7 +8,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from labels.quadtree import QuadtreeLevel, decode_quadtree
-from pipeline.shards import ShardReader
+from pipeline.shards.store import ShardReader
 from tests._train_helpers import make_train_shards
 from train.data import Augment, ShardDataError, ShardDataset, collate, flip_levels
 

@@ -1,4 +1,4 @@
-"""REPORT.md lays the paper's Tables I-IV beside ours (pipeline.paper_figures), with each convention."""
+"""REPORT.md lays the paper's Tables I-IV beside ours (pipeline.report.paper_figures), with each convention."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from pipeline import paper_figures as paper
+from pipeline.report import paper_figures as paper
 from train.demo_report import render_report
 from tests._train_helpers import make_train_shards
 

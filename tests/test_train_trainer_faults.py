@@ -15,8 +15,8 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from pipeline.shards import ShardReader, index_entry, read_index, write_index
-from pipeline.tensor_checksum import CHECKSUM_KEY
+from pipeline.shards.store import ShardReader, index_entry, read_index, write_index
+from pipeline.base.tensor_checksum import CHECKSUM_KEY
 import train.checkpoint as checkpoint_module
 import train.trainer as trainer
 from tests._faults_helpers import flip_tensor_byte, one_line_error
@@ -24,7 +24,7 @@ from tests._train_helpers import fast_overrides, make_train_shards, set_args
 from train.checkpoint import CheckpointError, NonFiniteCheckpoint, load_checkpoint, save_checkpoint
 from train.cli import main
 from train.data import ShardDataError, ShardDataset
-from pipeline.errors import ConfigFileError
+from pipeline.base.errors import ConfigFileError
 from train.errors import TrainConfigError
 from train.fit_config import load_fit_config
 from train.model import build_model
@@ -294,7 +294,7 @@ def test_a_checkpoint_from_before_checksums_loads_with_a_warning(checkpoint, tmp
 
 @pytest.mark.parametrize("resume", [False, True])
 def test_a_second_fit_into_a_folder_in_use_is_refused_and_writes_nothing(shards, tmp_path, resume):
-    from pipeline.run_lock import hold_run_lock
+    from pipeline.base.run_lock import hold_run_lock
     out = tmp_path / "run"
     if resume:
         assert _fit(out, fast_overrides(shards, run__max_steps=1)).exit_code == 0

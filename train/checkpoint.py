@@ -10,10 +10,10 @@ A checkpoint is a plain dict of tensors and JSON-able values (so the safe loader
     batch_in_epoch batches of `epoch` already consumed (resume skips them)
     rng            {"torch": ByteTensor, "cuda": [ByteTensor, ...]}
     metrics        last logged values (floats), e.g. {"loss": ..., "val_miou": ...}
-    tensor_sha256  pipeline.tensor_checksum over every tensor above, verified by load_checkpoint
+    tensor_sha256  pipeline.base.tensor_checksum over every tensor above, verified by load_checkpoint
 No checkpoint holding a nan/inf weight or optimizer moment is ever written (NonFiniteCheckpoint).
 The header (format, format_version, qseg_version, state_dict, tensor_sha256) is the one both trainers
-share (pipeline.checkpoint_header); checkpoints written before it was shared (keys `version`, `model`)
+share (pipeline.base.checkpoint_header); checkpoints written before it was shared (keys `version`, `model`)
 still load.  Checkpoints written before tensor_sha256 existed load too, unverified, with a warning.
 The config alone rebuilds the model: `build_model(load_checkpoint(p).fit_config().model)`.
 """
@@ -29,11 +29,11 @@ from typing import Any
 
 import torch
 
-from pipeline.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
-from pipeline.errors import CheckpointError
-from pipeline.distributed import unwrap
-from pipeline.io_utils import atomic_path, canonical_json, config_hash, first_sentence
-from pipeline.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
+from pipeline.base.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
+from pipeline.base.errors import CheckpointError
+from pipeline.base.distributed import unwrap
+from pipeline.base.io_utils import atomic_path, canonical_json, config_hash, first_sentence
+from pipeline.base.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
 from train.errors import TrainError
 
 __all__ = ["CheckpointError", "NonFiniteCheckpoint", "Checkpoint", "save_checkpoint", "load_checkpoint",

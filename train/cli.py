@@ -10,7 +10,7 @@ import click
 from pipeline import __version__
 from pipeline.commands.cli_errors import user_errors, writing
 from pipeline.commands.options import config_file_option, device_option, json_option, progress_option, set_option
-from pipeline.io_utils import json_safe
+from pipeline.base.io_utils import json_safe
 from train.errors import TrainError
 
 # The library (and torch) is imported by each command when it runs, not for --help.
@@ -92,7 +92,7 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
       qseg-train eval runs/sparse/best.pt --shards data/shards
       qseg-train eval runs/sparse/best.pt --shards data/shards --structure oracle --json
     """
-    from pipeline.io_utils import atomic_write_text
+    from pipeline.base.io_utils import atomic_write_text
     from train.evaluate import EvalConfig, evaluate, render_markdown
 
     with user_errors(TrainError):

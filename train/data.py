@@ -24,8 +24,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pipeline.io_utils import first_sentence
-from pipeline.shards import ShardError, ShardReader, read_index
+from pipeline.base.io_utils import first_sentence
+from pipeline.shards.store import ShardError, ShardReader, read_index
 from train.errors import TrainError
 
 __all__ = ["ShardDataError", "Augment", "LevelTarget", "Batch", "ShardDataset", "collate",

@@ -19,20 +19,20 @@ import numpy as np
 import torch
 
 from labels.classes import CLASS_NAMES
-from pipeline import paper_figures as paper
-from pipeline.demo_gates import demo_gate_results
-from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
-from pipeline.inspect_shard import render_frame
-from pipeline.io_utils import atomic_write_text
-from pipeline.quality_gates import warning_block
-from pipeline.shards import ShardReader, read_index
+from pipeline.report import paper_figures as paper
+from pipeline.report.demo_gates import demo_gate_results
+from pipeline.base.draw import colourise, draw_quadtree_borders, save_png, tile, titled
+from pipeline.shard_tools.inspect_shard import render_frame
+from pipeline.base.io_utils import atomic_write_text
+from pipeline.report.quality_gates import warning_block
+from pipeline.shards.store import ShardReader, read_index
 from train.evaluate import model_from_checkpoint
 from train.predict import predict_image
 
 __all__ = ["pick_frames", "write_figures", "render_report"]
 
 ARCHS = ("sparse", "dense")
-# The paper's rows beside ours (pipeline.paper_figures, Braun et al. Tables I-IV): label and key.
+# The paper's rows beside ours (pipeline.report.paper_figures, Braun et al. Tables I-IV): label and key.
 PAPER_ROWS = (("paper dense ResNet-18", "dense18"), ("paper sparse ResNet-18", "sparse18"),
               ("paper dense ResNet-50", "dense50"), ("paper sparse ResNet-50", "sparse50"))
 

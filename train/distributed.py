@@ -1,5 +1,5 @@
 """The quadtree trainer's data sampling across ranks; the process-group plumbing both trainers share
-(torchrun environment, DDP wrapping, reductions) is `pipeline.distributed`, re-exported here.
+(torchrun environment, DDP wrapping, reductions) is `pipeline.base.distributed`, re-exported here.
 
 Every rank sees its own slice of the data (`ResumableSampler`).
 """
@@ -10,7 +10,7 @@ from typing import Iterator
 
 from torch.utils.data import DistributedSampler
 
-from pipeline.distributed import (DistContext, all_reduce_sum, cleanup_distributed, gather_floats,
+from pipeline.base.distributed import (DistContext, all_reduce_sum, cleanup_distributed, gather_floats,
                                   setup_distributed, wrap_model)
 
 __all__ = ["DistContext", "setup_distributed", "cleanup_distributed", "wrap_model", "ResumableSampler",

@@ -2,7 +2,7 @@
 
 Each error also keeps the builtin it always was (ValueError: bad input, RuntimeError: a run that
 cannot go on), so code that catches the builtin behaves as before; the CLIs catch the package bases
-only.  A checkpoint error or a diverged run is `pipeline.errors.CheckpointError` / `TrainingDiverged`,
+only.  A checkpoint error or a diverged run is `pipeline.base.errors.CheckpointError` / `TrainingDiverged`,
 shared with the stereo training run.
 """
 

@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader
 
 from labels.classes import MIXED
 from labels.metrics import CLASS_NAMES, confusion_matrix, confusion_percent_by_row, iou_per_class, level_distribution, mean_iou, pixel_accuracy
-from pipeline.devices import resolve_device
+from pipeline.base.devices import resolve_device
 from train.boundary import BOUNDARY_WIDTH_PX, boundary_confusion
 from train.checkpoint import Checkpoint, load_checkpoint, load_model_weights
 from train.cost import inference_cost

@@ -1,7 +1,7 @@
 """The trainer's configuration: frozen dataclasses loaded from TOML plus `--set key=value` overrides.
 
 The generic TOML / `--set` machinery (value parsing, typing, unknown keys) is
-`pipeline.config_overrides`, shared with `qseg-pipeline labels`; this module holds the trainer's sections.
+`pipeline.base.config_overrides`, shared with `qseg-pipeline labels`; this module holds the trainer's sections.
 
 A run is described by four sections, each a frozen dataclass validated on construction:
 
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.config_overrides import build_section, check_sections, non_finite_field, read_sections
-from pipeline.devices import DEVICE_HELP, is_device_name
+from pipeline.base.config_overrides import build_section, check_sections, non_finite_field, read_sections
+from pipeline.base.devices import DEVICE_HELP, is_device_name
 from train.config import ModelConfig
 from train.errors import TrainConfigError
 
@@ -53,7 +53,7 @@ MAX_THREADS = 1024
 class DataConfig:
     """Shard directories, splits, batching and augmentation.
 
-    shards: one or more directories holding `index.json` (pipeline.shards layout).
+    shards: one or more directories holding `index.json` (pipeline.shards.store layout).
     hflip: probability of a horizontal flip per training sample (0 disables it).
     jitter: strength of photometric jitter in [0, 1): brightness, contrast and saturation factors
         are drawn from [1 - jitter, 1 + jitter] (0 disables it).

@@ -8,7 +8,7 @@ bottom rows kept, centred horizontally, to multiples of 2**(L-1)), predict, and 
                    crop (4,) int32 x0, y0, w, h in the original image, orig_size (2,) int32 W, H
 Two inputs with the same stem (x.png, x.jpg) are written as x_png.* and x_jpg.*, never one over
 the other.  An image that cannot be read, whose header is over the pixel budget
-(`pipeline.image_header`: checked before decoding) or is smaller than one top-level cell is
+(`pipeline.base.image_header`: checked before decoding) or is smaller than one top-level cell is
 reported and skipped; the others are still predicted.
 """
 
@@ -25,9 +25,9 @@ from labels.classes import MIXED
 from labels.errors import FrameError
 from labels.geometry import plan_geometry
 from labels.quadtree import QuadtreeLevel, compile_quadtree
-from pipeline.draw import colourise, draw_quadtree_borders, save_png, tile, titled
-from pipeline.image_header import check_image_file
-from pipeline.io_utils import atomic_path
+from pipeline.base.draw import colourise, draw_quadtree_borders, save_png, tile, titled
+from pipeline.base.image_header import check_image_file
+from pipeline.base.io_utils import atomic_path
 from train.data import image_to_tensor
 from train.dense_lite import DenseOutput
 from train.evaluate import model_from_checkpoint, predict_maps, resolve_device

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from pipeline.io_utils import first_sentence
+from pipeline.base.io_utils import first_sentence
 from train.errors import TrainError
 
 __all__ = ["ResNet", "resnet18", "resnet50", "load_encoder_weights", "EncoderWeightsError", "SKIP_CHANNELS"]

@@ -12,8 +12,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
-from pipeline.io_utils import sha256_file
-from pipeline.shards import INDEX_NAME, ShardError, read_index
+from pipeline.base.io_utils import sha256_file
+from pipeline.shards.store import INDEX_NAME, ShardError, read_index
 from train.data import ShardDataError, ShardDataset
 
 __all__ = ["check_shards_against_index", "check_levels"]

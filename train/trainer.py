@@ -16,7 +16,7 @@ naming the step, and a checkpoint is never written with a non-finite tensor (che
 save), so the checkpoints on disk are the last good ones.  Before the first step every shard is
 checked against its index (size, sha256), and temporary files that a killed save left in OUT are
 removed.  One run per OUT: rank 0 holds OUT/.lock for the whole run, and a second fit there is
-refused naming the first (`pipeline.run_lock`).  Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/);
+refused naming the first (`pipeline.base.run_lock`).  Outputs in OUT: last.pt, best.pt, train.csv, val.csv, config.json, summary.json (+ tb/);
 summary.json is strict JSON (a missing value is null, never NaN).
 """
 
@@ -36,10 +36,10 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from pipeline.errors import CheckpointError, TrainingDiverged
-from pipeline.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
-from pipeline.run_lock import RunLocked, hold_run_lock
-from pipeline.tensor_checksum import non_finite_tensors
+from pipeline.base.errors import CheckpointError, TrainingDiverged
+from pipeline.base.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
+from pipeline.base.run_lock import RunLocked, hold_run_lock
+from pipeline.base.tensor_checksum import non_finite_tensors
 from train.checkpoint import load_checkpoint, load_model_weights, restore_rng, save_checkpoint
 from train.data import Augment, Batch, ShardDataError, ShardDataset, collate
 from train.dense_lite import DenseOutput, dense_lite_loss
@@ -381,7 +381,7 @@ def fit(config: FitConfig, out: str | Path, resume: bool = False, progress: bool
 
 @contextlib.contextmanager
 def _out_lock(out: Path, ctx: DistContext) -> Iterator[None]:
-    """One run per OUT: rank 0 holds OUT/.lock (`pipeline.run_lock`) for the whole run, so a second
+    """One run per OUT: rank 0 holds OUT/.lock (`pipeline.base.run_lock`) for the whole run, so a second
     fit (or resume) into the same folder is refused naming the first instead of writing the same
     files; a folder this call created is removed again if the run fails before writing into it."""
     if not ctx.is_main:

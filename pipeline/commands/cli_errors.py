@@ -15,8 +15,8 @@ from collections.abc import Iterator
 import click
 
 from labels.errors import LabelsError
-from pipeline.errors import PipelineError
-from pipeline.io_utils import write_error
+from pipeline.base.errors import PipelineError
+from pipeline.base.io_utils import write_error
 from stereonet.errors import StereonetError
 
 __all__ = ["PACKAGE_ERRORS", "OutputError", "user_errors", "writing", "one_line"]

@@ -11,7 +11,7 @@ from pipeline.commands.cli_errors import user_errors
 from pipeline.commands.options import json_option
 
 if TYPE_CHECKING:  # the library is imported when the command runs
-    from pipeline.compare import Agreement
+    from pipeline.shard_tools.compare import Agreement
 
 
 def _cell(value: float) -> str:
@@ -62,7 +62,7 @@ def compare(scored: str, reference: str, split: str | None, as_json: bool) -> No
     Example:
       qseg-pipeline compare data/shards-sgbm data/shards-gt --split val
     """
-    from pipeline.compare import compare_label_dirs
+    from pipeline.shard_tools.compare import compare_label_dirs
 
     with user_errors():
         result = compare_label_dirs(scored, reference, split=split)

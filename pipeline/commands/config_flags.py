@@ -2,7 +2,7 @@
 
 `config_options` turns fields of a stage's frozen config dataclass into flags: the flag's default
 is the field's default, its help the field's `metadata["help"]`, its type the field's annotation.
-It also adds `--config FILE.toml` and `--set SECTION.KEY=VALUE` (pipeline.config_overrides, as in
+It also adds `--config FILE.toml` and `--set SECTION.KEY=VALUE` (pipeline.base.config_overrides, as in
 `qseg-train fit`), which reach every field, also those without a flag.  The command receives one
 `ConfigValues`; `config.build("labels")` gives the validated LabelConfig:
 
@@ -26,7 +26,7 @@ from click.core import ParameterSource
 
 from pipeline.commands.cli_errors import PACKAGE_ERRORS
 from pipeline.commands.options import FiniteFloat, SizeType, config_file_option, set_option
-from pipeline.config_overrides import ConfigFileError, build_section, check_sections, parse_overrides, read_sections
+from pipeline.base.config_overrides import ConfigFileError, build_section, check_sections, parse_overrides, read_sections
 
 __all__ = ["config_options", "ConfigValues", "flag_words"]
 

@@ -11,8 +11,8 @@ from click.core import ParameterSource
 from pipeline.commands.cli_errors import user_errors, writing
 from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import json_option
-from pipeline.manifest import ManifestConfig, build_manifest, sidecar_path, split_name_for, write_manifest
-from pipeline.sizes import parse_size
+from pipeline.inputs.manifest import ManifestConfig, build_manifest, sidecar_path, split_name_for, write_manifest
+from pipeline.base.sizes import parse_size
 from pipeline.synth import SYNTH_LAYOUTS, SynthConfig, write_synth
 
 __all__ = ["manifest", "synth"]

@@ -8,11 +8,11 @@ from pathlib import Path
 import click
 
 from labels.config import LabelConfig
-from pipeline.backend_registry import BACKEND_SPECS, backend_names, disparity_tolerance_help
+from pipeline.depth.registry import BACKEND_SPECS, backend_names, disparity_tolerance_help
 from pipeline.commands.cli_errors import user_errors
 from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import device_option, json_option, progress_option
-from pipeline.labelling import LabelRunConfig
+from pipeline.labelling.run import LabelRunConfig
 from stereonet.confidence import ConfidenceConfig
 from stereonet.fusion import FusionConfig
 from stereonet.uncertainty import UncertaintyConfig
@@ -27,7 +27,7 @@ RUN_FLAGS = ("frames_per_shard", "workers", "num_shards", "shard_index", "store_
 def _report_depth(index: dict, as_json: bool) -> None:
     """The run's depth scores (frames with GT) as one line (not with --json: they are in the JSON),
     and a loud block on stderr for a failed quality gate (always)."""
-    from pipeline.quality_gates import GateResult, warning_block
+    from pipeline.report.quality_gates import GateResult, warning_block
 
     scores = index.get("depth_scores")
     if scores and not as_json:
@@ -68,7 +68,7 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     Rerunning resumes; frames that fail are listed in failures.csv (exit status 1 unless
     --allow-failures).  Layout: docs/SHARDS.md.  Up to --score-frames frames with GT disparity per
     shard are scored (the backend's D1-all and EPE, and SGBM's beside it) into index.json; a backend
-    clearly worse than SGBM there prints a warning block (thresholds: pipeline/quality_gates.py).
+    clearly worse than SGBM there prints a warning block (thresholds: pipeline/report/quality_gates.py).
     Every field of LabelConfig ([labels]) and LabelRunConfig ([run]) can be set with --set or
     --config, also those without a flag (e.g. --set labels.fit_iterations=200); so can the fused
     backend's disparity uncertainty ([uncertainty], stereonet.uncertainty.UncertaintyConfig: e.g.
@@ -85,10 +85,10 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     """
     # Imported here: the scanners, the labelling run and torch (the backends) are not needed for --help.
     from labels.errors import FrameError
-    from pipeline.depth_backends import make_backend
-    from pipeline.labelling import check_writable, run_labelling
-    from pipeline.manifest import manifest_or_root
-    from pipeline.run_interrupt import TERMINATED_EXIT, Terminated, interrupt_guard
+    from pipeline.depth.backends import make_backend
+    from pipeline.labelling.run import check_writable, run_labelling
+    from pipeline.inputs.manifest import manifest_or_root
+    from pipeline.base.run_interrupt import TERMINATED_EXIT, Terminated, interrupt_guard
     from stereonet.errors import BackendError
 
     label_config: LabelConfig = config.build("labels", disparity_tolerance=BACKEND_SPECS[depth].disparity_tolerance)
@@ -129,7 +129,7 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
 
 def _report_run(summary, out: str, as_json: bool) -> None:
     """The run's summary line (or JSON), its notes, and its depth scores and gate warnings."""
-    from pipeline.shards import INDEX_NAME, read_index
+    from pipeline.shards.store import INDEX_NAME, read_index
 
     for note in summary.notes:
         click.echo(f"labels: {note}", err=True)
@@ -161,8 +161,8 @@ def index(directory, as_json) -> None:
     Example:
       qseg-pipeline index data/shards
     """
-    from pipeline.labelling import merge_index
-    from pipeline.shards import read_index
+    from pipeline.labelling.run import merge_index
+    from pipeline.shards.store import read_index
 
     with user_errors():
         path = merge_index(directory)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import click
 
-from pipeline.devices import DEVICE_HELP, resolve_device
-from pipeline.sizes import parse_size
+from pipeline.base.devices import DEVICE_HELP, resolve_device
+from pipeline.base.sizes import parse_size
 
 __all__ = ["json_option", "device_option", "progress_option", "config_file_option", "set_option", "FiniteFloat",
            "POSITIVE_FLOAT", "SizeType"]
@@ -44,7 +44,7 @@ def set_option(example: str, scope: str = "one config value") -> Callable:
 
 def _check_device(ctx: click.Context, param: click.Parameter, value: str) -> str:
     # A bad --device fails before any work, also with a backend or command path that never uses it.
-    from pipeline.devices import DeviceError
+    from pipeline.base.devices import DeviceError
 
     try:
         resolve_device(value, "--device")
@@ -54,7 +54,7 @@ def _check_device(ctx: click.Context, param: click.Parameter, value: str) -> str
 
 
 def device_option(what: str = "torch device") -> Callable:
-    """`--device` (default auto: cuda if torch sees a GPU, else cpu), checked by pipeline.devices."""
+    """`--device` (default auto: cuda if torch sees a GPU, else cpu), checked by pipeline.base.devices."""
     return click.option("--device", default="auto", show_default=True, callback=_check_device,
                         help=f"{what}: {DEVICE_HELP} (auto: cuda if available, else cpu).")
 
@@ -86,7 +86,7 @@ POSITIVE_FLOAT = FiniteFloat(positive=True)
 
 
 class SizeType(click.ParamType):
-    """WIDTHxHEIGHT (pipeline.sizes.parse_size) -> (width, height), or (height, width) with `hw`."""
+    """WIDTHxHEIGHT (pipeline.base.sizes.parse_size) -> (width, height), or (height, width) with `hw`."""
 
     name = "size"
 
@@ -99,7 +99,7 @@ class SizeType(click.ParamType):
     def convert(self, value, param, ctx):
         if isinstance(value, tuple):
             return value
-        from pipeline.errors import SizeError
+        from pipeline.base.errors import SizeError
 
         try:
             width, height = parse_size(value, param.opts[0] if param is not None else "size")

@@ -1,6 +1,6 @@
 """`qseg-pipeline stats | inspect | verify`: look at shards without training on them.
 
-Thin shells over `pipeline.stats`, `pipeline.inspect_shard` and `pipeline.verify` (imported when a
+Thin shells over `pipeline.shard_tools.stats`, `pipeline.shard_tools.inspect_shard` and `pipeline.shard_tools.verify` (imported when a
 command runs); library errors become one-line `click.ClickException`s.
 """
 
@@ -41,9 +41,9 @@ def stats(inputs: tuple[Path, ...], by: str | None, as_json: bool, csv_path: Pat
     Example:
       qseg-pipeline stats data/shards --by split --plot stats.png
     """
-    from pipeline import stats as lib
-    from pipeline.draw import save_png
-    from pipeline.io_utils import atomic_write_text
+    from pipeline.shard_tools import stats as lib
+    from pipeline.base.draw import save_png
+    from pipeline.base.io_utils import atomic_write_text
 
     loaded = lib.load_frames(inputs)
     for path, reason in loaded.skipped:
@@ -92,8 +92,8 @@ def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_jso
       qseg-pipeline inspect data/shards/shard-00000.h5
       qseg-pipeline inspect data/shards/shard-00000.h5 --frame stereo2015_training_000005 --png f.png
     """
-    from pipeline import inspect_shard as lib
-    from pipeline.draw import save_png
+    from pipeline.shard_tools import inspect_shard as lib
+    from pipeline.base.draw import save_png
 
     if png is not None and frame is None:
         raise click.UsageError("--png needs --frame ID")
@@ -130,8 +130,8 @@ def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
     """
     from tqdm import tqdm
 
-    from pipeline.stats import shard_files
-    from pipeline.verify import verify_paths
+    from pipeline.shard_tools.stats import shard_files
+    from pipeline.shard_tools.verify import verify_paths
 
     total = sum(len(shard_files(p)) for p in inputs)
     bar = tqdm(total=total, desc="verify", unit="shard", disable=as_json, leave=False)

@@ -9,12 +9,12 @@ from pathlib import Path
 import click
 
 from pipeline import __version__
-from pipeline.backend_registry import backend_names
+from pipeline.depth.registry import backend_names
 from pipeline.commands.cli_errors import user_errors, writing
 from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import POSITIVE_FLOAT, SizeType, device_option, json_option, progress_option
 from stereonet.config import StereoNetConfig
-from pipeline.stereo_training import TrainConfig
+from pipeline.depth.training import TrainConfig
 
 # torch, cv2 and the stage's library are imported by each command when it runs (or via TrainConfig
 # for `stereonet --help`), never by `qseg-pipeline --help`.
@@ -41,7 +41,7 @@ _CHECKPOINT = click.option("--checkpoint", type=click.Path(dir_okay=False),
 
 
 def _rows(manifest, split: str, limit: int | None) -> list[int]:
-    from pipeline.stereo_data import select_rows
+    from pipeline.depth.training_data import select_rows
 
     rows = select_rows(manifest.rows["split"], split)
     if not rows:
@@ -100,10 +100,10 @@ def train_cmd(manifest, out, init, split, resume, proxy_cache, device, no_progre
       qseg-pipeline stereonet train runs/kitti/manifest.csv --out runs/adapt --init model.pt \\
           --supervision sgbm --steps 300 --crop 512x160 --batch-size 2
     """
-    from pipeline.manifest import manifest_or_root
-    from pipeline.proxy_cache import ProxyCache
-    from pipeline.stereo_data import ManifestSource
-    from pipeline.stereo_training import train
+    from pipeline.inputs.manifest import manifest_or_root
+    from pipeline.depth.proxy_cache import ProxyCache
+    from pipeline.depth.training_data import ManifestSource
+    from pipeline.depth.training import train
     from stereonet.sgbm import SgbmConfig
 
     _threads(threads)
@@ -178,9 +178,9 @@ def eval_cmd(manifest, backend_name, checkpoint, split, limit, device, as_json, 
     """
     from tqdm import tqdm
 
-    from pipeline.depth_backends import make_backend
-    from pipeline.depth_scores import evaluate_frames
-    from pipeline.manifest import manifest_or_root
+    from pipeline.depth.backends import make_backend
+    from pipeline.depth.scores import evaluate_frames
+    from pipeline.inputs.manifest import manifest_or_root
     from stereonet.evaluate import summarize
 
     _threads(threads)
@@ -221,9 +221,9 @@ def predict_cmd(manifest, backend_name, checkpoint, out, split, limit, max_disp,
     """
     import numpy as np
 
-    from pipeline.depth_backends import make_backend
-    from pipeline.draw import save_png
-    from pipeline.manifest import manifest_or_root
+    from pipeline.depth.backends import make_backend
+    from pipeline.base.draw import save_png
+    from pipeline.inputs.manifest import manifest_or_root
     from stereonet.colorize import colorize_disparity
 
     _threads(threads)
@@ -251,7 +251,7 @@ def export_cmd(checkpoint, dest) -> None:
     Example:
       qseg-pipeline stereonet export runs/stereonet-ship/real/stereonet.pt pipeline/weights/stereonet-kitti.pt
     """
-    from pipeline.stereo_checkpoint import export_checkpoint
+    from pipeline.depth.checkpoint import export_checkpoint
 
     with user_errors(), writing(dest):
         export_checkpoint(checkpoint, dest)

@@ -9,6 +9,8 @@ from pipeline.synth.render import SEM_OBSTACLE, SEM_ROAD, SEM_SKY, RenderedFrame
 from pipeline.synth.truth import load_truth
 from pipeline.synth.writer import frame_plan, write_synth
 
+FLOOR = "formats"
+
 __all__ = [
     "SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "write_synth", "load_truth",
     "frame_plan", "render_frame", "RenderedFrame", "SEM_ROAD", "SEM_OBSTACLE", "SEM_SKY",

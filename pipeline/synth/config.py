@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from labels.calibration import Calibration
-from pipeline.errors import PipelineError
+from pipeline.base.errors import PipelineError
 
 __all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG"]
 

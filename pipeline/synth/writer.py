@@ -26,9 +26,9 @@ from tqdm import tqdm
 
 from labels.calibration import Calibration
 from pipeline import __version__
-from pipeline.calib import format_calib_line
-from pipeline.io_utils import atomic_path, atomic_write_text, config_hash
-from pipeline.pngio import write_gray, write_rgb, write_uint16_scaled
+from pipeline.inputs.calib import format_calib_line
+from pipeline.base.io_utils import atomic_path, atomic_write_text, config_hash
+from pipeline.base.pngio import write_gray, write_rgb, write_uint16_scaled
 from pipeline.synth.config import SynthConfig, SynthError
 from pipeline.synth.render import RenderedFrame, render_frame
 from pipeline.synth.scene import drive_style, sample_scene
