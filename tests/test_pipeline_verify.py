@@ -41,7 +41,30 @@ def test_good_shards_pass(shards):
     assert result.exit_code == 0, result.output
     assert "2 shard(s), 5 frame(s): OK" in result.stdout
     doc = json.loads(_verify(shards, "--json").stdout)
-    assert doc == {"ok": True, "shards": 2, "frames": 5, "problems": []}
+    assert doc == {"ok": True, "shards": 2, "frames": 5, "problems": [], "notes": []}
+
+
+def _split_index(shards):
+    """Turn the folder into a split run's before `qseg-pipeline index`: one index part per shard."""
+    index = json.loads((shards / "index.json").read_text())
+    for i, entry in enumerate(index["shards"]):
+        part = {**index, "shards": [entry], "num_frames": entry["frames"]}
+        (shards / f"index-{i}-of-2.json").write_text(json.dumps(part))
+    (shards / "index.json").unlink()
+
+
+def test_a_split_run_is_checked_against_its_index_parts(shards):
+    _split_index(shards)
+    result = _verify(shards)
+    assert result.exit_code == 0, result.output
+    assert "no index.json yet; checked against the 2 part(s) of a split run" in result.stdout
+    assert json.loads(_verify(shards, "--json").stdout)["notes"][0].startswith(f"{shards}: no index.json yet")
+    part = json.loads((shards / "index-1-of-2.json").read_text())
+    part["shards"][0]["sha256"] = "0" * 64
+    (shards / "index-1-of-2.json").write_text(json.dumps(part))
+    assert [(p.shard.rsplit("/", 1)[-1], p.dataset) for p in _problems(shards)] == [("index-1-of-2.json", "shard-00001.h5")]
+    (shards / "index-1-of-2.json").unlink()
+    assert [p.message for p in _problems(shards)] == ["shard file not listed in the index"]
 
 
 def test_flipped_byte_inside_a_dataset(shards):

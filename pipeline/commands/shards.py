@@ -122,7 +122,8 @@ def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
     in full (fletcher32 catches flipped bytes), that offsets, node coordinates and values are in
     range, that each frame's leaves tile its image exactly once and decode to its stored map on
     valid pixels, that the per-frame counts match, and that index.json lists every shard with the
-    right frame counts and sha256. Each problem is printed with its shard, frame and dataset.
+    right frame counts and sha256 (a split run not merged yet by `qseg-pipeline index`: its
+    index-I-of-M.json parts). Each problem is printed with its shard, frame and dataset.
 
     \b
     Example:
@@ -139,8 +140,11 @@ def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
     bar.close()
     if as_json:
         click.echo(json.dumps({"ok": report.ok, "shards": report.shards, "frames": report.frames,
-                               "problems": [dataclasses.asdict(p) for p in report.problems]}, indent=1))
+                               "problems": [dataclasses.asdict(p) for p in report.problems], "notes": report.notes},
+                              indent=1))
     else:
+        for note in report.notes:
+            click.echo(note)
         for problem in report.problems:
             click.echo(str(problem))
         verdict = "OK" if report.ok else f"{len(report.problems)} problem(s)"

@@ -67,6 +67,7 @@ class VerifyReport:
     shards: int = 0
     frames: int = 0
     problems: list[Problem] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # facts worth a line that are not problems
 
     @property
     def ok(self) -> bool:
@@ -295,21 +296,30 @@ def _text(value) -> str | None:
     return value.decode() if isinstance(value, bytes) else (None if value is None else str(value))
 
 
-def verify_index(directory: Path, facts: dict[str, dict]) -> list[Problem]:
-    """Compare DIR/index.json with the shard files found there (`facts`: file name -> verify_shard facts)."""
-    where = str(directory / INDEX_NAME)
-    try:
-        index = read_index(directory)
-    except ShardError as err:
-        return [Problem(where, "", "", str(err).removeprefix(f"{where}: "))]
+PART_PATTERN = "index-*-of-*.json"  # a split run's parts (`labels --num-shards M --shard-index I`)
+
+
+def index_files(directory: Path) -> tuple[list[str], str]:
+    """The index files to check a directory against, and a note for the report ('' when none is due):
+    index.json when there is one; else a split run's parts that `qseg-pipeline index` has not merged."""
+    if (directory / INDEX_NAME).exists():
+        return [INDEX_NAME], ""
+    parts = sorted(p.name for p in directory.glob(PART_PATTERN))
+    if not parts:
+        return [INDEX_NAME], ""
+    return parts, (f"{directory}: no {INDEX_NAME} yet; checked against the {len(parts)} part(s) of a split run "
+                   f"({', '.join(parts[:3])}{', ...' if len(parts) > 3 else ''}); "
+                   f"`qseg-pipeline index {directory}` merges them once every task is done")
+
+
+def _check_entries(directory: Path, where: str, index: dict, facts: dict[str, dict]) -> list[Problem]:
+    """The shards one index (or index part) lists, against the files and their verify_shard facts."""
     problems: list[Problem] = []
 
     def add(dataset: str, message: str) -> None:
         problems.append(Problem(where, "", dataset, message))
 
     entries = {e.get("file"): e for e in index.get("shards", []) if isinstance(e, dict)}
-    for name in sorted(set(facts) - set(entries)):
-        add(name, "shard file not listed in the index")
     for name, entry in sorted(entries.items()):
         path = directory / str(name)
         if not path.is_file():
@@ -329,6 +339,31 @@ def verify_index(directory: Path, facts: dict[str, dict]) -> list[Problem]:
     total = sum(int(e.get("frames", 0)) for e in entries.values())
     if index.get("num_frames") != total:
         add("num_frames", f"{index.get('num_frames')}, the shards listed hold {total}")
+    return problems
+
+
+def verify_index(directory: Path, facts: dict[str, dict]) -> list[Problem]:
+    """Compare DIR/index.json (or, before `qseg-pipeline index`, a split run's index parts) with the
+    shard files found there (`facts`: file name -> verify_shard facts)."""
+    names, _note = index_files(directory)
+    problems: list[Problem] = []
+    listed: set[str] = set()
+    unreadable = False
+    for name in names:
+        where = str(directory / name)
+        try:
+            index = read_index(directory, name)
+        except ShardError as err:
+            problems.append(Problem(where, "", "", str(err).removeprefix(f"{where}: ")))
+            unreadable = True
+            continue
+        listed |= {e.get("file") for e in index.get("shards", []) if isinstance(e, dict)}
+        problems += _check_entries(directory, where, index, facts)
+    if unreadable and len(names) == 1:
+        return problems  # the one index is unreadable: listing every file as unlisted says nothing more
+    where = str(directory / names[0]) if len(names) == 1 else f"{directory}/{PART_PATTERN}"
+    problems[:0] = [Problem(where, "", name, "shard file not listed in the index")
+                    for name in sorted(set(facts) - listed)]
     return problems
 
 
@@ -355,4 +390,7 @@ def verify_paths(paths: Iterable[str | os.PathLike],
             facts[file.name] = fact
         if inp.is_dir():
             report.problems += verify_index(inp, facts)
+            note = index_files(inp)[1]
+            if note:
+                report.notes.append(note)
     return report
