@@ -93,7 +93,9 @@ def test_truncated_checkpoint_message_is_short(world):
     result = CliRunner().invoke(train_main, ["eval", str(world["truncated"]), "--shards", str(world["shards"])])
     line = _one_line_error(result, str(world["truncated"]), "unreadable checkpoint")
     # torch appends several sentences of advice ("This is an internal miniz error. ..."); keep the first.
-    assert "miniz" not in line and len(line) < 200, line
+    # Measure the message, not the user's path: the temporary folder may be any length.
+    message = line.replace(str(world["truncated"]), "<path>")
+    assert "miniz" not in message and len(message) < 180, message
 
 
 def test_a_text_file_as_checkpoint_message_is_short(world):
