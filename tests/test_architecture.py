@@ -115,6 +115,39 @@ def test_the_scan_sees_an_upward_import(tmp_path):
                              "labels_fake.py:2 imports pipeline.frames (package pipeline is above labels)"]
 
 
+def import_cycles(modules: dict[str, Path]) -> list[list[str]]:
+    """Each chain of modules that leads back to its start (imports inside functions count: a lazy
+    import is how a cycle hides), as [a, b, ..., a]; one chain per first module reached."""
+    graph = {name: sorted({t for _, t in imports_of(path) if t in modules and t != name})
+             for name, path in modules.items()}
+    cycles, done = [], set()
+
+    def visit(name: str, chain: list[str]) -> None:
+        for target in graph[name]:
+            if target in chain:
+                cycles.append(chain[chain.index(target):] + [target])
+            elif target not in done:
+                visit(target, chain + [target])
+        done.add(name)
+
+    for name in graph:
+        if name not in done:
+            visit(name, [name])
+    return cycles
+
+
+def test_no_import_cycle():
+    assert import_cycles(package_modules()) == []
+
+
+def test_the_scan_sees_an_import_cycle(tmp_path):
+    modules = package_modules()
+    fake = tmp_path / "resnet_fake.py"
+    fake.write_text("def f():\n    from train.model import build_model\n")
+    cycles = import_cycles({**modules, "train.resnet": fake})
+    assert ["train.resnet", "train.model", "train.resnet"] in cycles and all("train.resnet" in c for c in cycles)
+
+
 def _definitions() -> dict[str, list[str]]:
     """Top-level class, function and constant names -> the modules (and benchmark scripts) that
     define them."""
@@ -185,6 +218,8 @@ CONTRACTS = {
     "resolve_device": "pipeline.devices",     # --device / run.device
     "RunConfig": "train.fit_config",
     "LabelRunConfig": "pipeline.labelling",
+    "IMAGENET_MEAN": "train.resnet",          # the encoders' input normalisation (quadtree and dense-lite)
+    "IMAGENET_STD": "train.resnet",
 }
 
 

@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from labels.classes import IGNORE
-from train.resnet import ENCODER_BUILDERS, SKIP_CHANNELS
+from train.resnet import ENCODER_BUILDERS, IMAGENET_MEAN, IMAGENET_STD, SKIP_CHANNELS
 
 __all__ = ["DenseLiteNet", "DenseOutput", "dense_lite_loss", "LITE_CHANNELS", "LITE_HEAD_CHANNELS", "IGNORE"]
 
@@ -84,8 +84,6 @@ class DenseLiteNet(nn.Module):
         self.cfg = cfg
         self.encoder = ENCODER_BUILDERS[cfg.encoder]()
         self.decoder = LiteHead(cfg.encoder, cfg.num_classes)
-        from train.model import IMAGENET_MEAN, IMAGENET_STD  # here: train.model imports this module
-
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 

@@ -19,13 +19,11 @@ from train.decoder import LevelOutput, SparseDecoder
 from train.dense import DenseDecoder
 from train.dense_lite import DenseLiteNet
 from train.errors import TrainError
-from train.resnet import ENCODER_BUILDERS
+from train.resnet import ENCODER_BUILDERS, IMAGENET_MEAN, IMAGENET_STD
 
 __all__ = ["QuadtreeNet", "QuadtreeOutput", "LevelOutput", "build_model", "IMAGENET_MEAN", "IMAGENET_STD",
            "ModelInputError"]
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 DECODERS = {"sparse": SparseDecoder, "dense": DenseDecoder}
 
 

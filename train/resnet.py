@@ -16,7 +16,13 @@ from torch import Tensor, nn
 from pipeline.io_utils import first_sentence
 from train.errors import TrainError
 
-__all__ = ["ResNet", "resnet18", "resnet50", "load_encoder_weights", "EncoderWeightsError", "SKIP_CHANNELS"]
+__all__ = ["ResNet", "resnet18", "resnet50", "load_encoder_weights", "EncoderWeightsError", "SKIP_CHANNELS",
+           "IMAGENET_MEAN", "IMAGENET_STD"]
+
+# The RGB normalisation (on [0, 1] images) the ImageNet-trained encoder weights expect; every network
+# built on these encoders (train.model, train.dense_lite) normalises its input with it.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 # Channels of the maps at strides 4, 8, 16, 32.
 SKIP_CHANNELS = {"resnet18": (64, 128, 256, 512), "resnet50": (256, 512, 1024, 2048)}
