@@ -16,7 +16,8 @@ import numpy as np
 from labels.calibration import Calibration
 from labels.config import LabelConfig
 
-__all__ = ["GroundFit", "FITTED", "PRIOR", "fit_ground", "prior_plane", "back_project", "rays", "frame_seed", "height_slope"]
+__all__ = ["GroundFit", "FITTED", "PRIOR", "fit_ground", "prior_plane", "back_project", "rays", "frame_seed", "height_slope",
+           "height_rate", "ground_band"]
 
 FITTED, PRIOR = 0, 1
 
@@ -71,6 +72,35 @@ def height_slope(calib: Calibration, config: LabelConfig) -> float:
     causes on the road: a road point at depth Z seen with disparity error e lies h * e * Z / (fx * B)
     off the plane (relative depth error e / d = e * Z / (fx * B), times the camera height)."""
     return config.camera_height * config.disparity_tolerance / (calib.fx * calib.baseline)
+
+
+def height_rate(calib: Calibration, plane: np.ndarray, dtype: type = np.float32) -> tuple[np.ndarray, np.floating]:
+    """(rate (H, W), offset) in dtype: the point at depth Z on pixel (row, col)'s ray lies
+    Z * rate[row, col] + offset [m] from the plane (n . X + d with X = Z (u, v, 1), positive below it)."""
+    t = np.dtype(dtype).type
+    u, v = rays(calib)
+    nx, ny, nz, d = (t(x) for x in plane)
+    return (nx * u.astype(t, copy=False))[None, :] + (ny * v.astype(t, copy=False) + nz)[:, None], d
+
+
+def ground_band(z: np.ndarray, rate: np.ndarray, offset: np.floating, slope: float, config: LabelConfig,
+                cap: bool = True) -> np.ndarray:
+    """(H, W) bool: depth z [m] (H, W) puts the pixel on the road: finite, within ground_tolerance +
+    slope * z of the plane (`height_rate`), and (cap) not beyond ground_max_depth when set.  Computed
+    in z's dtype (labels.segment: float32; labels.uncertain: float64).  cap=False leaves
+    ground_max_depth to the caller (labels.segment measures the road's noise on the whole band)."""
+    t = z.dtype.type
+    with np.errstate(invalid="ignore"):  # inf * 0 on a ray parallel to the road
+        height = z * rate
+        height += offset
+        np.abs(height, out=height)
+        tol = z * t(slope)
+        tol += t(config.ground_tolerance)
+        band = height <= tol
+    band &= np.isfinite(z)
+    if cap and config.ground_max_depth is not None:
+        band &= z <= t(config.ground_max_depth)
+    return band
 
 
 def _threshold(z: np.ndarray, slope: float, config: LabelConfig) -> np.ndarray:

@@ -13,7 +13,7 @@ from labels.calibration import Calibration
 from labels.config import LabelConfig
 from labels.distance import distance_class
 from labels.errors import LabelsError
-from labels.ground import GroundFit, fit_ground, height_slope, rays
+from labels.ground import GroundFit, fit_ground, ground_band, height_rate, height_slope
 from labels.quadtree import GROUND, IGNORE
 from labels.uncertain import ambiguous
 
@@ -56,25 +56,17 @@ def segment(depth: np.ndarray, valid: np.ndarray, calib: Calibration, plane: np.
 
 def _ground_mask(z: np.ndarray, finite: np.ndarray, calib: Calibration, plane: np.ndarray,
                  config: LabelConfig) -> np.ndarray:
-    """(H, W) bool: finite-depth pixels within the height tolerance of the plane."""
-    u, v = rays(calib)
-    nx, ny, nz, d = (np.float32(x) for x in plane)
+    """(H, W) bool: finite-depth pixels within the ground band of the plane (labels.ground.ground_band)."""
+    rate, offset = height_rate(calib, plane)
     zn = np.where(finite, z, np.float32(0))
-    # Signed plane distance n . X + d = Z * (n_x u + n_y v + n_z) + d, without building X;
-    # computed in place to keep the number of full-size passes small.
-    height = (nx * u)[None, :] + (ny * v + nz)[:, None]
-    height *= zn
-    height += d
     slope = height_slope(calib, config)
-    signed = height.copy() if slope * calib.fy < 0.5 else None  # precise depth: the wall test below
-    np.abs(height, out=height)
-    tol = zn * np.float32(slope)
-    tol += np.float32(config.ground_tolerance)
-    mask = height <= tol
+    mask = ground_band(zn, rate, offset, slope, config, cap=False)
     mask &= finite
-    if signed is not None and mask.any():
+    if slope * calib.fy < 0.5 and mask.any():  # precise depth: the wall test below
+        signed = zn * rate
+        signed += offset
         # The road's own height noise, measured on the band (robust sigma of a half-normal |h|).
-        noise = 1.4826 * float(np.median(height[mask]))
+        noise = 1.4826 * float(np.median(np.abs(signed[mask])))
         mask &= ~_rising(signed, zn, finite, calib, noise)
     if config.ground_max_depth is not None:
         mask &= z <= np.float32(config.ground_max_depth)

@@ -23,7 +23,7 @@ import numpy as np
 
 from labels.config import LabelConfig
 from labels.distance import distance_class
-from labels.ground import height_slope, rays
+from labels.ground import ground_band, height_rate, height_slope
 from labels.calibration import Calibration
 
 __all__ = ["ambiguous"]
@@ -48,17 +48,11 @@ def ambiguous(depth: np.ndarray, finite: np.ndarray, sigma: np.ndarray, calib: C
     with np.errstate(divide="ignore", invalid="ignore"):
         z_near = fb / (d + s)  # 0 when sigma is inf
         z_far = np.where(d - s > 0, fb / np.maximum(d - s, 1e-12), np.inf)
-    u, v = rays(calib)
-    nx, ny, nz, off = (float(x) for x in plane)
-    along = (nx * u.astype(np.float64))[None, :] + (ny * v.astype(np.float64) + nz)[:, None]  # h = Z * along + off
+    along, off = height_rate(calib, plane, np.float64)  # h = Z * along + off
     slope = height_slope(calib, config)
 
     def band(zz: np.ndarray) -> np.ndarray:
-        with np.errstate(invalid="ignore"):
-            ok = np.abs(zz * along + off) <= config.ground_tolerance + slope * zz
-        if config.ground_max_depth is not None:
-            ok &= zz <= config.ground_max_depth
-        return ok & np.isfinite(zz)
+        return ground_band(zz, along, off, slope, config)
 
     all_ground = band(z_near) & band(z_far)
     some_ground = band(z_near) | band(z_far)

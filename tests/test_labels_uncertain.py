@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from labels.config import LabelConfig
-from labels.ground import fit_ground
+from labels.ground import fit_ground, ground_band, height_rate, height_slope
 from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
 from labels.segment import segment, segment_depth
 from labels.uncertain import ambiguous
 from labels.calibration import Calibration
-from tests._labels_helpers import road_scene
+from tests._labels_helpers import CAMERA_HEIGHT, road_scene
 
 STEREO = LabelConfig(disparity_tolerance=1.0)
 NO_GROUND = np.array([0.0, 1.0, 0.0, -100.0])  # a plane no pixel is near
@@ -115,3 +115,16 @@ def test_shape_mismatch_is_refused():
     depth, valid, sig, calib = _flat([5.0, 6.0], 1.0)
     with pytest.raises(ValueError, match="uncertainty"):
         ambiguous(depth, valid, sig[:, :1], calib, NO_GROUND, STEREO)
+
+
+
+def test_segment_ground_is_the_shared_band():
+    """labels.ground.ground_band is the band segment and ambiguous both test: with stereo
+    precision (no wall test) segment's ground is exactly that band on the valid pixels."""
+    depth, road, calib = road_scene(4, 320, 96)
+    valid = np.isfinite(depth)
+    z = np.where(valid, depth, 0).astype(np.float32)
+    plane = np.array([0.0, 1.0, 0.0, -CAMERA_HEIGHT])
+    rate, offset = height_rate(calib, plane)
+    band = ground_band(z, rate, offset, height_slope(calib, STEREO), STEREO) & valid
+    assert band.any() and np.array_equal(segment(z, valid, calib, plane, STEREO) == GROUND, band)
