@@ -1,23 +1,20 @@
 """Test helpers for the model tests: quadtree targets built straight from label maps.
 
-This is an independent re-statement of the quadtree format (CONTRACTS section 5) so the model tests
-do not depend on labels/quadtree.py.
+The cell values are an independent re-statement of the quadtree format (CONTRACTS section 5) so the
+model tests do not depend on labels/quadtree.py; the container is the model's own `train.data.LevelTarget`
+(a copy could drift from what the model takes).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import torch
 
+from train.data import LevelTarget
+
+__all__ = ["MIXED", "IGNORE", "LevelTarget", "level_values", "quadtree_targets", "all_mixed_targets", "blob_labels"]
+
 MIXED, IGNORE = 4, 255
-
-
-class LevelTarget(NamedTuple):
-    level: int
-    coords: torch.Tensor  # (N, 3) int64 [b, row, col]
-    value: torch.Tensor  # (N,) int64
 
 
 def level_values(label: np.ndarray, level: int) -> np.ndarray:
