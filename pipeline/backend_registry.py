@@ -2,8 +2,8 @@
 
 Importing this module loads no backend (and no torch), so `--depth` / `--backend` choices and
 their help come from here while `qseg-pipeline --help` stays fast; `make_backend(name, ...)`
-builds the backend itself.  tests/test_pipeline_cli.py checks that these names are
-exactly the ones `make_backend` knows.
+builds the backend itself.  This table is the list of names: pipeline.depth_backends keys its
+builders by each backend class's own `name` and refuses to import if the two sets differ.
 """
 
 from __future__ import annotations

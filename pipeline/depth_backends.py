@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import torch
 
+from pipeline.backend_registry import BACKEND_SPECS, backend_names
 from pipeline.devices import resolve_device
 from pipeline.frames import StereoFrame
 from pipeline.io_utils import sha256_file
@@ -261,12 +262,17 @@ class FusedBackend:
         return np.where(classic.valid, np.float32(self.uncertainty.sgbm_sigma), sigma).astype(np.float32)
 
 
-BACKENDS: dict[str, Callable[..., Any]] = {  # (checkpoint, device, confidence) -> backend
-    "stereonet": lambda checkpoint, device, confidence=None: StereoNetBackend(checkpoint, device, confidence),
-    "fused": lambda checkpoint, device, confidence=None: FusedBackend(checkpoint, device, confidence=confidence),
-    "sgbm": lambda checkpoint, device, confidence=None: SgbmBackend(confidence=confidence),
-    "gt": lambda checkpoint, device, confidence=None: GtBackend(),
-}
+# Each backend's builder, (checkpoint, device, confidence) -> backend, keyed by the name the class
+# gives itself (the one its provenance records); the names are those of pipeline.backend_registry,
+# where --help reads them without importing this module.
+BACKENDS: dict[str, Callable[..., Any]] = {cls.name: build for cls, build in (
+    (StereoNetBackend, lambda checkpoint, device, confidence=None: StereoNetBackend(checkpoint, device, confidence)),
+    (FusedBackend, lambda checkpoint, device, confidence=None: FusedBackend(checkpoint, device, confidence=confidence)),
+    (SgbmBackend, lambda checkpoint, device, confidence=None: SgbmBackend(confidence=confidence)),
+    (GtBackend, lambda checkpoint, device, confidence=None: GtBackend()),
+)}
+if set(BACKENDS) != set(BACKEND_SPECS):  # a backend added on one side only
+    raise AssertionError(f"backends {sorted(BACKENDS)} differ from pipeline.backend_registry {backend_names()}")
 
 
 def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device: str | None = None,
@@ -281,8 +287,8 @@ def make_backend(name: str, checkpoint: str | os.PathLike | None = None, device:
     fusion config for another backend.
     """
     if name not in BACKENDS:
-        raise BackendError(f"unknown depth backend {name!r}; choose one of {sorted(BACKENDS)}")
-    if name in ("stereonet", "fused"):
+        raise BackendError(f"unknown depth backend {name!r}; choose one of {backend_names()}")
+    if BACKEND_SPECS[name].needs_checkpoint:
         checkpoint = default_checkpoint(checkpoint)  # None: the network that ships with qseg
     if name == "fused":
         return FusedBackend(checkpoint, device, uncertainty=uncertainty, fusion=fusion, confidence=confidence)
