@@ -1,17 +1,19 @@
 """Data manifests: one CSV row per stereo frame of a KITTI root, with a deterministic split by drive.
 
-File format, version 2 (documented for users in data_manifests/README.md): a plain CSV that any
+File format, version 3 (documented for users in data_manifests/README.md): a plain CSV that any
 CSV reader takes as it is (`pd.read_csv(path)`), and beside it a JSON sidecar `<name>.qseg.json`
 (the whole file name + `.qseg.json`; manifests written by earlier qseg have `<stem>.json`, still read
 when the new name is absent):
 
     raw.csv            frame_id,layout,split,date,drive,frame,left,right,calib,gt,width,height,...
                        2011_09_26_drive_0001_sync_0000000000,raw,train,2011_09_26,...
-    raw.csv.qseg.json  {"format": "qseg-manifest", "version": 2, "root": "/abs/kitti", "content_hash": "...", ...}
+    raw.csv.qseg.json  {"format": "qseg-manifest", "version": 3, "root": "/abs/kitti", "content_hash": "...", ...}
 
-The content hash covers both files: the sidecar's canonical JSON without the hash, a newline, then
-the CSV byte for byte, so editing either is detected and a later stage can record exactly which
-frames (and which root and build options) it consumed.  Version 1 files (one `# qseg-manifest 1
+The content hash covers both files: the sidecar's canonical JSON without the hash (and without the
+root, paths under it relative to it), a newline, then the CSV byte for byte, so editing either is
+detected and a later stage can record exactly which frames (and which build options) it consumed,
+wherever the root lies.  Version 2 sidecars (the absolute root hashed too) are still read, with
+their stored hash.  Version 1 files (one `# qseg-manifest 1
 {json}` line above the CSV, the hash over the CSV alone) are still read, with their old hash.
 Paths are relative to the root; a path that escapes it is refused.
 """
@@ -48,7 +50,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 MAGIC = "# qseg-manifest 1 "  # the first line of a version 1 manifest (read, never written)
-FORMAT, VERSION = "qseg-manifest", 2  # the sidecar's "format" and "version"
+# The sidecar's "format" and "version".  3: the content hash holds paths relative to the root, so a
+# moved or copied root gives the same hash; 2 (still read, its stored hash checked as written): the
+# hash covered the absolute root too.
+FORMAT, VERSION = "qseg-manifest", 3
+READ_VERSIONS = (2, 3)
 SIDECAR_SUFFIX = ".qseg.json"  # raw.csv -> raw.csv.qseg.json (sidecar_path)
 COLUMNS = ["frame_id", "layout", "split", "date", "drive", "frame", "left", "right", "calib", "gt",
            "width", "height", "fx", "baseline", "has_gt", "subset", "side"]
@@ -236,9 +242,39 @@ def _hash(body: str) -> str:
 def _seal(meta: dict[str, Any], body: str) -> dict[str, Any]:
     """The sidecar for CSV text `body`: meta as plain JSON values (so that it hashes the same after
     a round trip through the file), format and version set, and the content hash over both."""
-    meta = json.loads(canonical_json({k: v for k, v in meta.items() if k != "content_hash"}))
+    meta = _plain(meta)
     meta.update(format=FORMAT, version=VERSION)
-    return {**meta, "content_hash": _hash(canonical_json(meta) + "\n" + body)}
+    return {**meta, "content_hash": _content_hash(meta, body)}
+
+
+def _plain(meta: dict[str, Any]) -> dict[str, Any]:
+    """The sidecar's keys but content_hash, as plain JSON values."""
+    return json.loads(canonical_json({k: v for k, v in meta.items() if k != "content_hash"}))
+
+
+def _content_hash(meta: dict[str, Any], body: str) -> str:
+    """sha256 of the sidecar's keys (`_plain`) as canonical JSON, a newline, then the CSV text.
+
+    Version 3 hashes them without `root` and with every path under the root written relative to it
+    (a skip reason may name a file by its absolute path), so the hash says which frames, not where
+    they lie; version 2 hashed them as they are."""
+    if meta.get("version") == 2:
+        return _hash(canonical_json(meta) + "\n" + body)
+    root = str(meta.get("root", ""))
+    where = {k: v for k, v in meta.items() if k != "root"}
+    return _hash(canonical_json(_relative_to(root, where) if root.rstrip("/") else where) + "\n" + body)
+
+
+def _relative_to(root: str, value: Any) -> Any:
+    """value (plain JSON) with each `root/` inside its strings removed."""
+    prefix = root.rstrip("/") + "/"
+    if isinstance(value, str):
+        return value.replace(prefix, "")
+    if isinstance(value, list):
+        return [_relative_to(root, v) for v in value]
+    if isinstance(value, dict):
+        return {k: _relative_to(root, v) for k, v in value.items()}
+    return value
 
 
 def _read_text(path: Path, what: str) -> str:
@@ -251,7 +287,7 @@ def _read_text(path: Path, what: str) -> str:
 
 
 def _read_sidecar(path: Path, body: str) -> dict[str, Any]:
-    """The checked sidecar of CSV `path` whose text is `body` (version 2)."""
+    """The checked sidecar of CSV `path` whose text is `body` (version 2 or 3)."""
     if path.name.endswith(SIDECAR_SUFFIX):
         raise ManifestError(f"{path}: this is a manifest sidecar; give its CSV "
                             f"({path.with_name(path.name.removesuffix(SIDECAR_SUFFIX))})")
@@ -265,9 +301,10 @@ def _read_sidecar(path: Path, body: str) -> dict[str, Any]:
         meta = json.loads(_read_text(side, "manifest sidecar"))
     except json.JSONDecodeError as exc:
         raise ManifestError(f"{side}: manifest sidecar is not valid JSON ({exc.msg})") from None
-    if not isinstance(meta, dict) or (meta.get("format"), meta.get("version")) != (FORMAT, VERSION):
-        raise ManifestError(f"{side}: not a qseg manifest sidecar (needs format {FORMAT!r}, version {VERSION})")
-    if meta.get("content_hash") != _seal(meta, body)["content_hash"]:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") not in READ_VERSIONS:
+        versions = " or ".join(map(str, READ_VERSIONS))
+        raise ManifestError(f"{side}: not a qseg manifest sidecar (needs format {FORMAT!r}, version {versions})")
+    if meta.get("content_hash") != _content_hash(_plain(meta), body):
         raise ManifestError(f"{path}: content hash mismatch: {path.name} or {side.name} was edited after "
                             "writing (rebuild it with `qseg-pipeline manifest`)")
     return meta

@@ -13,7 +13,7 @@ from pipeline.manifest import (COLUMNS, MAGIC, Manifest, ManifestConfig, Manifes
                                manifest_or_root, read_manifest, sidecar_path, write_manifest)
 from pipeline.splits import assign_splits
 
-from _foundation_helpers import make_root, run_cli
+from _foundation_helpers import copy_root, make_root, run_cli
 
 
 @pytest.fixture(scope="module")
@@ -75,18 +75,16 @@ def test_stock_csv_readers_read_the_manifest(raw_root, tmp_path):
     assert table["width"].dtype.kind == "i" and table["fx"].dtype.kind == "f"
     assert table["frame_id"].tolist() == read_manifest(tmp_path / "m.csv").rows["frame_id"].tolist()
     meta = json.loads(sidecar_path(tmp_path / "m.csv").read_text())
-    assert (meta["format"], meta["version"], meta["num_frames"]) == ("qseg-manifest", 2, 12)
+    assert (meta["format"], meta["version"], meta["num_frames"]) == ("qseg-manifest", 3, 12)
     assert meta["root"] == str(raw_root.resolve())
 
 
 @pytest.mark.parametrize("name, old, new", [
     ("m.csv", ",train,", ",val,"),
-    ("m.csv.qseg.json", '"seed": 0', '"seed": 5'),  # the sidecar alone
-    ("m.csv.qseg.json", "ROOT", "/elsewhere")], ids=["csv-split", "sidecar-seed", "sidecar-root"])
+    ("m.csv.qseg.json", '"seed": 0', '"seed": 5')], ids=["csv-split", "sidecar-seed"])  # the sidecar alone
 def test_edited_manifest_is_refused(raw_root, tmp_path, name, old, new):
     assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
     read_manifest(tmp_path / "m.csv")  # unedited, it reads
-    old = str(raw_root.resolve()) if old == "ROOT" else old
     text = (tmp_path / name).read_text()
     assert old in text
     (tmp_path / name).write_text(text.replace(old, new, 1))
@@ -141,6 +139,50 @@ def test_a_sidecar_of_the_old_name_is_still_read(raw_root, tmp_path):
     assert read_manifest(tmp_path / "m.csv").content_hash == expected
     with pytest.raises(ManifestError, match="m.json: this is a manifest sidecar; give its CSV"):
         read_manifest(tmp_path / "m.json")
+
+
+def test_a_copied_root_gives_the_same_hash(raw_root, tmp_path):
+    """Issue 22: the hash covered the absolute root, so a moved root could not reproduce it.  Each
+    copy lacks one right image, so its skip reason names a file by its absolute path too."""
+    hashes, roots = [], []
+    for where in (tmp_path / "a" / "kitti", tmp_path / "elsewhere" / "deeper" / "copy-of-kitti"):
+        root = copy_root(raw_root, where)
+        next(root.rglob("image_03/data/*.png")).unlink()
+        assert run_cli("manifest", root, "-o", tmp_path / f"{len(hashes)}.csv").exit_code == 0
+        manifest = read_manifest(tmp_path / f"{len(hashes)}.csv")
+        assert str(root.resolve()) in manifest.meta["skipped"][0][1]
+        hashes.append(manifest.content_hash)
+        roots.append(manifest.root)
+    assert hashes[0] == hashes[1] == build_manifest(tmp_path / "a" / "kitti").content_hash and roots[0] != roots[1]
+    assert hashes[0] != build_manifest(raw_root).content_hash  # the frames it lists still count
+
+
+def test_pointing_the_sidecar_at_a_moved_root_keeps_the_hash(raw_root, tmp_path):
+    """Where the root lies is not what the hash identifies (the rows' paths are relative to it)."""
+    assert run_cli("manifest", raw_root, "-o", tmp_path / "m.csv").exit_code == 0
+    moved = copy_root(raw_root, tmp_path / "moved")
+    side = sidecar_path(tmp_path / "m.csv")
+    side.write_text(side.read_text().replace(str(raw_root.resolve()), str(moved), 1))
+    manifest = read_manifest(tmp_path / "m.csv")
+    assert manifest.root == moved and manifest.content_hash == build_manifest(raw_root).content_hash
+
+
+def test_a_version_2_sidecar_keeps_its_stored_hash(raw_root, tmp_path):
+    """Written before the hash left the root out: read with the hash it was written with (shards
+    labelled from it still resume), edits still refused; rewriting it gives version 3."""
+    write_manifest(build_manifest(raw_root), tmp_path / "m.csv")
+    side, body = sidecar_path(tmp_path / "m.csv"), (tmp_path / "m.csv").read_text()
+    meta = {k: v for k, v in json.loads(side.read_text()).items() if k != "content_hash"}
+    meta["version"] = 2
+    old_hash = hashlib.sha256((canonical_json(meta) + "\n" + body).encode()).hexdigest()
+    side.write_text(json.dumps({**meta, "content_hash": old_hash}))
+    old = read_manifest(tmp_path / "m.csv")
+    assert old.content_hash == old_hash != build_manifest(raw_root).content_hash
+    write_manifest(old, tmp_path / "upgraded.csv")
+    assert read_manifest(tmp_path / "upgraded.csv").content_hash == build_manifest(raw_root).content_hash
+    (tmp_path / "m.csv").write_text(body.replace(",train,", ",val,", 1))
+    with pytest.raises(ManifestError, match="content hash mismatch"):
+        read_manifest(tmp_path / "m.csv")
 
 
 def test_version_1_manifests_are_read_as_before(raw_root, tmp_path):
