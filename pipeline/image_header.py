@@ -10,19 +10,19 @@ the budget (`labels.geometry.MAX_IMAGE_PIXELS`) with a FrameError naming it, so 
 
 from __future__ import annotations
 
+import io
 import os
 import struct
 from pathlib import Path
 
 from labels.errors import FrameError
 from labels.geometry import image_size_problem
+from pipeline.jpeg_header import JPEG_SOI, jpeg_frame_size
 
 __all__ = ["header_size", "check_image_file", "HEADER_BYTES"]
 
 HEADER_BYTES = 1 << 18  # JPEG metadata (EXIF, ICC) before the SOF segment rarely exceeds this
 _PNG = b"\x89PNG\r\n\x1a\n"
-# SOF0..SOF15 carry the frame size; C4 (DHT), C8 (JPG) and CC (DAC) share the range but do not.
-_JPEG_SOF = {0xC0 + i for i in range(16)} - {0xC4, 0xC8, 0xCC}
 
 
 def header_size(head: bytes) -> tuple[int, int] | None:
@@ -32,7 +32,7 @@ def header_size(head: bytes) -> tuple[int, int] | None:
         if len(head) >= 24 and head[12:16] == b"IHDR":
             return struct.unpack(">II", head[16:24])
         return None
-    if head[:2] == b"\xff\xd8":
+    if head[:2] == JPEG_SOI:
         return _jpeg_size(head)
     if head[:2] == b"BM" and len(head) >= 26:
         width, height = struct.unpack("<ii", head[18:26])
@@ -44,29 +44,12 @@ def header_size(head: bytes) -> tuple[int, int] | None:
     return None
 
 
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """Walk the JPEG segments (FF marker, 2-byte big-endian length) to the first SOFn."""
-    at = 2
-    while at + 4 <= len(data):
-        if data[at] != 0xFF:
-            return None
-        marker = data[at + 1]
-        if marker == 0xFF:  # fill byte
-            at += 1
-            continue
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
-            at += 2
-            continue
-        (length,) = struct.unpack(">H", data[at + 2:at + 4])
-        if marker in _JPEG_SOF:
-            if at + 9 > len(data):
-                return None
-            height, width = struct.unpack(">HH", data[at + 5:at + 9])
-            return width, height
-        if marker == 0xDA or length < 2:  # start of scan before any frame header: not a usable file
-            return None
-        at += 2 + length
-    return None
+def _jpeg_size(head: bytes) -> tuple[int, int] | None:
+    """The frame size pipeline.jpeg_header reads, from a JPEG's first bytes; None where it finds none."""
+    try:
+        return jpeg_frame_size(io.BytesIO(head[2:]), "<header>")
+    except FrameError:
+        return None
 
 
 def check_image_file(path: str | os.PathLike) -> tuple[int, int]:

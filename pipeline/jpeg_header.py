@@ -10,13 +10,14 @@ from __future__ import annotations
 import os
 import struct
 from pathlib import Path
+from typing import BinaryIO
 
 from labels.errors import FrameError
 
-__all__ = ["jpeg_size", "JPEG_SUFFIXES"]
+__all__ = ["jpeg_size", "jpeg_frame_size", "JPEG_SUFFIXES", "JPEG_SOI"]
 
 JPEG_SUFFIXES = (".jpg", ".jpeg")
-_SOI, _EOI = b"\xff\xd8", b"\xff\xd9"
+JPEG_SOI, _EOI = b"\xff\xd8", b"\xff\xd9"
 # Start-of-frame markers (baseline, extended, progressive, lossless; Huffman or arithmetic): they hold
 # the image size.  C4 (DHT), C8 (JPG) and CC (DAC) share the range but are not frame headers.
 _SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
@@ -32,9 +33,11 @@ def jpeg_size(path: str | os.PathLike) -> tuple[int, int]:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            if f.read(2) != _SOI:
+            if f.read(2) != JPEG_SOI:
                 raise FrameError(f"{path}: not a JPEG file")
-            size = _frame_size(f, path)
+            size = jpeg_frame_size(f, path)
+            if size[0] == 0 or size[1] == 0:
+                raise FrameError(f"{path}: JPEG frame header gives size {size[0]}x{size[1]}")
             f.seek(0, os.SEEK_END)
             end = f.tell()
             f.seek(max(0, end - _TAIL))
@@ -48,8 +51,10 @@ def jpeg_size(path: str | os.PathLike) -> tuple[int, int]:
     return size
 
 
-def _frame_size(f, path: Path) -> tuple[int, int]:
-    """Walk the marker segments from just after SOI to the first frame header; (width, height)."""
+def jpeg_frame_size(f: BinaryIO, path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of the first frame header, walking the marker segments of binary file `f`
+    from just after SOI (pipeline.image_header runs it over the first bytes of a file); FrameError
+    naming `path` when the segments end, or the image data starts, before a frame header."""
     while True:
         byte = f.read(1)
         if byte != b"\xff":
@@ -73,8 +78,6 @@ def _frame_size(f, path: Path) -> tuple[int, int]:
             if len(body) < 5:
                 raise FrameError(f"{path}: truncated JPEG (ends inside its frame header)")
             height, width = struct.unpack(">HH", body[1:5])
-            if width == 0 or height == 0:
-                raise FrameError(f"{path}: JPEG frame header gives size {width}x{height}")
             return int(width), int(height)
         if length < 2:
             raise FrameError(f"{path}: corrupt JPEG (segment length {length})")
