@@ -6,6 +6,7 @@ future with BrokenProcessPool, which `outcomes` turns into `WorkerLost` naming t
 were in flight.  At most `window` frames are submitted ahead, so memory stays bounded whatever the
 manifest's length, and results are taken in submission order (deterministic shards).
 
+Each worker computes on one thread (torch and OpenCV): the processes are the parallelism.
 Workers ignore SIGINT: on Ctrl-C (or SIGTERM) the main process alone gets KeyboardInterrupt, stops
 the pool and reports the run as interrupted (see `pipeline.run_interrupt`).  Workers die with the
 main process however it ends: on Linux they ask the kernel for SIGKILL when their parent goes
@@ -61,10 +62,23 @@ def die_with_parent(parent: int) -> None:
 
 def _init_worker(parent: int) -> None:
     """Worker start: die with the parent, ignore SIGINT, and the default SIGTERM (the parent's
-    handler, inherited through fork, would turn it into an exception sent back as a result)."""
+    handler, inherited through fork, would turn it into an exception sent back as a result); then
+    one compute thread (`one_thread`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # first: a signal during the start must not raise here
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     die_with_parent(parent)
+    one_thread()
+
+
+def one_thread() -> None:
+    """One torch and one OpenCV thread in this process: the run's parallelism is its worker
+    processes, and N workers that each spread SGBM and torch over every core would oversubscribe
+    the machine N times (as pipeline.stereo_training's data workers do, for the same reason)."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
 
 
 def _call(step: str, arg: Any) -> FrameOutcome:
