@@ -122,16 +122,16 @@ def test_the_scan_sees_an_upward_import(tmp_path):
     fake_labels = tmp_path / "labels_fake.py"
     fake_labels.write_text("def f():\n    from pipeline.base.frames import StereoFrame\n")
     fake_format = tmp_path / "format_fake.py"
-    fake_format.write_text("import pipeline.labelling.run.run\n")
-    found = upward_imports({**modules, "labels.fake": fake_labels, "pipeline.shards.store.codec": fake_format})
-    assert sorted(found) == ["format_fake.py:1 imports pipeline.labelling.run.run (pipeline stages module from a formats module)",
+    fake_format.write_text("import pipeline.labelling.run\n")
+    found = upward_imports({**modules, "labels.fake": fake_labels, "pipeline.shards.codec": fake_format})
+    assert sorted(found) == ["format_fake.py:1 imports pipeline.labelling.run (pipeline stages module from a formats module)",
                              "labels_fake.py:2 imports pipeline.base.frames (package pipeline is above labels)"]
 
 
 def test_the_floors_come_from_the_folders(monkeypatch):
     """Declaring a folder one floor lower is enough for the scan to report its imports of the
     floors above: the FLOOR lines are what is checked, not a list kept in this file."""
-    monkeypatch.setitem(FOLDER_FLOORS, "pipeline.labelling.run", "base")
+    monkeypatch.setitem(FOLDER_FLOORS, "pipeline.labelling", "base")
     found = upward_imports(package_modules())
     assert found and all(line.startswith("pipeline/labelling/") and "from a base module" in line for line in found)
 
@@ -225,12 +225,12 @@ CONTRACTS = {
     "crop_to": "labels.geometry",
     "floor_to_cell": "labels.geometry",
     "quadtree_cell": "labels.quadtree",
-    "FRAME_DATASETS": "pipeline.shards.store.layout",  # the shard layout table (writer, verify, inspect)
-    "ROW_DATASETS": "pipeline.shards.store.layout",
-    "LEVEL_DATASETS": "pipeline.shards.store.layout",
-    "SCHEMA_VERSION": "pipeline.shards.store.layout",
-    "JSON_ATTRS": "pipeline.shards.store.layout",
-    "REQUIRED_ATTRS": "pipeline.shards.store.layout",
+    "FRAME_DATASETS": "pipeline.shards.layout",  # the shard layout table (writer, verify, inspect)
+    "ROW_DATASETS": "pipeline.shards.layout",
+    "LEVEL_DATASETS": "pipeline.shards.layout",
+    "SCHEMA_VERSION": "pipeline.shards.layout",
+    "JSON_ATTRS": "pipeline.shards.layout",
+    "REQUIRED_ATTRS": "pipeline.shards.layout",
     "SPLITS": "pipeline.inputs.splits",
     "checkpoint_header": "pipeline.base.checkpoint_header",  # the header both trainers' checkpoints start with
     "read_header": "pipeline.base.checkpoint_header",
@@ -238,7 +238,7 @@ CONTRACTS = {
     "parse_size": "pipeline.base.sizes",           # WIDTHxHEIGHT
     "resolve_device": "pipeline.base.devices",     # --device / run.device
     "RunConfig": "train.fit_config",
-    "LabelRunConfig": "pipeline.labelling.run.run",
+    "LabelRunConfig": "pipeline.labelling.run",
     "IMAGENET_MEAN": "train.resnet",          # the encoders' input normalisation (quadtree and dense-lite)
     "IMAGENET_STD": "train.resnet",
 }

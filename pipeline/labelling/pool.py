@@ -29,7 +29,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator
 
 from pipeline.base.errors import PipelineError
-from pipeline.labelling.run.work import FrameOutcome, FrameWork
+from pipeline.labelling.work import FrameOutcome, FrameWork
 
 __all__ = ["WorkerLost", "outcomes"]
 
