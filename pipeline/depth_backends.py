@@ -23,10 +23,10 @@ from pipeline.frames import StereoFrame
 from pipeline.io_utils import sha256_file
 from pipeline.shipped import default_checkpoint
 from pipeline.stereo_checkpoint import load_model
-from stereonet.confidence import ConfidenceConfig, confidence_terms, frame_confidence
+from stereonet.confidence import TERMS, ConfidenceConfig, confidence_terms, frame_confidence
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
-from stereonet.fusion import FusionConfig, fuse_holes
+from stereonet.fusion import FusionConfig, fused_disparity
 from stereonet.model import fast_cpu_inference
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views
 from stereonet.uncertainty import UncertaintyConfig, disparity_sigma, edge_spread, frame_sigma_model, lr_inconsistency
@@ -54,10 +54,12 @@ class DepthResult:
 
 
 def frame_confidence_of(frame: StereoFrame, disparity: np.ndarray, valid: np.ndarray, trusted: np.ndarray,
-                        cfg: ConfidenceConfig) -> dict[str, Any]:
+                        cfg: ConfidenceConfig, sgbm: np.ndarray | None = None, net: np.ndarray | None = None,
+                        net_right: np.ndarray | None = None) -> dict[str, Any]:
     """{"confidence", "terms"} of one backend's disparity on `frame` (trusted: SGBM's left-right
-    consistent pixels); the terms rounded to 6 digits, as the shards store them."""
-    terms = confidence_terms(frame.left, frame.right, disparity, valid, trusted, cfg)
+    consistent pixels; sgbm, net, net_right: SGBM's and the network's disparities for the network
+    terms, None for a backend without a network); the terms rounded to 6 digits, as the shards store them."""
+    terms = confidence_terms(frame.left, frame.right, disparity, valid, trusted, cfg, sgbm, net, net_right)
     return {"confidence": round(frame_confidence(terms, cfg), 6), "terms": {k: round(v, 6) for k, v in terms.items()}}
 
 
@@ -126,11 +128,15 @@ class StereoNetBackend:
         return depth_from_disparity(disp, xs - disp >= 0, frame.calib.fx, frame.calib.baseline)
 
     def __call__(self, frame: StereoFrame) -> DepthResult:
-        """The network's depth and its frame confidence (which costs one SGBM pass for its density term)."""
+        """The network's depth and its frame confidence (which costs one SGBM pass for its density and
+        agreement terms, and a mirrored network pass when `net_lr` is weighted)."""
         result = self.predict(frame)
-        trusted = lr_check(*sgbm_both_views(frame.left, frame.right, self._sgbm), self._sgbm.lr_tolerance)
+        d_l, d_r = sgbm_both_views(frame.left, frame.right, self._sgbm)
+        trusted = lr_check(d_l, d_r, self._sgbm.lr_tolerance)
+        net_right = (self.right_disparity(frame.left, frame.right)
+                     if self.confidence.weights[TERMS.index("net_lr")] > 0 else None)
         return replace(result, confidence=frame_confidence_of(frame, result.disparity, result.valid, trusted,
-                                                              self.confidence))
+                                                              self.confidence, d_l, result.disparity, net_right))
 
 
 class SgbmBackend:
@@ -151,6 +157,7 @@ class SgbmBackend:
         valid = lr_check(d_l, d_r, self.cfg.lr_tolerance)
         result = depth_from_disparity(np.where(valid, d_l, 0), valid, frame.calib.fx, frame.calib.baseline)
         # The photometric term reads the depth a run scores and labels: SGBM's, filled KITTI-style.
+        # No network: the network terms (agreement, net_lr) are left out of its confidence.
         filled = fill_invalid(result.disparity, result.valid)
         return replace(result, confidence=frame_confidence_of(frame, filled, np.ones(valid.shape, bool), valid,
                                                               self.confidence))
@@ -221,19 +228,16 @@ class FusedBackend:
     def __call__(self, frame: StereoFrame) -> DepthResult:
         _check_frame(frame)
         d_l, d_r = sgbm_both_views(frame.left, frame.right, self.sgbm.cfg)
-        trusted = lr_check(d_l, d_r, self.sgbm.cfg.lr_tolerance)
-        classic = depth_from_disparity(np.where(trusted, d_l, 0), trusted, frame.calib.fx, frame.calib.baseline)
         net = self.net.predict(frame)
         net_right = self.net.right_disparity(frame.left, frame.right)
         grey = [cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in (frame.left, frame.right)]
-        disp, took_net = fuse_holes(grey[0], grey[1], classic.disparity, classic.valid, d_l, net.disparity,
-                                    net_right, net.valid, self.fusion)
-        answered = classic.valid | took_net | classic.valid.any(axis=1, keepdims=True)
-        disp = fill_invalid(disp, answered)
+        disp, trusted, took_net = fused_disparity(grey[0], grey[1], d_l, d_r, net.disparity, net_right,
+                                                  self.sgbm.cfg.lr_tolerance, self.fusion)
+        classic = depth_from_disparity(np.where(trusted, d_l, 0), trusted, frame.calib.fx, frame.calib.baseline)
         result = depth_from_disparity(disp, np.ones(disp.shape, bool), frame.calib.fx, frame.calib.baseline)
         trusted_here = classic.valid
         result = replace(result, confidence=frame_confidence_of(frame, result.disparity, result.valid, trusted_here,
-                                                                self.confidence))
+                                                                self.confidence, d_l, net.disparity, net_right))
         if not self.uncertainty.enabled:
             return result
         sigma = self._sigma(frame, classic, net, net_right, d_l, disp, took_net)

@@ -30,9 +30,12 @@ import numpy as np
 
 from stereonet.errors import BackendError
 
-__all__ = ["ConfidenceConfig", "TERMS", "confidence_terms", "frame_confidence", "zncc_at_disparity"]
+__all__ = ["ConfidenceConfig", "TERMS", "NETWORK_TERMS", "confidence_terms", "frame_confidence", "zncc_at_disparity"]
 
-TERMS = ("exposure", "texture", "sgbm_density", "photometric")
+TERMS = ("exposure", "texture", "sgbm_density", "photometric", "agreement", "net_lr")
+# Terms only a backend with a network can compute; a backend without one (sgbm) leaves them out of
+# its terms, and `frame_confidence` then leaves them and their weights out of the mean.
+NETWORK_TERMS = ("agreement", "net_lr")
 
 
 @dataclass(frozen=True)
@@ -45,17 +48,20 @@ class ConfidenceConfig:
         counts as textured (`texture`, and the pixels `photometric` looks at).
     zncc_min: the 7 x 7 zero-mean normalised cross-correlation at or above which a pixel's disparity
         explains the pair (`photometric`).
-    weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default
-        (0.5, 0.5, 2, 2): the best worst-case Spearman rank correlation with D1-all on 6 synthetic
-        scenes and 72 degraded copies of them (a grid of 0, 0.5, 1, 2 per term;
-        `benchmarks/bench_confidence.py --synthetic ... --fit`), chosen without the real GT frames.
+    agree_px: px within which the network's disparity agrees with SGBM's trusted match (`agreement`).
+    net_lr_px: px within which the network's left view and its right view agree at the match (`net_lr`).
+    weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default: see
+        WEIGHTS below (fitted on synthetic scenes and degraded copies of them, without the real GT
+        frames).
     """
 
     dark_level: int = 10
     bright_level: int = 245
     texture_gradient: float = 6.0
     zncc_min: float = 0.6
-    weights: tuple[float, ...] = (0.5, 0.5, 2.0, 2.0)
+    agree_px: float = 3.0
+    net_lr_px: float = 1.0
+    weights: tuple[float, ...] = (0.5, 0.5, 2.0, 2.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.dark_level < self.bright_level <= 255:
@@ -65,6 +71,10 @@ class ConfidenceConfig:
             raise BackendError(f"confidence texture_gradient must be a finite number >= 0, got {self.texture_gradient}")
         if not -1 <= self.zncc_min <= 1:
             raise BackendError(f"confidence zncc_min must be in [-1, 1], got {self.zncc_min}")
+        for name in ("agree_px", "net_lr_px"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise BackendError(f"confidence {name} must be a finite number > 0, got {value!r}")
         weights = tuple(self.weights)
         if len(weights) != len(TERMS) or not all(math.isfinite(w) and w >= 0 for w in weights) or not any(weights):
             raise BackendError(f"confidence weights must be {len(TERMS)} finite numbers >= 0, not all 0 (one per term "
@@ -79,17 +89,21 @@ class ConfidenceConfig:
 
 def frame_confidence(terms: dict[str, float], cfg: ConfidenceConfig) -> float:
     """confidence in [0, 1] = (prod over TERMS of clip(term, 0, 1) ** weight) ** (1 / sum of the
-    weights) (terms with weight 0 may be missing).  Raises BackendError for a missing or non-finite
-    weighted term."""
-    value = 1.0
+    weights used).  Terms with weight 0 may be missing; a NETWORK_TERMS term missing from `terms`
+    (a backend without a network) is left out together with its weight.  Raises BackendError for
+    any other missing weighted term, or a non-finite one."""
+    value, total = 1.0, 0.0
     for name, weight in zip(TERMS, cfg.weights):
-        if weight == 0:
+        if weight == 0 or (name in NETWORK_TERMS and name not in terms):
             continue
         term = terms.get(name)
         if term is None or not math.isfinite(term):
             raise BackendError(f"frame confidence needs a finite {name!r} term, got {term!r}")
         value *= min(1.0, max(0.0, float(term))) ** weight
-    return float(value ** (1.0 / sum(cfg.weights)))
+        total += weight
+    if total == 0:
+        raise BackendError(f"frame confidence: no weighted term among {sorted(terms)} (weights {cfg.weights})")
+    return float(value ** (1.0 / total))
 
 
 def _grey(image: np.ndarray) -> np.ndarray:
@@ -121,17 +135,24 @@ def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
 
 
 def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
-                     sgbm_trusted: np.ndarray, cfg: ConfidenceConfig) -> dict[str, float]:
-    """The four terms (TERMS) of one frame, each a share in [0, 1].
+                     sgbm_trusted: np.ndarray, cfg: ConfidenceConfig, sgbm: np.ndarray | None = None,
+                     net: np.ndarray | None = None, net_right: np.ndarray | None = None) -> dict[str, float]:
+    """The terms (TERMS) of one frame, each a share in [0, 1].
 
     left, right: (H, W, 3) uint8 RGB (or (H, W) grey); disparity: (H, W) float px of the left view
     (the backend's); valid: (H, W) bool where it answered; sgbm_trusted: (H, W) bool, SGBM's
-    left-right consistent pixels.
+    left-right consistent pixels; sgbm: (H, W) float px, SGBM's disparity (read where trusted);
+    net, net_right: (H, W) float px, the network's disparity of the left and the right view.
+    `agreement` (needs sgbm and net) and `net_lr` (needs net and net_right) are left out of the
+    result when their inputs are None (a backend without a network).
     """
     gl, gr = _grey(left), _grey(right)
     if gl.shape != disparity.shape or gr.shape != gl.shape or valid.shape != gl.shape or sgbm_trusted.shape != gl.shape:
         raise BackendError(f"confidence needs images, disparity and masks of one size, got {gl.shape}, {gr.shape}, "
                            f"{disparity.shape}, {valid.shape}, {sgbm_trusted.shape}")
+    for name, a in (("sgbm", sgbm), ("net", net), ("net_right", net_right)):
+        if a is not None and a.shape != gl.shape:
+            raise BackendError(f"confidence needs {name} of the images' size {gl.shape}, got {a.shape}")
     exposure = float(np.mean((gl > cfg.dark_level) & (gl < cfg.bright_level)))
     smooth = cv2.GaussianBlur(gl.astype(np.float32), (3, 3), 0)
     gx, gy = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3) / 8, cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3) / 8
@@ -144,4 +165,16 @@ def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         photometric = float(np.mean(zncc[look] >= np.float32(cfg.zncc_min)))
     else:
         photometric = 0.0
-    return {"exposure": exposure, "texture": texture, "sgbm_density": density, "photometric": photometric}
+    out = {"exposure": exposure, "texture": texture, "sgbm_density": density, "photometric": photometric}
+    if sgbm is not None and net is not None:
+        # Of SGBM's trusted matches (right on all but a few % of them on KITTI), the share the network
+        # reproduces: a frame where the two independent matchers agree is one where both work.
+        out["agreement"] = (float(np.mean(np.abs(net[sgbm_trusted] - sgbm[sgbm_trusted]) <= cfg.agree_px))
+                            if sgbm_trusted.any() else 0.0)
+    if net is not None and net_right is not None:
+        h, w = net.shape
+        xs = np.arange(w)[None, :] - np.round(net).astype(np.int64)
+        inside = (xs >= 0) & (xs < w)
+        at = net_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)]
+        out["net_lr"] = float(np.mean(inside & (np.abs(at - net) <= cfg.net_lr_px)))
+    return out

@@ -43,11 +43,15 @@ import numpy as np
 
 from stereonet.confidence import zncc_at_disparity
 from stereonet.errors import BackendError
+from stereonet.evaluate import fill_invalid
+from stereonet.sgbm import lr_check
 
-__all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "fuse_holes"]
+__all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "fuse_holes",
+           "fused_disparity"]
 
 FEATURES = ("bias", "zncc_gain", "zncc_net", "zncc_fill", "texture", "lr_occluded", "lr_other",
-            "raw_net", "raw_fill", "density", "log_width", "bounds_gap", "open_run", "log_gap_nf")
+            "raw_net", "raw_fill", "density", "log_width", "bounds_gap", "open_run", "log_gap_nf",
+            "zncc_gain_area", "net_above_bounds", "net_below_fill", "lr_area")
 
 
 @dataclass(frozen=True)
@@ -66,7 +70,8 @@ class FusionConfig:
     # Fitted by benchmarks/calibrate_fusion.py (12 synthetic scenes, seed 2020, and the 20 odometry
     # pairs; the `make stereonet-real` checkpoint of 300 steps), without the real GT frames.
     coefficients: tuple[float, ...] = (
-        0.287, 1.848, 1.243, -0.605, -0.619, -0.536, -0.863, 1.760, -1.326, 0.049, -0.003, 0.427, 1.904, -0.240)
+        0.287, 1.848, 1.243, -0.605, -0.619, -0.536, -0.863, 1.760, -1.326, 0.049, -0.003, 0.427, 1.904, -0.240,
+        0.0, 0.0, 0.0, 0.0)
     threshold: float = 0.5
     density_radius: int = 7
     texture_std: float = 8.0
@@ -94,9 +99,11 @@ class FusionConfig:
 
 def hole_runs(disparity: np.ndarray, trusted: np.ndarray) -> dict[str, np.ndarray]:
     """Per pixel, its row run of untrusted pixels: (H, W) arrays `fill` (float32 px: the smaller of
-    the two bounding trusted disparities, or the one there is; 0 in a row without any), `width`
-    (int: the run's length; 0 on trusted pixels), `gap` (float32 px: |left bound - right bound|,
-    0 where a bound is missing) and `open` (bool: the run touches the image border)."""
+    the two bounding trusted disparities, or the one there is; 0 in a row without any), `high`
+    (float32 px: the larger bound, or the one there is; 0 in a row without any), `width` (int: the
+    run's length; 0 on trusted pixels), `gap` (float32 px: |left bound - right bound|, 0 where a
+    bound is missing) and `open` (bool: the run touches the image border).  On trusted pixels
+    `fill` and `high` are the pixel's own disparity."""
     h, w = disparity.shape
     cols = np.broadcast_to(np.arange(w), (h, w))
     last = np.maximum.accumulate(np.where(trusted, cols, -1), axis=1)
@@ -107,10 +114,13 @@ def hole_runs(disparity: np.ndarray, trusted: np.ndarray) -> dict[str, np.ndarra
     right_v = np.where(has_r, disparity[rows, np.clip(nxt, 0, w - 1)], np.inf)
     fill = np.minimum(left_v, right_v)
     fill = np.where(np.isfinite(fill), fill, 0).astype(np.float32)
+    high = np.maximum(np.where(has_l, left_v, -np.inf), np.where(has_r, right_v, -np.inf))
+    high = np.where(np.isfinite(high), high, 0).astype(np.float32)
     width = np.where(trusted, 0, nxt - last - 1)
     both = has_l & has_r
     gap = np.where(both, np.abs(np.where(both, left_v, 0) - np.where(both, right_v, 0)), 0).astype(np.float32)
-    return {"fill": np.where(trusted, disparity, fill).astype(np.float32), "width": width,
+    return {"fill": np.where(trusted, disparity, fill).astype(np.float32),
+            "high": np.where(trusted, disparity, high).astype(np.float32), "width": width,
             "gap": np.where(trusted, 0, gap).astype(np.float32), "open": ~trusted & ~both}
 
 
@@ -124,6 +134,13 @@ def _patch_std(grey: np.ndarray, size: int = 7) -> np.ndarray:
 def _window_mean(a: np.ndarray, radius: int) -> np.ndarray:
     size = 2 * radius + 1
     return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+
+
+def _hole_mean(a: np.ndarray, hole: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) float32 mean of `a` over the `hole` pixels of each pixel's (2 radius + 1)^2 window (0: none)."""
+    m = hole.astype(np.float32)
+    num, den = _window_mean(np.where(hole, a, 0).astype(np.float32), radius), _window_mean(m, radius)
+    return np.where(den > 1e-6, num / np.maximum(den, 1e-6), 0).astype(np.float32)
 
 
 def fusion_features(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, trusted: np.ndarray,
@@ -145,12 +162,20 @@ def fusion_features(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarra
     signed = np.where(inside, net_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)] - net, 0)
     density = _window_mean(trusted.astype(np.float32), cfg.density_radius)
     matched = raw > 0
+    lr_abs = np.log1p(np.minimum(np.abs(signed), 50)).astype(np.float32)
     feats = [np.ones_like(net), z_net - z_fill, z_net, z_fill, tex,
              np.log1p(np.clip(signed, 0, 50)), np.log1p(np.clip(-signed, 0, 50)),
              (matched & (np.abs(raw - net) <= 1.5)).astype(np.float32),
              (matched & (np.abs(raw - fill) <= 1.5)).astype(np.float32), density,
              np.log1p(runs["width"]).astype(np.float32), np.log1p(np.minimum(runs["gap"], 50)),
-             runs["open"].astype(np.float32), np.log1p(np.minimum(np.abs(net - fill), 50))]
+             runs["open"].astype(np.float32), np.log1p(np.minimum(np.abs(net - fill), 50)),
+             # The same evidence pooled over the hole pixels around: a single 7 x 7 match is noisy,
+             # a hole's neighbourhood mostly shares one answer.
+             _hole_mean(z_net - z_fill, ~trusted, cfg.density_radius),
+             # Where the network lies nearer than both bounds it smears a foreground into the hole
+             # (an occlusion: the fill's case); farther than the fill, it sees through something.
+             np.log1p(np.clip(net - runs["high"], 0, 50)), np.log1p(np.clip(fill - net, 0, 50)),
+             _hole_mean(lr_abs, ~trusted, cfg.density_radius)]
     return np.stack(feats, axis=-1).astype(np.float32), fill
 
 
@@ -176,3 +201,22 @@ def fuse_holes(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, tr
     no_fill = ~trusted.any(axis=1, keepdims=True)
     take = ~trusted & net_valid & (no_fill | (network_probability(feats, cfg) > np.float32(cfg.threshold)))
     return np.where(take, net, fill).astype(np.float32), take
+
+
+def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: np.ndarray, net: np.ndarray,
+                    net_right: np.ndarray, lr_tolerance: float, cfg: FusionConfig
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fused backend's disparity from its passes: ((H, W) float32 px, 100 % dense; (H, W) bool
+    SGBM's trusted pixels; (H, W) bool the hole pixels that took the network).
+
+    left, right: (H, W) grey; d_l, d_r: SGBM's unchecked disparities of both views (<= 0: no
+    match); net, net_right: the network's of both views.  SGBM's left-right check (`lr_tolerance`
+    px) picks the trusted pixels, `fuse_holes` fills the holes where the network answered (x - d >=
+    0), and what neither answered (rows without a trusted pixel, the network's x - d < 0) takes its
+    row's nearest answered neighbour (`stereonet.evaluate.fill_invalid`)."""
+    trusted = lr_check(d_l, d_r, lr_tolerance)
+    net_valid = np.arange(net.shape[1], dtype=np.float32)[None, :] - net >= 0
+    disp, took = fuse_holes(left, right, np.where(trusted, d_l, 0).astype(np.float32), trusted, d_l, net,
+                            net_right, net_valid, cfg)
+    answered = trusted | took | trusted.any(axis=1, keepdims=True)
+    return fill_invalid(disp, answered), trusted, took
