@@ -115,7 +115,7 @@ ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threa
 CHECKPOINT ?=
 # Frames whose depth confidence (no GT) is below this are listed in failures.csv and left out
 # (pipeline/labelling.py KITTI_MIN_CONFIDENCE; 0 keeps every frame, as `qseg-pipeline labels` does).
-MIN_CONFIDENCE ?= 0.41
+MIN_CONFIDENCE ?= 0.59
 NEEDS_NET = $(filter stereonet fused,$(DEPTH))
 ADAPTING = $(if $(NEEDS_NET),$(if $(CHECKPOINT),,$(filter-out 0,$(ADAPT_STEPS))))
 LABEL_CKPT = $(if $(CHECKPOINT),$(CHECKPOINT),$(if $(ADAPTING),$(ADAPT_DIR)/stereonet.pt,$(SHIPPED_CKPT)))

@@ -34,16 +34,18 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.depth_backends import make_backend
+from pipeline.depth_backends import StereoNetBackend
 from pipeline.io_utils import atomic_write_text
 from pipeline.labelling import KITTI_MIN_CONFIDENCE
 from pipeline.manifest import manifest_or_root
-from stereonet.confidence import TERMS, ConfidenceConfig, frame_confidence
-from stereonet.evaluate import disparity_metrics, fill_invalid
+from pipeline.shipped import default_checkpoint
+from stereonet.confidence import NETWORK_TERMS, TERMS, ConfidenceConfig, frame_confidence
+from stereonet.evaluate import disparity_metrics
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from degrade import KINDS, degraded_copies  # noqa: E402
 from real_frames import load_real_frame, real_frame_names  # noqa: E402
+from stereo_passes import from_passes, passes  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "confidence.json"
 BAD_D1 = 0.40  # copies above this D1-all must be dropped
@@ -63,26 +65,43 @@ def frames_of(args) -> list[tuple[str, object]]:
     return [(name, load_real_frame(name)) for name in names]
 
 
-def measure(backends: dict, frames: list, kinds: list[str] | None = None, untouched: bool = True) -> list[dict]:
+def measure(net: StereoNetBackend, names: list[str], frames: list, cache: Path | None, kinds: list[str] | None = None,
+            untouched: bool = True) -> list[dict]:
+    """One row per frame or copy and backend: D1-all (holes filled KITTI-style) and the confidence the
+    backend computes, recomputed from the frame's SGBM and network passes (`stereo_passes.from_passes`,
+    the backends' own functions; the passes cached under `cache`)."""
     rows = []
     chosen = {k: v for k, v in KINDS.items() if kinds is None or k in kinds}
+    # Every term of every backend, whatever the default weights (the stereonet backend computes
+    # net_lr only when it is weighted); check() and fit() recompute the confidence from the terms.
+    every_term = ConfidenceConfig(weights=(1.0,) * len(TERMS))
     for name, frame in frames:
         for tag, copy in [("untouched", frame)] * untouched + degraded_copies(frame, chosen):
-            for backend_name, backend in backends.items():
-                result = backend(copy)
-                d1 = disparity_metrics(fill_invalid(result.disparity, result.valid), copy.gt_disparity)["d1_all"]
+            p = passes(net, copy, cache)
+            for backend_name in names:
+                disparity, confidence = from_passes(backend_name, copy, p, confidence=every_term)
+                d1 = disparity_metrics(disparity, copy.gt_disparity)["d1_all"]
                 rows.append({"frame": str(name), "copy": tag, "backend": backend_name, "d1_all": d1,
-                             "confidence": result.confidence["confidence"], **result.confidence["terms"]})
+                             **confidence["terms"]})
+                rows[-1]["confidence"] = confidences(pd.DataFrame([rows[-1]]), ConfidenceConfig())[0]
                 print(f"{name:<28} {tag:<10} {backend_name:<9} D1-all {100 * d1:5.1f} %  confidence "
-                      f"{rows[-1]['confidence']:.3f}  " + " ".join(f"{t} {rows[-1][t]:.3f}" for t in TERMS), flush=True)
+                      f"{rows[-1]['confidence']:.3f}  " + " ".join(f"{t} {rows[-1][t]:.3f}" for t in TERMS
+                                                               if t in rows[-1]), flush=True)
     return rows
+
+
+def confidences(part: pd.DataFrame, cfg: ConfidenceConfig) -> np.ndarray:
+    """Each row's confidence recomputed from its terms by cfg (a network term a backend lacks: NaN, left out)."""
+    records = part[[t for t in TERMS if t in part]].to_dict("records")
+    return np.array([frame_confidence({k: v for k, v in r.items() if not (k in NETWORK_TERMS and pd.isna(v))}, cfg)
+                     for r in records])
 
 
 def check(rows: pd.DataFrame, cfg: ConfidenceConfig, threshold: float) -> dict:
     """Spearman and the threshold outcome per backend, with confidences recomputed from the terms by cfg."""
     out = {}
     for backend, part in rows.groupby("backend", sort=False):
-        conf = np.array([frame_confidence(r, cfg) for r in part[list(TERMS)].to_dict("records")])
+        conf = confidences(part, cfg)
         untouched = (part["copy"] == "untouched").to_numpy()
         bad = (~untouched) & (part["d1_all"].to_numpy() > BAD_D1)
         out[backend] = {
@@ -98,18 +117,28 @@ def check(rows: pd.DataFrame, cfg: ConfidenceConfig, threshold: float) -> dict:
 
 
 def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, float]:
-    """The grid weights with the best worst-case Spearman over the backends, and their threshold."""
+    """The grid weights (0, 0.5, 1, 2 per term of TERMS) with the best worst-case Spearman over the
+    backends, and their threshold."""
     grid = [0.0, 0.5, 1.0, 2.0]
-    best = None
-    for weights in itertools.product(grid, repeat=len(TERMS)):
-        if not any(weights):
-            continue
-        cfg = ConfidenceConfig(**{**base.to_dict(), "weights": weights})
-        res = check(rows, cfg, 0.0)
-        score = min(r["spearman"] for r in res.values())
-        if best is None or score > best[0] + 1e-9:
-            best = (score, cfg, res)
-    _, cfg, res = best
+    combos = np.array([w for w in itertools.product(grid, repeat=len(TERMS)) if any(w)])
+    worst, mean_rho = np.full(len(combos), np.inf), np.zeros(len(combos))
+    for _, part in rows.groupby("backend", sort=False):
+        terms = part[[t for t in TERMS if t in part]].reindex(columns=list(TERMS)).to_numpy(np.float64)
+        have = np.isfinite(terms) | ~np.isin(TERMS, NETWORK_TERMS)[None, :]
+        logs = np.log(np.clip(np.nan_to_num(terms, nan=1.0), 1e-9, 1.0)) * have
+        used = have.astype(np.float64) @ combos.T  # (rows, combos): the weight each row's mean uses
+        score = np.where(used > 0, (logs @ combos.T) / np.maximum(used, 1e-12), -np.inf)
+        ranks = pd.DataFrame(score).rank().to_numpy()
+        d1 = pd.Series(part["d1_all"].to_numpy()).rank().to_numpy()
+        r = ranks - ranks.mean(axis=0)
+        rho = -(r * (d1 - d1.mean())[:, None]).sum(axis=0) / np.sqrt((r ** 2).sum(axis=0) * ((d1 - d1.mean()) ** 2).sum())
+        worst = np.minimum(worst, np.nan_to_num(rho, nan=-1.0))
+        mean_rho += np.nan_to_num(rho, nan=-1.0)
+    # The worst case over the backends first (sgbm, without the network terms, often sets it), then
+    # the mean over them among the combos within 0.005 of the best worst case.
+    best = combos[int(np.argmax(np.where(worst >= worst.max() - 0.005, mean_rho / len(rows["backend"].unique()), -np.inf)))]
+    cfg = ConfidenceConfig(**{**base.to_dict(), "weights": tuple(float(w) for w in best)})
+    res = check(rows, cfg, 0.0)
     lows = [r["lowest_untouched"] for r in res.values()]
     highs = [r["highest_bad"] for r in res.values() if r["highest_bad"] is not None]
     threshold = float(np.sqrt(min(lows) * max(highs))) if highs and max(highs) > 0 else min(lows) / 2
@@ -118,8 +147,8 @@ def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint (backends stereonet, fused)")
-    parser.add_argument("--backend", action="append", default=None, help="sgbm, stereonet, fused (repeatable; default: fused and sgbm)")
+    parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint (default: the shipped one)")
+    parser.add_argument("--backend", action="append", default=None, help="sgbm, stereonet, fused (repeatable; default: all three)")
     parser.add_argument("--synthetic", default=None, help="a synthetic root instead of the real GT frames")
     parser.add_argument("--frames", type=int, default=6, help="synthetic frames used")
     parser.add_argument("--min-confidence", type=float, default=KITTI_MIN_CONFIDENCE)
@@ -130,17 +159,19 @@ def main() -> None:
     parser.add_argument("--rows", action="append", default=None,
                         help="reuse the rows of earlier runs' JSON (repeatable: their rows are joined; no backend runs)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--cache", default=None, help="keep each frame's SGBM and network passes here (by checkpoint hash)")
     parser.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
-    names = args.backend or ["fused", "sgbm"]
+    names = args.backend or ["fused", "sgbm", "stereonet"]
     if args.rows:
         rows = pd.DataFrame([r for path in args.rows for r in json.loads(Path(path).read_text())["rows"]])
     else:
-        backends = {n: make_backend(n, args.checkpoint, "cpu") for n in names}
+        net = StereoNetBackend(default_checkpoint(args.checkpoint), "cpu")
         kinds = args.kinds.split(",") if args.kinds else None
-        rows = pd.DataFrame(measure(backends, frames_of(args), kinds, not args.no_untouched))
+        cache = Path(args.cache) / ("synthetic" if args.synthetic else "real") if args.cache else None
+        rows = pd.DataFrame(measure(net, names, frames_of(args), cache, kinds, not args.no_untouched))
     cfg, threshold = ConfidenceConfig(), args.min_confidence
     report: dict = {"set": args.synthetic or "real KITTI GT frames", "rows": rows.to_dict("records")}
     if args.fit:

@@ -226,6 +226,14 @@ def main() -> None:
             print(f"  {n:<10} {r['decisive']:>7} px: {r['fill_only']:.3f} / {r['network_only']:.3f} / {r['rule']:.3f} / "
                   f"{r['rule_other_set']:.3f};  D1 {r['hole_d1_fill']:.3f} / {r['hole_d1_network']:.3f} / "
                   f"{r['hole_d1_rule']:.3f} / {r['hole_d1_rule_other_set']:.3f}")
+    # The coefficients in use now (FusionConfig's defaults), on the same pixels: the refit replaces
+    # them only where it decides these GT-free sets' holes better.
+    current = np.asarray(cfg.coefficients)
+    report["current"] = {n: {"rule": wrong_share(np.concatenate([s["x"] for s in v]), np.concatenate([s["y"] for s in v]),
+                                                 current, cfg.threshold),
+                             "hole_d1_rule": hole_d1(v, current, cfg.threshold)} for n, v in data.items()}
+    print("\ncurrent FusionConfig coefficients: " + "; ".join(
+        f"{n} wrong {r['rule']:.3f}, hole D1 {r['hole_d1_rule']:.3f}" for n, r in report["current"].items()))
     chosen = report["feature_sets"]["all"]["coefficients"]
     report["coefficients"] = chosen
     report["seconds"] = time.perf_counter() - t0

@@ -52,12 +52,12 @@ __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "m
 # LabellingError, part_index_name, check_writable: from pipeline.labelling_output
 
 # The threshold `make labels` passes (MIN_CONFIDENCE) for real KITTI roots: on 6 synthetic scenes and
-# 72 degraded copies (SGBM's depth), the geometric mean of the lowest untouched frame's confidence and
-# the highest of a copy over 40 % D1-all (benchmarks/bench_confidence.py --synthetic ... --fit), chosen
-# without the real GT frames; checked on them and their degraded copies after (README "Depth
-# confidence").  The command's own default keeps every frame: the confidence ranks real frames only
-# roughly (Spearman 0.69) and a barely trained network or tiny synthetic scenes score below it.
-KITTI_MIN_CONFIDENCE = 0.41
+# 48 degraded copies (every backend's depth, the shipped checkpoint), the geometric mean of the lowest
+# untouched frame's confidence and the highest of a copy over 40 % D1-all (benchmarks/bench_confidence.py
+# --synthetic ... --fit), chosen without the real GT frames; checked on them and their degraded copies
+# after.  The command's own default keeps every frame: a barely trained network or tiny synthetic
+# scenes score below it.
+KITTI_MIN_CONFIDENCE = 0.59
 DEFAULT_MIN_CONFIDENCE = 0.0
 
 

@@ -2,22 +2,27 @@
 
 A dark tunnel, a noisy or blurred or over-exposed frame gives every backend a wrong depth, and
 nothing in a labelling run says so.  This module sums up, for one frame and one backend's disparity,
-four signals that need no GT, each a share in [0, 1]:
+signals that need no GT, each a share in [0, 1]:
 
 - `exposure`: pixels of the left image neither crushed to black nor saturated;
 - `texture`: pixels whose smoothed grey gradient is above `texture_gradient` (a matcher needs it);
-- `sgbm_density`: pixels whose SGBM match passes its left-right check;
-- `sgbm_density` is SGBM's left-right agreement: the share of the frame where the matches of the
-  two views agree;
+- `sgbm_density`: SGBM's left-right agreement: the share of the frame where the matches of the two
+  views agree;
 - `photometric`: among the textured pixels with a disparity, those whose 7 x 7 patch matches the
   right image at that disparity (zero-mean normalised cross-correlation >= `zncc_min`), i.e. the
-  backend's own depth explains the images.
+  backend's own depth explains the images;
+- `agreement` (a backend with a network): of SGBM's left-right consistent matches, the share the
+  network's disparity reproduces within `agree_px` (two independent matchers agreeing);
+- `net_lr` (a backend with the network's right view): the share of the frame where the network's
+  left and right views agree within `net_lr_px` at the match.
 
 and maps them to one number, their weighted geometric mean `confidence = prod(term ** weight) ** (1 /
-sum(weight))` (any one term near 0 pulls the frame down, however good the others are).  The terms
-are computed by `confidence_terms`, the number by `frame_confidence` (pure).  The weights were chosen
-on synthetic scenes with exact GT and degraded copies of them (`benchmarks/bench_confidence.py
---synthetic`), then checked on the real GT frames (`benchmarks/bench_confidence.py`).
+sum(weight))` (any one term near 0 pulls the frame down, however good the others are).  The sgbm
+backend has no network: its terms leave `agreement` and `net_lr` out, and its mean runs over the
+other terms and their weights (NETWORK_TERMS).  The terms are computed by `confidence_terms`, the
+number by `frame_confidence` (pure).  The weights were chosen on synthetic scenes with exact GT and
+degraded copies of them (`benchmarks/bench_confidence.py --synthetic ... --fit`), without the real GT
+frames, then checked on the real GT frames (`benchmarks/bench_confidence.py`).
 """
 
 from __future__ import annotations
@@ -50,9 +55,13 @@ class ConfidenceConfig:
         explains the pair (`photometric`).
     agree_px: px within which the network's disparity agrees with SGBM's trusted match (`agreement`).
     net_lr_px: px within which the network's left view and its right view agree at the match (`net_lr`).
-    weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default: see
-        WEIGHTS below (fitted on synthetic scenes and degraded copies of them, without the real GT
-        frames).
+    weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default
+        (0.5, 0, 2, 0, 2, 2): exposure, SGBM density, agreement and the network's left-right
+        consistency; the best worst-case Spearman rank correlation with D1-all over the three
+        backends (ties within 0.005: the best mean) on 6 synthetic 1242x375 scenes (seed 2020) and
+        48 degraded copies of them, shipped checkpoint (a grid of 0, 0.5, 1, 2 per term;
+        `benchmarks/bench_confidence.py --synthetic runs/fusion-synth --fit`), chosen without the
+        real GT frames.  Spearman there: fused 0.885, stereonet 0.895, sgbm 0.739.
     """
 
     dark_level: int = 10
@@ -61,7 +70,7 @@ class ConfidenceConfig:
     zncc_min: float = 0.6
     agree_px: float = 3.0
     net_lr_px: float = 1.0
-    weights: tuple[float, ...] = (0.5, 0.5, 2.0, 2.0, 0.0, 0.0)
+    weights: tuple[float, ...] = (0.5, 0.0, 2.0, 0.0, 2.0, 2.0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.dark_level < self.bright_level <= 255:

@@ -211,11 +211,11 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
 
     left, right: (H, W) grey; d_l, d_r: SGBM's unchecked disparities of both views (<= 0: no
     match); net, net_right: the network's of both views.  SGBM's left-right check (`lr_tolerance`
-    px) picks the trusted pixels, `fuse_holes` fills the holes where the network answered (x - d >=
-    0), and what neither answered (rows without a trusted pixel, the network's x - d < 0) takes its
+    px) picks the trusted pixels, `fuse_holes` fills the holes where the network answered (d > 0,
+    x - d >= 0), and what neither answered (rows without a trusted pixel, the network's x - d < 0) takes its
     row's nearest answered neighbour (`stereonet.evaluate.fill_invalid`)."""
     trusted = lr_check(d_l, d_r, lr_tolerance)
-    net_valid = np.arange(net.shape[1], dtype=np.float32)[None, :] - net >= 0
+    net_valid = (np.arange(net.shape[1], dtype=np.float32)[None, :] - net >= 0) & (net > 0)
     disp, took = fuse_holes(left, right, np.where(trusted, d_l, 0).astype(np.float32), trusted, d_l, net,
                             net_right, net_valid, cfg)
     answered = trusted | took | trusted.any(axis=1, keepdims=True)

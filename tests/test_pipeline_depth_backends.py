@@ -124,6 +124,9 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     took_fill = np.isclose(fused.disparity, filled)
     assert (took_net | took_fill)[hole].all()
     assert 0 < fused.confidence["confidence"] <= 1 and set(fused.confidence["terms"]) >= {"sgbm_density"}
+    # The network terms: computed by the backends with a network, left out by sgbm (it has none).
+    assert {"agreement", "net_lr"} <= set(fused.confidence["terms"]) and "agreement" in net.confidence["terms"]
+    assert not {"agreement", "net_lr"} & set(classic.confidence["terms"]) and 0 < classic.confidence["confidence"] <= 1
 
 
 def test_an_uncertainty_config_is_for_the_fused_backend_only():

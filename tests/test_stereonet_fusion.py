@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stereonet.errors import BackendError
-from stereonet.fusion import FEATURES, FusionConfig, fuse_holes, hole_runs
+from stereonet.fusion import FEATURES, FusionConfig, fuse_holes, fused_disparity, fusion_features, hole_runs
 
 
 def test_hole_runs_give_the_background_fill_width_gap_and_openness():
@@ -14,6 +14,7 @@ def test_hole_runs_give_the_background_fill_width_gap_and_openness():
     trusted = disp > 0
     runs = hole_runs(disp, trusted)
     assert runs["fill"][0].tolist() == [5, 5, 5, 9, 9, 9]  # min of the bounds; the open end copies its one bound
+    assert runs["high"][0].tolist() == [5, 9, 9, 9, 9, 9]  # max of the bounds
     assert runs["width"][0].tolist() == [0, 2, 2, 0, 2, 2]
     assert runs["gap"][0].tolist() == [0, 4, 4, 0, 0, 0]
     assert runs["open"][0].tolist() == [False, False, False, False, True, True]
@@ -70,3 +71,37 @@ def test_fuse_holes_leaves_the_fill_where_the_network_did_not_answer():
 def test_config_refuses_bad_values(bad):
     with pytest.raises(BackendError, match="fusion"):
         FusionConfig(**bad)
+
+
+def test_features_flag_a_network_nearer_than_both_bounds_and_pool_over_the_hole():
+    left, right, sgbm, trusted, truth = _scene()
+    net = truth.copy()
+    net[:, 25:30] = truth[:, 25:30] + 8  # nearer than both bounds (a foreground smeared into the hole)
+    net[:, 32:36] = truth[:, 32:36] - 2  # farther than the fill
+    feats, fill = fusion_features(left, right, sgbm, trusted, -np.ones_like(net), net, net, FusionConfig())
+    f = {name: feats[..., i] for i, name in enumerate(FEATURES)}
+    row = 10
+    assert np.allclose(f["net_above_bounds"][row, 25:30], np.log1p(8)) and (f["net_above_bounds"][row, 32:36] == 0).all()
+    assert np.allclose(f["net_below_fill"][row, 32:36], np.log1p(2)) and (f["net_below_fill"][row, 25:30] == 0).all()
+    # zncc_gain_area: the mean of zncc_gain over the hole pixels of the window, the same inside a uniform hole.
+    r = FusionConfig().density_radius
+    window = (slice(12 - r, 12 + r + 1), slice(22 - r, 22 + r + 1))
+    hole = ~trusted[window]
+    assert f["zncc_gain_area"][12, 22] == pytest.approx(f["zncc_gain"][window][hole].mean(), abs=1e-4)
+    assert (f["zncc_gain_area"][13:, :10] == 0).all()  # no hole pixel within the window (row 5 is a hole)
+
+
+def test_fused_disparity_is_dense_keeps_sgbm_and_fills_by_the_rule():
+    left, right, _, trusted, truth = _scene()
+    trusted[:, :4] = False  # the matches left of the right image (x - 4 < 0) fail the left-right check
+    d_l = np.where(trusted, truth, -1).astype(np.float32)
+    d_r = truth.copy()  # the right view agrees wherever the left matched
+    net = truth + 2.0
+    for bias, expect_net in ((-5.0, False), (5.0, True)):
+        disp, sgbm_ok, took = fused_disparity(left, right, d_l, d_r, net, net, 1.0,
+                                              FusionConfig(coefficients=_coefficients(bias)))
+        assert (sgbm_ok == trusted).all() and (disp > 0).all()
+        assert (disp[trusted] == truth[trusted]).all()
+        hole = ~trusted & trusted.any(axis=1, keepdims=True) & (np.arange(64) >= 6)  # the network answers at x >= 6
+        assert (took[hole] == expect_net).all()
+        assert np.allclose(disp[hole], (net if expect_net else truth)[hole])
