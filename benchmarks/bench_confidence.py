@@ -2,9 +2,11 @@
 
 For each frame (default: the five real KITTI frames with GT in ../shared/realdata; `--synthetic ROOT`:
 synthetic scenes with exact GT instead) and its degraded copies (`benchmarks/degrade.py`: darkened,
-noisy, blurred, over-exposed, two levels each, both views alike) it runs each backend asked for,
+noisy, blurred, over-exposed, two levels each, both views alike) it computes each backend asked for
+(default: fused, sgbm, stereonet) from the frame's SGBM and network passes by the backends' own
+functions (`stereo_passes.from_passes`; the passes cached under --cache by the checkpoint's hash),
 scores its disparity against the GT (D1-all, holes filled KITTI-style) and records the frame
-confidence the backend computed without GT.  It reports, per backend:
+confidence terms the backend computes without GT.  It reports, per backend:
 
 - Spearman's rank correlation between the confidence and D1-all, sign flipped (1: the confidence
   orders the frames exactly by how wrong their depth is; the target is >= 0.8);
@@ -17,8 +19,12 @@ confidence the backend computed without GT.  It reports, per backend:
 
 Prints a table and writes benchmarks/out/confidence.json (`--out`).  Usage:
 
-    python benchmarks/bench_confidence.py --checkpoint runs/stereonet-real/stereonet.pt
-    python benchmarks/bench_confidence.py --checkpoint CKPT --synthetic runs/fusion-synth --fit
+    python benchmarks/bench_confidence.py --cache runs/passes [--checkpoint CKPT]
+    python benchmarks/bench_confidence.py --cache runs/passes [--checkpoint CKPT] --synthetic runs/fusion-synth --fit
+
+The second is the refit of ConfidenceConfig.weights and labels' KITTI_MIN_CONFIDENCE for a new
+checkpoint (6 synthetic scenes and their 48 copies; about 10 s of passes per frame on an idle core
+the first time, under a minute from the cache); the first then checks them on the real frames.
 """
 
 from __future__ import annotations
@@ -131,7 +137,8 @@ def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, f
         ranks = pd.DataFrame(score).rank().to_numpy()
         d1 = pd.Series(part["d1_all"].to_numpy()).rank().to_numpy()
         r = ranks - ranks.mean(axis=0)
-        rho = -(r * (d1 - d1.mean())[:, None]).sum(axis=0) / np.sqrt((r ** 2).sum(axis=0) * ((d1 - d1.mean()) ** 2).sum())
+        with np.errstate(invalid="ignore", divide="ignore"):  # a combo ranking every frame alike: NaN, worst
+            rho = -(r * (d1 - d1.mean())[:, None]).sum(axis=0) / np.sqrt((r ** 2).sum(axis=0) * ((d1 - d1.mean()) ** 2).sum())
         worst = np.minimum(worst, np.nan_to_num(rho, nan=-1.0))
         mean_rho += np.nan_to_num(rho, nan=-1.0)
     # The worst case over the backends first (sgbm, without the network terms, often sets it), then

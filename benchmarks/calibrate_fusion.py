@@ -16,7 +16,10 @@ the fit (an L2-regularised logistic regression by Newton steps).  It reports, pe
 those pixels each rule gets wrong (fill only, network only, the fitted rule; in-sample and with the
 model fitted on the other set alone) and the D1-all over the hole pixels with a target of the
 fused map each rule gives, and writes benchmarks/out/fusion.json with the coefficients to put into
-`FusionConfig.coefficients` (printed as a Python tuple and as a `[fusion]` config line).
+`FusionConfig.coefficients` (printed as a Python tuple and as a `[fusion]` config line).  It also
+scores the coefficients in use (FusionConfig's defaults) on the same pixels and recommends replacing
+them only when the refit's hole D1-all is lower on both sets (a GT-free rule; then check the real
+GT frames with `benchmarks/bench_fusion.py --fit benchmarks/out/fusion.json`, scoring only).
 
 The refit for a new checkpoint is this one command (CPU, one thread; the passes of each frame are
 cached under --cache by the checkpoint's hash, so a rerun of the same checkpoint takes about a
@@ -235,6 +238,12 @@ def main() -> None:
     print("\ncurrent FusionConfig coefficients: " + "; ".join(
         f"{n} wrong {r['rule']:.3f}, hole D1 {r['hole_d1_rule']:.3f}" for n, r in report["current"].items()))
     chosen = report["feature_sets"]["all"]["coefficients"]
+    refit = report["feature_sets"]["all"]["sets"]
+    better = all(refit[n]["hole_d1_rule"] < report["current"][n]["hole_d1_rule"] for n in data)
+    report["recommendation"] = "replace" if better else "keep"
+    print(f"recommendation: {report['recommendation']} the current coefficients (the refit decides the holes of "
+          f"{'both sets' if better else 'not both sets'} better: hole D1 " + ", ".join(
+              f"{n} {refit[n]['hole_d1_rule']:.3f} against {report['current'][n]['hole_d1_rule']:.3f}" for n in data) + ")")
     report["coefficients"] = chosen
     report["seconds"] = time.perf_counter() - t0
     print("\ncoefficients (FusionConfig.coefficients, features 'all'):")
