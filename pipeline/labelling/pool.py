@@ -63,22 +63,31 @@ def die_with_parent(parent: int) -> None:
 def _init_worker(parent: int) -> None:
     """Worker start: die with the parent, ignore SIGINT, and the default SIGTERM (the parent's
     handler, inherited through fork, would turn it into an exception sent back as a result); then
-    one compute thread (`one_thread`)."""
+    one torch thread (OpenCV's: `_start_workers`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # first: a signal during the start must not raise here
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     die_with_parent(parent)
-    one_thread()
-
-
-def one_thread() -> None:
-    """One torch and one OpenCV thread in this process: the run's parallelism is its worker
-    processes, and N workers that each spread SGBM and torch over every core would oversubscribe
-    the machine N times (as pipeline.depth.training's data workers do, for the same reason)."""
-    import cv2
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # OpenCV's one thread comes from the parent (`_start_workers`)
+
+
+def _start_workers(pool: ProcessPoolExecutor) -> None:
+    """Fork the pool's workers (with fork the executor starts them all at the first submit) while
+    this process's OpenCV runs one thread, so that each worker inherits one, then restore ours.
+
+    Each worker computes on one torch and one OpenCV thread: the run's parallelism is its worker
+    processes, and N workers that each spread SGBM and torch over every core would oversubscribe
+    the machine N times.  OpenCV's count is set before the fork, not in the worker: there,
+    cv2.setNumThreads can wait forever on the parent's pool threads, which a fork does not copy."""
+    import cv2
+
+    ours = cv2.getNumThreads()
     cv2.setNumThreads(1)
+    try:
+        pool.submit(int, 0).result()
+    finally:
+        cv2.setNumThreads(ours)
 
 
 def _call(step: str, arg: Any) -> FrameOutcome:
@@ -102,9 +111,8 @@ def outcomes(work: FrameWork, indices: list[int], workers: int,
     pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker,
                                initargs=(os.getpid(),))
     try:
-        # With fork the executor starts all its workers at the first submit: do it now, before
-        # the caller opens a shard.
-        pool.submit(int, 0).result()
+        # Start the workers now, before the caller opens a shard.
+        _start_workers(pool)
         window = 2 * workers
         if depth_in_main:
             yield _split_steps(pool, work, indices, window)
