@@ -9,6 +9,7 @@ the code under test and fails with the offending file, line and import.
 from __future__ import annotations
 
 import ast
+import functools
 from collections import defaultdict
 from pathlib import Path
 
@@ -74,10 +75,16 @@ def package_modules() -> dict[str, Path]:
     return {module_name(p): p for pkg in FLOORS for p in sorted((ROOT / pkg).rglob("*.py"))}
 
 
+@functools.cache
+def _module_names() -> frozenset[str]:
+    """The names of package_modules(), listed once per test session (the tree does not change)."""
+    return frozenset(package_modules())
+
+
 def imports_of(path: Path) -> list[tuple[int, str]]:
     """(line, imported module) for every absolute import in the file, `from a.b import c` as
     `a.b.c` when `a.b.c` is a module (it is then the module that is imported), else `a.b`."""
-    modules = package_modules()
+    modules = _module_names()
     found = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
