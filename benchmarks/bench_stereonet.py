@@ -25,30 +25,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from click.testing import CliRunner
 
 from pipeline import __version__
-from pipeline.cli import main as cli
 from pipeline.depth.backends import make_backend
 from pipeline.depth.scores import evaluate_frames
 from pipeline.base.frames import StereoFrame
 from pipeline.base.io_utils import atomic_write_text
-from pipeline.inputs.manifest import manifest_or_root
 from stereonet.evaluate import summarize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from real_frames import load_real_frame, metric, real_frame_names  # noqa: E402
+from synth_frames import synthetic_manifest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def heldout_frames(root: Path, frames: int, seed: int) -> list[StereoFrame]:
-    if not root.exists():
-        res = CliRunner().invoke(cli, ["synth", str(root), "--frames", str(frames), "--size", "640x192",
-                                       "--seed", str(seed), "--layout", "raw"])
-        if res.exit_code:
-            raise SystemExit(f"synth failed: {res.output}")
-    man = manifest_or_root(root)
+    man = synthetic_manifest(root, frames, "640x192", seed, "raw")
     return [man.load_frame(i) for i in range(min(frames, len(man)))]
 
 

@@ -44,9 +44,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from click.testing import CliRunner
 
-from pipeline.cli import main as cli
 from pipeline.depth.backends import StereoNetBackend
 from pipeline.base.io_utils import atomic_write_text
 from pipeline.inputs.manifest import manifest_or_root
@@ -56,6 +54,7 @@ from stereonet.sgbm import SgbmConfig, lr_check, sgbm_disparity
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from stereo_passes import network_answer, passes  # noqa: E402
+from synth_frames import synthetic_manifest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ODOMETRY = REPO.parent / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
@@ -122,12 +121,7 @@ def hole_d1(samples: list[dict], beta: np.ndarray | None, threshold: float) -> f
 
 
 def synthetic_frames(root: Path, frames: int, seed: int):
-    if not root.exists():
-        res = CliRunner().invoke(cli, ["synth", str(root), "--frames", str(frames), "--size", "1242x375",
-                                       "--seed", str(seed), "--layout", "stereo2015"])
-        if res.exit_code:
-            raise SystemExit(f"synth failed: {res.output}")
-    man = manifest_or_root(root)
+    man = synthetic_manifest(root, frames, "1242x375", seed, "stereo2015")
     for i in range(min(frames, len(man))):
         frame = man.load_frame(i)
         yield frame, frame.gt_disparity, frame.gt_disparity > 0
