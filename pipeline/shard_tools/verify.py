@@ -342,10 +342,11 @@ def _check_entries(directory: Path, where: str, index: dict, facts: dict[str, di
     return problems
 
 
-def verify_index(directory: Path, facts: dict[str, dict]) -> list[Problem]:
+def verify_index(directory: Path, facts: dict[str, dict], names: list[str] | None = None) -> list[Problem]:
     """Compare DIR/index.json (or, before `qseg-pipeline index`, a split run's index parts) with the
-    shard files found there (`facts`: file name -> verify_shard facts)."""
-    names, _note = index_files(directory)
+    shard files found there (`facts`: file name -> verify_shard facts); `names`: the index files to
+    read, as `index_files` lists them (looked up when not given)."""
+    names = index_files(directory)[0] if names is None else names
     problems: list[Problem] = []
     listed: set[str] = set()
     unreadable = False
@@ -389,8 +390,8 @@ def verify_paths(paths: Iterable[str | os.PathLike],
             report.frames += fact.get("frames", 0)
             facts[file.name] = fact
         if inp.is_dir():
-            report.problems += verify_index(inp, facts)
-            note = index_files(inp)[1]
+            names, note = index_files(inp)
+            report.problems += verify_index(inp, facts, names)
             if note:
                 report.notes.append(note)
     return report
