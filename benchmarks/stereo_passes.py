@@ -24,7 +24,7 @@ import numpy as np
 from pipeline.depth.backends import depth_from_disparity, frame_confidence_of
 from stereonet.confidence import TERMS, ConfidenceConfig
 from stereonet.evaluate import fill_invalid
-from stereonet.fusion import FusionConfig, fused_disparity
+from stereonet.fusion import FusionConfig, fused_disparity, network_answered
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views
 
 __all__ = ["KEYS", "passes", "network_answer", "from_passes"]
@@ -56,8 +56,7 @@ def passes(net, frame, cache: Path | None) -> dict[str, np.ndarray]:
 def network_answer(net: np.ndarray) -> np.ndarray:
     """(H, W) float32: the network's disparity where it answered (x - d >= 0, d > 0, finite), 0 elsewhere
     (what StereoNetBackend.predict returns, and the fused backend reads)."""
-    valid = (np.arange(net.shape[1], dtype=np.float32)[None, :] - net >= 0) & (net > 0) & np.isfinite(net)
-    return np.where(valid, net, 0).astype(np.float32)
+    return np.where(network_answered(net), net, 0).astype(np.float32)
 
 
 def from_passes(backend: str, frame, p: dict[str, np.ndarray], fusion: FusionConfig | None = None,
@@ -81,7 +80,7 @@ def from_passes(backend: str, frame, p: dict[str, np.ndarray], fusion: FusionCon
         return fill_invalid(r.disparity, r.valid), conf
     if backend == "fused":
         grey = [cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in (frame.left, frame.right)]
-        disp, trusted, _ = fused_disparity(grey[0], grey[1], p["d_l"], p["d_r"], net, p["net_r"],
+        disp, trusted, _ = fused_disparity(grey[0], grey[1], p["d_l"], p["d_r"], p["net_l"], p["net_r"],
                                            sgbm_cfg.lr_tolerance, fusion)
         r = depth_from_disparity(disp, np.ones(disp.shape, bool), fx, baseline)
         conf = frame_confidence_of(frame, r.disparity, r.valid, trusted, confidence, p["d_l"], net, p["net_r"])

@@ -31,6 +31,11 @@ of evidence that needs no ground truth (`fusion_features`):
   the fill's case) or farther than the fill (`net_below_fill`).
 
 The network is taken where that probability exceeds `threshold`, the fill elsewhere (`fuse_holes`).
+Left of where the right camera sees (the network's x - d < 0: no match exists, so SGBM has none and
+the photometric evidence is void) both candidates are guesses.  The row fill copies the first
+matched pixel to its right, the farther of what bounds the run; the network sees the surface from
+its context (a wall receding beside the road, a near car at the image edge).  There the nearer of
+the two is taken (`border`).
 The coefficients were fitted on synthetic scenes with exact GT and on the 20 unlabelled odometry
 pairs, where a second, wider SGBM's left-right consistent matches inside the default SGBM's holes
 stand in for the truth; the real GT frames were only scored afterwards
@@ -51,8 +56,9 @@ from stereonet.evaluate import fill_invalid
 from stereonet.sgbm import lr_check
 
 __all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "fuse_holes",
-           "fused_disparity"]
+           "fused_disparity", "network_answered", "BORDER_RULES"]
 
+BORDER_RULES = ("nearer", "network", "fill")
 FEATURES = ("bias", "zncc_gain", "zncc_net", "zncc_fill", "texture", "lr_occluded", "lr_other",
             "raw_net", "raw_fill", "density", "log_width", "bounds_gap", "open_run", "log_gap_nf",
             "zncc_gain_area", "net_above_bounds", "net_below_fill", "lr_area")
@@ -69,6 +75,9 @@ class FusionConfig:
 
     texture_std: grey-level patch standard deviation at which a patch counts as fully textured (the
         photometric features are scaled by min(1, std / texture_std)).
+    border: in SGBM's holes where the network's match lies left of the right image (x - d < 0), take
+        the nearer of the network's guess and the row fill ("nearer"), the guess ("network") or the
+        fill ("fill").
     """
 
     # The first 14: fitted by benchmarks/calibrate_fusion.py (12 synthetic scenes, seed 2020, and the 20
@@ -85,6 +94,8 @@ class FusionConfig:
     threshold: float = 0.5
     density_radius: int = 7
     texture_std: float = 8.0
+    # Chosen by the synthetic scenes' D1-all (exact GT); docs/BENCHMARKS.md, "The image border".
+    border: str = "nearer"
 
     def __post_init__(self) -> None:
         coefficients = tuple(float(c) for c in self.coefficients)
@@ -100,6 +111,8 @@ class FusionConfig:
                 raise BackendError(f"fusion {name} must be an integer >= 1, got {value!r}")
         if not (math.isfinite(self.texture_std) and self.texture_std > 0):
             raise BackendError(f"fusion texture_std must be a finite number > 0, got {self.texture_std}")
+        if self.border not in BORDER_RULES:
+            raise BackendError(f"fusion border must be one of {', '.join(BORDER_RULES)}, got {self.border!r}")
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -213,20 +226,37 @@ def fuse_holes(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, tr
     return np.where(take, net, fill).astype(np.float32), take
 
 
+def network_answered(net: np.ndarray) -> np.ndarray:
+    """(H, W) bool: where the network's disparity (H, W) names a pixel of the right image (x - d >= 0,
+    d > 0, finite).  Elsewhere its value is a guess: the right camera saw nothing there."""
+    xs = np.arange(net.shape[1], dtype=np.float32)[None, :]
+    with np.errstate(invalid="ignore"):
+        return (xs - net >= 0) & (net > 0) & np.isfinite(net)
+
+
 def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: np.ndarray, net: np.ndarray,
                     net_right: np.ndarray, lr_tolerance: float, cfg: FusionConfig
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The fused backend's disparity from its passes: ((H, W) float32 px, 100 % dense; (H, W) bool
-    SGBM's trusted pixels; (H, W) bool the hole pixels that took the network).
+    SGBM's trusted pixels; (H, W) bool the hole pixels that took the network's match).
 
     left, right: (H, W) grey; d_l, d_r: SGBM's unchecked disparities of both views (<= 0: no
-    match); net, net_right: the network's of both views.  SGBM's left-right check (`lr_tolerance`
-    px) picks the trusted pixels, `fuse_holes` fills the holes where the network answered (d > 0,
-    x - d >= 0), and what neither answered (rows without a trusted pixel, the network's x - d < 0) takes its
-    row's nearest answered neighbour (`stereonet.evaluate.fill_invalid`)."""
+    match); net, net_right: the network's of both views, as it predicted them (guesses included).
+    SGBM's left-right check (`lr_tolerance` px) picks the trusted pixels, `fuse_holes` fills the
+    holes where the network answered (`network_answered`); left of the right image (the network's
+    x - d < 0) the holes follow `cfg.border` (the nearer of the network's guess and the row fill,
+    one of them); what is left (rows without a trusted pixel) takes its row's nearest answered neighbour
+    (`stereonet.evaluate.fill_invalid`)."""
     trusted = lr_check(d_l, d_r, lr_tolerance)
-    net_valid = (np.arange(net.shape[1], dtype=np.float32)[None, :] - net >= 0) & (net > 0)
-    disp, took = fuse_holes(left, right, np.where(trusted, d_l, 0).astype(np.float32), trusted, d_l, net,
+    net_valid = network_answered(net)
+    answer = np.where(net_valid, net, 0).astype(np.float32)
+    disp, took = fuse_holes(left, right, np.where(trusted, d_l, 0).astype(np.float32), trusted, d_l, answer,
                             net_right, net_valid, cfg)
     answered = trusted | took | trusted.any(axis=1, keepdims=True)
+    if cfg.border != "fill":
+        with np.errstate(invalid="ignore"):
+            guess = ~trusted & ~net_valid & (net > 0) & np.isfinite(net)
+        border = net if cfg.border == "network" else np.maximum(net, np.where(answered, disp, 0))
+        disp = np.where(guess, border, disp).astype(np.float32)
+        answered |= guess
     return fill_invalid(disp, answered), trusted, took

@@ -114,15 +114,21 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     fused = make_backend("fused", checkpoint=ckpt, device="cpu")(frame)
     _check_result(fused, frame)
     classic = make_backend("sgbm")(frame)
-    net = make_backend("stereonet", checkpoint=ckpt, device="cpu")(frame)
+    network = make_backend("stereonet", checkpoint=ckpt, device="cpu")
+    net = network(frame)
     assert fused.valid.all()  # every pixel answers, the left border included
     np.testing.assert_array_equal(fused.disparity[classic.valid], classic.disparity[classic.valid])
-    # In SGBM's holes each pixel is either the network's value or SGBM's own row fill (stereonet.fusion).
+    # In SGBM's holes each pixel is either the network's value or SGBM's own row fill (stereonet.fusion);
+    # at the image border (the network's x - d < 0) the nearer of its guess there and the fill.
     filled = fill_invalid(classic.disparity, classic.valid)
     hole = ~classic.valid & classic.valid.any(axis=1, keepdims=True)
+    guess = network.disparity(frame.left, frame.right)
+    border = hole & ~net.valid
+    assert border.any()
     took_net = np.isclose(fused.disparity, net.disparity)
     took_fill = np.isclose(fused.disparity, filled)
-    assert (took_net | took_fill)[hole].all()
+    assert (took_net | took_fill)[hole & ~border].all()
+    assert np.allclose(fused.disparity[border], np.maximum(guess, filled)[border])
     assert 0 < fused.confidence["confidence"] <= 1 and set(fused.confidence["terms"]) >= {"sgbm_density"}
     # The network terms: computed by the backends with a network, left out by sgbm (it has none).
     assert {"agreement", "net_lr"} <= set(fused.confidence["terms"]) and "agreement" in net.confidence["terms"]

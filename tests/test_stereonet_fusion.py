@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from stereonet.errors import BackendError
-from stereonet.fusion import FEATURES, FusionConfig, fuse_holes, fused_disparity, fusion_features, hole_runs
+from stereonet.fusion import (FEATURES, FusionConfig, fuse_holes, fused_disparity, fusion_features, hole_runs,
+                              network_answered)
 
 
 def test_hole_runs_give_the_background_fill_width_gap_and_openness():
@@ -105,3 +106,37 @@ def test_fused_disparity_is_dense_keeps_sgbm_and_fills_by_the_rule():
         hole = ~trusted & trusted.any(axis=1, keepdims=True) & (np.arange(64) >= 6)  # the network answers at x >= 6
         assert (took[hole] == expect_net).all()
         assert np.allclose(disp[hole], (net if expect_net else truth)[hole])
+
+
+def test_network_answered_is_where_the_match_lies_inside_the_right_image():
+    net = np.array([[0.5, 3.0, 2.0, 0.0, np.nan, 6.0]], np.float32)
+    assert network_answered(net)[0].tolist() == [False, False, True, False, False, False]  # x - d >= 0, d > 0
+
+
+def test_the_image_border_takes_the_nearer_of_the_networks_guess_and_the_row_fill():
+    # The left 8 columns: the network's match lies left of the right image (x - d < 0), SGBM has none.
+    left, right, _, trusted, truth = _scene(1)
+    trusted[:, :8] = False
+    d_l = np.where(trusted, truth, -1).astype(np.float32)
+    net = truth.copy()
+    net[:, :8] = 12.0  # a near surface at the border: x - 12 < 0 there
+    net[:12, :4] = 3.5  # ... whose top-left corner the network puts farther than the row fill (4 px)
+    border = np.zeros(truth.shape, bool)
+    border[:, :8] = True  # row 5 too, which SGBM matched nowhere
+    far = border & (net < 4)
+    coeffs = _coefficients(-5.0)  # holes inside the image keep the fill
+
+    def fuse(rule: str) -> np.ndarray:
+        disp, _, took = fused_disparity(left, right, d_l, truth, net, net, 1.0, FusionConfig(coefficients=coeffs, border=rule))
+        assert not took[border].any()  # a guess is not a network match
+        assert (disp[trusted] == truth[trusted]).all()
+        return disp
+
+    nearer, guess, fill = fuse("nearer"), fuse("network"), fuse("fill")
+    assert (guess[border] == net[border]).all()
+    assert np.allclose(fill[border], 4.0)  # the row's first answered value, copied to the border
+    assert (nearer[border & ~far] == 12.0).all() and (nearer[far & (np.arange(24) != 5)[:, None]] == 4.0).all()
+    assert (nearer[5, :4] == 3.5).all()  # a row without a trusted pixel has no fill: the guess
+    assert (fill[~border] == guess[~border]).all() and (nearer[~border] == guess[~border]).all()
+    with pytest.raises(BackendError, match="border must be one of"):
+        FusionConfig(border="guess")

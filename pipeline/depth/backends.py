@@ -27,7 +27,7 @@ from pipeline.depth.shipped import default_checkpoint
 from stereonet.confidence import TERMS, ConfidenceConfig, confidence_terms, frame_confidence
 from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
-from stereonet.fusion import FusionConfig, fused_disparity
+from stereonet.fusion import FusionConfig, fused_disparity, network_answered
 from stereonet.model import fast_cpu_inference
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views
 from stereonet.uncertainty import UncertaintyConfig, disparity_sigma, edge_spread, frame_sigma_model, lr_inconsistency
@@ -121,12 +121,12 @@ class StereoNetBackend:
         mirror = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
         return mirror(self.disparity(mirror(right), mirror(left)))
 
-    def predict(self, frame: StereoFrame) -> DepthResult:
-        """The network's depth alone (no confidence): what the fused backend combines."""
+    def predict(self, frame: StereoFrame, disparity: np.ndarray | None = None) -> DepthResult:
+        """The network's depth alone (no confidence), valid where it answered (`network_answered`);
+        disparity: this frame's `disparity()` when the caller already has it (None: computed here)."""
         _check_frame(frame)
-        disp = self.disparity(frame.left, frame.right)
-        xs = np.arange(disp.shape[1], dtype=np.float32)[None, :]
-        return depth_from_disparity(disp, xs - disp >= 0, frame.calib.fx, frame.calib.baseline)
+        disp = self.disparity(frame.left, frame.right) if disparity is None else disparity
+        return depth_from_disparity(disp, network_answered(disp), frame.calib.fx, frame.calib.baseline)
 
     def __call__(self, frame: StereoFrame) -> DepthResult:
         """The network's depth and its frame confidence (which costs one SGBM pass for its density and
@@ -229,10 +229,11 @@ class FusedBackend:
     def __call__(self, frame: StereoFrame) -> DepthResult:
         _check_frame(frame)
         d_l, d_r = sgbm_both_views(frame.left, frame.right, self.sgbm.cfg)
-        net = self.net.predict(frame)
+        guess = self.net.disparity(frame.left, frame.right)  # guesses included, for the image border
+        net = self.net.predict(frame, guess)
         net_right = self.net.right_disparity(frame.left, frame.right)
         grey = [cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in (frame.left, frame.right)]
-        disp, trusted, took_net = fused_disparity(grey[0], grey[1], d_l, d_r, net.disparity, net_right,
+        disp, trusted, took_net = fused_disparity(grey[0], grey[1], d_l, d_r, guess, net_right,
                                                   self.sgbm.cfg.lr_tolerance, self.fusion)
         classic = depth_from_disparity(np.where(trusted, d_l, 0), trusted, frame.calib.fx, frame.calib.baseline)
         result = depth_from_disparity(disp, np.ones(disp.shape, bool), frame.calib.fx, frame.calib.baseline)

@@ -1,0 +1,101 @@
+"""How much of the labels' disagreement with `--depth gt` labels is the road plane's, on each real GT frame.
+
+The labels of a frame come from its depth and from one road plane fitted to that depth
+(`labels.ground.fit_ground`, RANSAC).  This scores, per KITTI GT frame, the fused labels three ways
+against the labels of the GT depth (with their own plane), as pixel mIoU over the pixels both label:
+
+- `fitted`: the fused depth with the plane fitted to it, what `labels --depth fused` does;
+- `gt plane`: the same fused depth with the GT depth's plane (an oracle: the plane's share of the gap);
+- `seeds`: the spread of `fitted` over RANSAC seeds 0..N-1 (the fit's own luck).
+
+It also prints each plane (camera height, pitch, roll).  Pixels, not painted quadtree leaves: this
+isolates the plane and is not the leaf mIoU of `bench_default_labels.py`.  The GT only scores.
+
+    python benchmarks/bench_ground_plane.py [--checkpoint CKPT] [--seeds 4] [--out benchmarks/out/ground_plane.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from labels.config import LabelConfig
+from labels.ground import fit_ground, frame_seed
+from labels.segment import segment, segment_depth
+from pipeline.base.io_utils import atomic_write_text
+from pipeline.depth.backends import depth_from_disparity, make_backend
+from pipeline.depth.registry import BACKEND_SPECS
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_frames import KITTI_FRAMES, load_real_frame  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "out" / "ground_plane.json"
+
+
+def pixel_miou(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    """Mean over the 4 classes present of the IoU of label maps a and b on `mask`."""
+    ious = []
+    for c in range(4):
+        union = ((a == c) | (b == c)) & mask
+        if union.any():
+            ious.append(float(((a == c) & (b == c) & mask).sum() / union.sum()))
+    return float(np.mean(ious))
+
+
+def plane_summary(plane: np.ndarray) -> dict[str, float]:
+    """Camera height [m], pitch and roll [deg] of a plane (n_x, n_y, n_z, d)."""
+    return {"height_m": round(float(-plane[3]), 4), "pitch_deg": round(math.degrees(math.asin(plane[2])), 3),
+            "roll_deg": round(math.degrees(math.asin(plane[0])), 3)}
+
+
+def score_frame(name: str, backend, seeds: int) -> dict:
+    frame = load_real_frame(name)
+    fused = backend(frame)
+    gt = depth_from_disparity(frame.gt_disparity, frame.gt_disparity > 0, frame.calib.fx, frame.calib.baseline)
+    ref, ref_fit = segment_depth(gt.depth, gt.valid, frame.calib,
+                                 LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance),
+                                 seed=frame_seed(frame.frame_id))
+    cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["fused"].disparity_tolerance)
+    fit_on = fused.valid & np.isfinite(fused.depth) & (fused.uncertainty <= cfg.disparity_tolerance)
+
+    def score(plane: np.ndarray) -> float:
+        lab = segment(fused.depth, fused.valid, frame.calib, plane, cfg, fused.uncertainty)
+        return pixel_miou(lab, ref, gt.valid & (lab != 255) & (ref != 255))
+
+    fits = [fit_ground(fused.depth, fit_on, frame.calib, cfg, frame_seed(frame.frame_id) + k) for k in range(seeds)]
+    by_seed = [score(f.plane) for f in fits]
+    return {"frame": name, "fitted": by_seed[0], "gt_plane": score(ref_fit.plane), "seeds": by_seed,
+            "plane_fitted": plane_summary(fits[0].plane), "plane_gt": plane_summary(ref_fit.plane)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint of the fused depth (default: shipped)")
+    parser.add_argument("--seeds", type=int, default=4, help="RANSAC seeds to try per frame (the first is the pipeline's)")
+    parser.add_argument("--out", default=str(OUT))
+    args = parser.parse_args()
+    backend = make_backend("fused", args.checkpoint, "cpu")
+    print(f"{'frame':<20}{'fitted':>8}{'gt plane':>10}{'seeds min-max':>16}   plane fitted / gt (height m, pitch, roll deg)")
+    rows = []
+    for name in KITTI_FRAMES:
+        r = score_frame(name, backend, args.seeds)
+        rows.append(r)
+        pf, pg = r["plane_fitted"], r["plane_gt"]
+        print(f"{name:<20}{100 * r['fitted']:>8.1f}{100 * r['gt_plane']:>10.1f}"
+              f"{100 * min(r['seeds']):>9.1f}-{100 * max(r['seeds']):.1f}   "
+              f"{pf['height_m']:.3f} {pf['pitch_deg']:+.2f} {pf['roll_deg']:+.2f} / "
+              f"{pg['height_m']:.3f} {pg['pitch_deg']:+.2f} {pg['roll_deg']:+.2f}", flush=True)
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("fitted", "gt_plane")}
+    print(f"{'mean':<20}{100 * mean['fitted']:>8.1f}{100 * mean['gt_plane']:>10.1f}")
+    report = {"checkpoint": backend.config()["stereonet"]["checkpoint"], "seeds": args.seeds, "rows": rows, "mean": mean}
+    atomic_write_text(args.out, json.dumps(report, indent=1))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
