@@ -9,7 +9,8 @@ Prints a table and writes benchmarks/out/stereonet.json.  Needs the checkpoint o
   frame (disparity only for Middlebury: it has no metric calibration).  These frames' GT only
   scores: no recipe of this repository trains on them;
 - synthetic (`--synthetic`): frames rendered with a seed the training set never used (`--heldout`, made if missing);
-- speed: seconds per 1242x375 pair for each backend, the same frame, the same thread count.
+- speed: seconds per 1242x375 pair for each backend, the same frame, the same thread count, and of the
+  network's pass alone (`network pass`: StereoNetBackend.predict, what the backend adds SGBM and a mirrored pass to).
 Invalid pixels are filled KITTI-style before scoring; `density` says how much each backend returned.
 """
 
@@ -32,6 +33,7 @@ from pipeline.depth.scores import evaluate_frames
 from pipeline.base.frames import StereoFrame
 from pipeline.base.io_utils import atomic_write_text
 from stereonet.evaluate import summarize
+from stereonet.sgbm import forget_last_match
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from real_frames import load_real_frame, metric, real_frame_names  # noqa: E402
@@ -57,6 +59,7 @@ def speed(backends: dict, frame: StereoFrame, reps: int, threads: int) -> dict:
         backend(frame)  # warm-up (allocations, oneDNN kernel choice)
         times = []
         for _ in range(reps):
+            forget_last_match()  # SGBM remembers the last pair: time a frame it has not matched
             t0 = time.perf_counter()
             backend(frame)
             times.append(time.perf_counter() - t0)
@@ -114,7 +117,9 @@ def main() -> None:
         "heldout": {"root": args.heldout, "seed": args.seed, "frames": args.frames} if args.synthetic else None,
         "accuracy": accuracy_sets,
     }
-    report["speed"] = ({int(t): speed(backends, kitti, args.reps, int(t)) for t in args.speed_threads.split(",")}
+    # The network's own pass, without the SGBM and mirrored passes its backend adds for the frame confidence.
+    timed = {**backends, "network pass": backends["stereonet"].predict}
+    report["speed"] = ({int(t): speed(timed, kitti, args.reps, int(t)) for t in args.speed_threads.split(",")}
                        if args.reps > 0 else {})
     print_table(report)
     clean = json.loads(json.dumps(report, default=float).replace("NaN", "null"))

@@ -9,7 +9,8 @@ import numpy as np
 
 from stereonet.errors import BackendError
 
-__all__ = ["SgbmConfig", "sgbm_disparity", "sgbm_both_views", "lr_check", "right_at_match", "num_disparities_for"]
+__all__ = ["SgbmConfig", "sgbm_disparity", "sgbm_both_views", "lr_check", "right_at_match", "num_disparities_for",
+           "forget_last_match"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,12 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tupl
 # (left, right, cfg, d_left, d_right).  A labelling run scores its fused backend against SGBM on the
 # same frame the backend has just matched; this one entry makes that second match free.
 _LAST: tuple | None = None
+
+
+def forget_last_match() -> None:
+    """Drop the remembered pair, so the next `sgbm_both_views` matches again (benchmarks timing one frame)."""
+    global _LAST
+    _LAST = None
 
 
 def sgbm_both_views(left: np.ndarray, right: np.ndarray, cfg: SgbmConfig) -> tuple[np.ndarray, np.ndarray]:

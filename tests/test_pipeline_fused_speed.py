@@ -51,6 +51,9 @@ def test_the_same_pair_is_matched_once(counted_matches):
     sgbm.sgbm_both_views(edited, frame.right, cfg)  # one pixel differs: matched again
     sgbm.sgbm_both_views(edited, frame.right, sgbm.SgbmConfig(block_size=7))  # another config: again
     assert len(counted_matches) == 2
+    sgbm.forget_last_match()  # what a benchmark timing one frame does before each repetition
+    sgbm.sgbm_both_views(edited, frame.right, sgbm.SgbmConfig(block_size=7))
+    assert len(counted_matches) == 3
 
 
 def test_a_fused_labels_run_matches_each_scored_frame_once(tmp_path, counted_matches):
