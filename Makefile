@@ -79,19 +79,19 @@ stereonet-real: $(REAL_DIR)/stereonet.pt
 	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(REAL_DIR)/stereonet.pt --out $(REAL_DIR)/bench.json $(REAL_BENCH_ARGS)
 
 # make stereonet-ship: the stereo checkpoint that ships in the repository (SHIPPED_CKPT), the default
-# --checkpoint of --depth stereonet|fused.  Four stages, step budgets only, bit-reproducible weights:
+# --checkpoint of --depth stereonet|fused.  Five stages, step budgets only, bit-reproducible weights:
 #  1. synthetic scenes at KITTI's size with exact GT (supervised: the matcher learns what a match is);
 #  2. the 20 real odometry pairs of REAL_ROOT without labels (SGBM proxies + photometric terms),
 #     starting from stage 1;
-#  3, 4. the same pairs again, each a warm restart of the previous stage's weights (lr back up to
-#     SHIP_RESTART_ARGS' rate, dropped x10 at 80 %), seeds 0 and 1 (new crops).
+#  3, 4, 5. the same pairs again, each a warm restart of the previous stage's weights (lr back up to
+#     SHIP_RESTART_ARGS' rate, dropped x10 at 80 %): 2,000, 2,000 and 3,000 steps, seeds 0, 1 and 2 (new crops).
 # The real GT frames in ../shared/realdata only score it (docs/BENCHMARKS.md).
 SHIP_DIR ?= runs/stereonet-ship
 SHIPPED_CKPT ?= pipeline/weights/stereonet-kitti.pt
 SHIP_SYNTH_FRAMES ?= 40
 SHIP_SYNTH_ARGS ?= --supervision gt --steps 80 --crop 320x160 --batch-size 2 --lr 2e-3 --threads 1 --workers 1
 SHIP_REAL_ARGS ?= --supervision sgbm --steps 3000 --crop 512x160 --batch-size 2 --lr 2e-3 --threads 1 --workers 1
-SHIP_RESTART_ARGS ?= --supervision sgbm --steps 2000 --crop 512x160 --batch-size 2 --lr 1e-3 --threads 1 --workers 1
+SHIP_RESTART_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 1e-3 --threads 1 --workers 1
 
 $(SHIP_DIR)/synth/stereonet.pt:
 	@test -f $(SHIP_DIR)/scenes/.complete || (qseg-pipeline synth $(SHIP_DIR)/scenes --frames $(SHIP_SYNTH_FRAMES) \
@@ -106,17 +106,20 @@ $(SHIP_DIR)/real/stereonet.pt: $(SHIP_DIR)/synth/stereonet.pt
 	qseg-pipeline stereonet train $(SHIP_DIR)/real/manifest.csv --out $(SHIP_DIR)/real --split all $(SHIP_REAL_ARGS) \
 		$(if $(wildcard $(SHIP_DIR)/real/last.pt),--resume,--init $(SHIP_DIR)/synth/stereonet.pt)
 
-# stage N+1 restarts from stage N: $(call ship_restart,OUT,INIT,SEED)
+# stage N+1 restarts from stage N: $(call ship_restart,OUT,INIT,SEED,STEPS)
 ship_restart = qseg-pipeline stereonet train $(SHIP_DIR)/real/manifest.csv --out $(1) --split all $(SHIP_RESTART_ARGS) \
-	--seed $(3) --proxy-cache $(SHIP_DIR)/real/proxy-cache $(if $(wildcard $(1)/last.pt),--resume,--init $(2))
+	--steps $(4) --seed $(3) --proxy-cache $(SHIP_DIR)/real/proxy-cache $(if $(wildcard $(1)/last.pt),--resume,--init $(2))
 
 $(SHIP_DIR)/stage3/stereonet.pt: $(SHIP_DIR)/real/stereonet.pt
-	$(call ship_restart,$(SHIP_DIR)/stage3,$<,0)
+	$(call ship_restart,$(SHIP_DIR)/stage3,$<,0,2000)
 
 $(SHIP_DIR)/stage4/stereonet.pt: $(SHIP_DIR)/stage3/stereonet.pt
-	$(call ship_restart,$(SHIP_DIR)/stage4,$<,1)
+	$(call ship_restart,$(SHIP_DIR)/stage4,$<,1,2000)
 
-stereonet-ship: $(SHIP_DIR)/stage4/stereonet.pt
+$(SHIP_DIR)/stage5/stereonet.pt: $(SHIP_DIR)/stage4/stereonet.pt
+	$(call ship_restart,$(SHIP_DIR)/stage5,$<,2,3000)
+
+stereonet-ship: $(SHIP_DIR)/stage5/stereonet.pt
 	qseg-pipeline stereonet export $< $(SHIPPED_CKPT)
 	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(SHIPPED_CKPT) --out $(SHIP_DIR)/bench.json $(REAL_BENCH_ARGS)
 
