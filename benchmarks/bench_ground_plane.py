@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from labels.config import LabelConfig
-from labels.ground import fit_ground, frame_seed
+from labels.classes import IGNORE
+from labels.ground import GroundFit, frame_seed
+from labels.metrics import confusion_matrix, mean_iou
 from labels.segment import segment, segment_depth
 from pipeline.base.io_utils import atomic_write_text
 from pipeline.depth.backends import depth_from_disparity, make_backend
@@ -37,20 +39,10 @@ from real_frames import KITTI_FRAMES, load_real_frame  # noqa: E402
 OUT = Path(__file__).resolve().parent / "out" / "ground_plane.json"
 
 
-def pixel_miou(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
-    """Mean over the 4 classes present of the IoU of label maps a and b on `mask`."""
-    ious = []
-    for c in range(4):
-        union = ((a == c) | (b == c)) & mask
-        if union.any():
-            ious.append(float(((a == c) & (b == c) & mask).sum() / union.sum()))
-    return float(np.mean(ious))
-
-
-def plane_summary(plane: np.ndarray) -> dict[str, float]:
-    """Camera height [m], pitch and roll [deg] of a plane (n_x, n_y, n_z, d)."""
-    return {"height_m": round(float(-plane[3]), 4), "pitch_deg": round(math.degrees(math.asin(plane[2])), 3),
-            "roll_deg": round(math.degrees(math.asin(plane[0])), 3)}
+def plane_summary(fit: GroundFit) -> dict[str, float]:
+    """Camera height [m], pitch and roll [deg] of a fitted road plane (n_x, n_y, n_z, d)."""
+    return {"height_m": round(fit.camera_height, 4), "pitch_deg": round(math.degrees(math.asin(fit.plane[2])), 3),
+            "roll_deg": round(math.degrees(math.asin(fit.plane[0])), 3)}
 
 
 def score_frame(name: str, backend, seeds: int) -> dict:
@@ -61,16 +53,18 @@ def score_frame(name: str, backend, seeds: int) -> dict:
                                  LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance),
                                  seed=frame_seed(frame.frame_id))
     cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["fused"].disparity_tolerance)
-    fit_on = fused.valid & np.isfinite(fused.depth) & (fused.uncertainty <= cfg.disparity_tolerance)
 
-    def score(plane: np.ndarray) -> float:
-        lab = segment(fused.depth, fused.valid, frame.calib, plane, cfg, fused.uncertainty)
-        return pixel_miou(lab, ref, gt.valid & (lab != 255) & (ref != 255))
+    def score(label: np.ndarray) -> float:
+        """Pixel mIoU against the GT labels, over the GT pixels both label."""
+        return mean_iou(confusion_matrix(label, np.where(gt.valid & (label != IGNORE), ref, IGNORE)))
 
-    fits = [fit_ground(fused.depth, fit_on, frame.calib, cfg, frame_seed(frame.frame_id) + k) for k in range(seeds)]
-    by_seed = [score(f.plane) for f in fits]
-    return {"frame": name, "fitted": by_seed[0], "gt_plane": score(ref_fit.plane), "seeds": by_seed,
-            "plane_fitted": plane_summary(fits[0].plane), "plane_gt": plane_summary(ref_fit.plane)}
+    # Seed k: what the labels stage does (segment_depth) with the frame's seed + k.
+    fitted = [segment_depth(fused.depth, fused.valid, frame.calib, cfg, frame_seed(frame.frame_id) + k, fused.uncertainty)
+              for k in range(seeds)]
+    by_seed = [score(label) for label, _ in fitted]
+    oracle = segment(fused.depth, fused.valid, frame.calib, ref_fit.plane, cfg, fused.uncertainty)
+    return {"frame": name, "fitted": by_seed[0], "gt_plane": score(oracle), "seeds": by_seed,
+            "plane_fitted": plane_summary(fitted[0][1]), "plane_gt": plane_summary(ref_fit)}
 
 
 def main() -> None:

@@ -27,9 +27,8 @@ from labels.errors import FrameError
 from pipeline.depth.backends import FusedBackend
 from pipeline.labelling.work import FrameWork, target_size
 from pipeline.inputs.manifest import manifest_or_root
-import stereonet.sgbm as sgbm_module
 from stereonet.evaluate import fill_invalid
-from stereonet.sgbm import lr_check, sgbm_both_views
+from stereonet.sgbm import forget_last_match, lr_check, sgbm_both_views
 from stereonet.uncertainty import lr_inconsistency
 
 
@@ -57,9 +56,9 @@ def profile(source: str, checkpoint: str, frames: int) -> dict[str, dict[str, fl
         right = _timed(times, "network, mirrored pass", backend.net.right_disparity, frame.left, frame.right)
         _timed(times, "lr inconsistency", lr_inconsistency, net.disparity, right)
         _timed(times, "fill", fill_invalid, net.disparity, net.valid)
-        sgbm_module._LAST = None  # the last match is kept for reuse; these two are timed from scratch
+        forget_last_match()  # the last match is kept for reuse; these two are timed from scratch
         _timed(times, "whole backend", backend, frame)
-        sgbm_module._LAST = None
+        forget_last_match()
         outcome = _timed(times, "whole labelling frame", work, i)
         for step, seconds in outcome.seconds.items():
             times.setdefault(f"labelling: {step}", []).append((seconds, float("nan")))

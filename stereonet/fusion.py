@@ -230,8 +230,7 @@ def network_answered(net: np.ndarray) -> np.ndarray:
     """(H, W) bool: where the network's disparity (H, W) names a pixel of the right image (x - d >= 0,
     d > 0, finite).  Elsewhere its value is a guess: the right camera saw nothing there."""
     xs = np.arange(net.shape[1], dtype=np.float32)[None, :]
-    with np.errstate(invalid="ignore"):
-        return (xs - net >= 0) & (net > 0) & np.isfinite(net)
+    return (xs - net >= 0) & (net > 0) & np.isfinite(net)
 
 
 def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: np.ndarray, net: np.ndarray,
@@ -254,8 +253,7 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
                             net_right, net_valid, cfg)
     answered = trusted | took | trusted.any(axis=1, keepdims=True)
     if cfg.border != "fill":
-        with np.errstate(invalid="ignore"):
-            guess = ~trusted & ~net_valid & (net > 0) & np.isfinite(net)
+        guess = ~trusted & ~net_valid & (net > 0) & np.isfinite(net)
         border = net if cfg.border == "network" else np.maximum(net, np.where(answered, disp, 0))
         disp = np.where(guess, border, disp).astype(np.float32)
         answered |= guess
