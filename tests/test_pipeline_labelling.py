@@ -80,6 +80,15 @@ def test_two_way_split_gives_identical_files(reference, tmp_path):
     assert merged["shards"] == ref["shards"] and merged["config_hash"] == ref["config_hash"]
 
 
+def test_verify_passes_a_split_runs_folder_before_the_merge(tmp_path):
+    from pipeline.shard_tools.verify import verify_paths
+
+    run(tmp_path, num_shards=2, shard_index=0)
+    report = verify_paths([tmp_path])
+    assert report.shards == 2 and report.problems == [], [str(p) for p in report.problems]
+    assert "checked against the 1 part(s) of a split run" in report.notes[0]
+
+
 def test_resume_keeps_complete_shards_and_redoes_the_rest(reference, tmp_path):
     run(tmp_path)
     (tmp_path / "shard-00001.h5").unlink()

@@ -342,13 +342,16 @@ def _failures_csv(failures: list[tuple[str, str]]) -> str:
 def _finish(out: Path, groups: list[int], stage_config: dict, chash: str, mhash: str,
             target: tuple[int, int], config: LabelConfig, run: LabelRunConfig, num_groups: int,
             skipped: list[list[str]]) -> Path:
-    """Write this process's part index (and, for an unsplit run, failures.csv and index.json)."""
+    """Write this process's part index (and, for an unsplit run, failures.csv and index.json).  A part
+    lists its own shards and their frame count, as index.json does for the run, so that `verify`
+    checks a folder of parts the way it checks a merged one."""
+    entries = [index_entry(out / shard_name(g)) for g in groups]
     part = {
         "schema_version": SCHEMA_VERSION, "qseg_version": __version__, "config_hash": chash,
         "manifest_hash": mhash, "config": stage_config, "image_width": target[0], "image_height": target[1],
         "num_levels": config.num_levels, "frames_per_shard": run.frames_per_shard, "num_groups": num_groups,
         "num_shards": run.num_shards, "shard_index": run.shard_index, "groups": groups,
-        "shards": [index_entry(out / shard_name(g)) for g in groups],
+        "shards": entries, "num_frames": sum(e["frames"] for e in entries),
         "failures": [list(f) for f in _failures_of(out, groups)], "skipped": skipped,
     }
     path = write_index(out, part, part_index_name(run.shard_index, run.num_shards))
