@@ -44,6 +44,14 @@ def test_good_shards_pass(shards):
     assert doc == {"ok": True, "shards": 2, "frames": 5, "problems": [], "notes": []}
 
 
+def test_no_progress_silences_the_bar_as_labels_does(shards):
+    """A script passing --no-progress to labels and verify alike gets no bar (and no usage error)."""
+    shown, quiet = _verify(shards), _verify(shards, "--no-progress")
+    assert shown.exit_code == quiet.exit_code == 0, quiet.output
+    assert "verify:" in shown.stderr and "shard" in shown.stderr  # tqdm's bar, on stderr
+    assert quiet.stderr == "" and quiet.stdout == shown.stdout
+
+
 def _split_index(shards):
     """Turn the folder into a split run's before `qseg-pipeline index`: one index part per shard."""
     index = json.loads((shards / "index.json").read_text())

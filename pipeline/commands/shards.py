@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from pipeline.commands.cli_errors import user_errors, writing
-from pipeline.commands.options import json_option
+from pipeline.commands.options import json_option, progress_option
 
 __all__ = ["stats", "inspect", "verify"]
 
@@ -115,7 +115,8 @@ def inspect(shard: Path, frame: str | None, png: Path | None, scale: int, as_jso
 @click.command("verify")
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @json_option("the report")
-def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
+@progress_option("No progress bar (--json has none either).")
+def verify(inputs: tuple[Path, ...], as_json: bool, no_progress: bool) -> None:
     """Integrity of shards and of each directory's index.json; exits 1 when anything is wrong.
 
     Checks that every shard opens, is of a known schema and complete, that every dataset reads
@@ -135,7 +136,7 @@ def verify(inputs: tuple[Path, ...], as_json: bool) -> None:
     from pipeline.shard_tools.verify import verify_paths
 
     total = sum(len(shard_files(p)) for p in inputs)
-    bar = tqdm(total=total, desc="verify", unit="shard", disable=as_json, leave=False)
+    bar = tqdm(total=total, desc="verify", unit="shard", disable=as_json or no_progress, leave=False)
     report = verify_paths(inputs, progress=lambda _path: bar.update(1))
     bar.close()
     if as_json:
