@@ -131,7 +131,8 @@ ADAPT_DIR ?= $(OUT)-stereonet-adapt
 ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threads 1 --workers 1
 CHECKPOINT ?=
 # Frames whose depth confidence (no GT) is below this are listed in failures.csv and left out
-# (pipeline/labelling/run.py KITTI_MIN_CONFIDENCE; 0 keeps every frame, as `qseg-pipeline labels` does).
+# (pipeline/labelling/run.py KITTI_MIN_CONFIDENCE, kept equal by tests/test_make_labels.py; 0 keeps every
+# frame, as `qseg-pipeline labels` does).
 # Only the network backends filter by default: SGBM's confidence has no network terms and ranks
 # real frames by D1-all poorly (Spearman 0.61), so DEPTH=sgbm keeps every frame unless asked.
 MIN_CONFIDENCE ?= $(if $(NEEDS_NET),0.59,0)
