@@ -6,12 +6,14 @@ against the labels of the GT depth (with their own plane), as pixel mIoU over th
 
 - `fitted`: the fused depth with the plane fitted to it, what `labels --depth fused` does;
 - `gt plane`: the same fused depth with the GT depth's plane (an oracle: the plane's share of the gap);
-- `seeds`: the spread of `fitted` over RANSAC seeds 0..N-1 (the fit's own luck).
+- `seeds`: the spread of `fitted` over RANSAC seeds 0..N-1 (the fit's own luck);
+- `reference seeds`: the GT depth's own labels with RANSAC seeds 1..N-1 scored against seed 0's, the
+  reference the leaf mIoU is measured against (its noise floor: the reference fits a plane too).
 
 It also prints each plane (camera height, pitch, roll).  Pixels, not painted quadtree leaves: this
 isolates the plane and is not the leaf mIoU of `bench_default_labels.py`.  The GT only scores.
 
-    python benchmarks/bench_ground_plane.py [--checkpoint CKPT] [--seeds 4] [--out benchmarks/out/ground_plane.json]
+    python benchmarks/bench_ground_plane.py [--checkpoint CKPT] [--seeds 7] [--out benchmarks/out/ground_plane.json]
 """
 
 from __future__ import annotations
@@ -63,25 +65,31 @@ def score_frame(name: str, backend, seeds: int) -> dict:
               for k in range(seeds)]
     by_seed = [score(label) for label, _ in fitted]
     oracle = segment(fused.depth, fused.valid, frame.calib, ref_fit.plane, cfg, fused.uncertainty)
+    ref_cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance)
+    by_ref_seed = [score(segment_depth(gt.depth, gt.valid, frame.calib, ref_cfg, frame_seed(frame.frame_id) + k)[0])
+                   for k in range(1, seeds)]
     return {"frame": name, "fitted": by_seed[0], "gt_plane": score(oracle), "seeds": by_seed,
+            "reference_seeds": by_ref_seed,
             "plane_fitted": plane_summary(fitted[0][1]), "plane_gt": plane_summary(ref_fit)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint of the fused depth (default: shipped)")
-    parser.add_argument("--seeds", type=int, default=4, help="RANSAC seeds to try per frame (the first is the pipeline's)")
+    parser.add_argument("--seeds", type=int, default=7, help="RANSAC seeds to try per frame (the first is the pipeline's)")
     parser.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
     backend = make_backend("fused", args.checkpoint, "cpu")
-    print(f"{'frame':<20}{'fitted':>8}{'gt plane':>10}{'seeds min-max':>16}   plane fitted / gt (height m, pitch, roll deg)")
+    print(f"{'frame':<20}{'fitted':>8}{'gt plane':>10}{'seeds min-max':>16}{'ref. seeds min':>16}   "
+          "plane fitted / gt (height m, pitch, roll deg)")
     rows = []
     for name in KITTI_FRAMES:
         r = score_frame(name, backend, args.seeds)
         rows.append(r)
         pf, pg = r["plane_fitted"], r["plane_gt"]
         print(f"{name:<20}{100 * r['fitted']:>8.1f}{100 * r['gt_plane']:>10.1f}"
-              f"{100 * min(r['seeds']):>9.1f}-{100 * max(r['seeds']):.1f}   "
+              f"{100 * min(r['seeds']):>9.1f}-{100 * max(r['seeds']):.1f}"
+              f"{100 * min(r['reference_seeds'], default=1.0):>16.1f}   "
               f"{pf['height_m']:.3f} {pf['pitch_deg']:+.2f} {pf['roll_deg']:+.2f} / "
               f"{pg['height_m']:.3f} {pg['pitch_deg']:+.2f} {pg['roll_deg']:+.2f}", flush=True)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("fitted", "gt_plane")}
