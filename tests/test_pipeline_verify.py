@@ -75,6 +75,18 @@ def test_a_split_run_is_checked_against_its_index_parts(shards):
     assert [p.message for p in _problems(shards)] == ["shard file not listed in the index"]
 
 
+def test_a_part_from_before_num_frames_says_so(shards):
+    """Parts written before the writer recorded num_frames: the problem says what happened and what to do."""
+    _split_index(shards)
+    part = json.loads((shards / "index-0-of-2.json").read_text())
+    del part["num_frames"]
+    (shards / "index-0-of-2.json").write_text(json.dumps(part))
+    (problem,) = _problems(shards)
+    assert problem.dataset == "num_frames" and problem.shard.endswith("index-0-of-2.json")
+    assert problem.message.startswith(f"missing, the shards listed hold {part['shards'][0]['frames']}: a part written before")
+    assert "rerunning the task" in problem.message
+
+
 def test_flipped_byte_inside_a_dataset(shards):
     path = shards / "shard-00000.h5"
     flip_chunk_byte(path, "label", 1)  # frame 1's chunk of the dense maps
