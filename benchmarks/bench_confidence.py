@@ -45,7 +45,7 @@ from pipeline.base.io_utils import atomic_write_text
 from pipeline.labelling.run import KITTI_MIN_CONFIDENCE
 from pipeline.inputs.manifest import manifest_or_root
 from pipeline.depth.shipped import default_checkpoint
-from stereonet.confidence import NETWORK_TERMS, TERMS, ConfidenceConfig, frame_confidence
+from stereonet.confidence import OPTIONAL_TERMS, ROW_FILL_TERMS, TERMS, ConfidenceConfig, frame_confidence
 from stereonet.evaluate import disparity_metrics
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -97,9 +97,9 @@ def measure(net: StereoNetBackend, names: list[str], frames: list, cache: Path |
 
 
 def confidences(part: pd.DataFrame, cfg: ConfidenceConfig) -> np.ndarray:
-    """Each row's confidence recomputed from its terms by cfg (a network term a backend lacks: NaN, left out)."""
+    """Each row's confidence recomputed from its terms by cfg (a term a backend lacks, OPTIONAL_TERMS: NaN, left out)."""
     records = part[[t for t in TERMS if t in part]].to_dict("records")
-    return np.array([frame_confidence({k: v for k, v in r.items() if not (k in NETWORK_TERMS and pd.isna(v))}, cfg)
+    return np.array([frame_confidence({k: v for k, v in r.items() if not (k in OPTIONAL_TERMS and pd.isna(v))}, cfg)
                      for r in records])
 
 
@@ -124,13 +124,16 @@ def check(rows: pd.DataFrame, cfg: ConfidenceConfig, threshold: float) -> dict:
 
 def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, float]:
     """The grid weights (0, 0.5, 1, 2 per term of TERMS) with the best worst-case Spearman over the
-    backends, and their threshold."""
+    backends, and their threshold.  The ROW_FILL_TERMS (the sgbm backend's alone) keep base's weights:
+    they are chosen for sgbm by benchmarks/fit_fill_consistency.py."""
     grid = [0.0, 0.5, 1.0, 2.0]
-    combos = np.array([w for w in itertools.product(grid, repeat=len(TERMS)) if any(w)])
+    fixed = dict(zip(TERMS, base.weights))
+    axes = [[fixed[t]] if t in ROW_FILL_TERMS else grid for t in TERMS]
+    combos = np.array([w for w in itertools.product(*axes) if any(w)])
     worst, mean_rho = np.full(len(combos), np.inf), np.zeros(len(combos))
     for _, part in rows.groupby("backend", sort=False):
         terms = part[[t for t in TERMS if t in part]].reindex(columns=list(TERMS)).to_numpy(np.float64)
-        have = np.isfinite(terms) | ~np.isin(TERMS, NETWORK_TERMS)[None, :]
+        have = np.isfinite(terms) | ~np.isin(TERMS, OPTIONAL_TERMS)[None, :]
         logs = np.log(np.clip(np.nan_to_num(terms, nan=1.0), 1e-9, 1.0)) * have
         used = have.astype(np.float64) @ combos.T  # (rows, combos): the weight each row's mean uses
         score = np.where(used > 0, (logs @ combos.T) / np.maximum(used, 1e-12), -np.inf)

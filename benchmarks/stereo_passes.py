@@ -70,7 +70,8 @@ def from_passes(backend: str, frame, p: dict[str, np.ndarray], fusion: FusionCon
     if backend == "sgbm":
         r = depth_from_disparity(np.where(trusted, p["d_l"], 0), trusted, fx, baseline)
         filled = fill_invalid(r.disparity, r.valid)
-        return filled, frame_confidence_of(frame, filled, np.ones(trusted.shape, bool), r.valid, confidence)
+        return filled, frame_confidence_of(frame, filled, np.ones(trusted.shape, bool), r.valid, confidence,
+                                           row_filled=True)
     # The network's disparity as its backend's predict() returns it: 0 where x - d < 0 or d <= 0.
     net = network_answer(p["net_l"])
     if backend == "stereonet":

@@ -14,15 +14,23 @@ signals that need no GT, each a share in [0, 1]:
 - `agreement` (a backend with a network): of SGBM's left-right consistent matches, the share the
   network's disparity reproduces within `agree_px` (two independent matchers agreeing);
 - `net_lr` (a backend with the network's right view): the share of the frame where the network's
-  left and right views agree within `net_lr_px` at the match.
+  left and right views agree within `net_lr_px` at the match;
+- `fill_consistency` (the sgbm backend, whose depth is SGBM's trusted matches with the holes filled
+  along each row): 1 - `fill_jump_share` / `fill_jump_max`, clipped to [0, 1].  The row fill is
+  where SGBM's errors are, and a wrong fill rarely agrees with the rows above and below it: a frame
+  whose filled map jumps by a D1 error (> 3 px and > 5 %) between vertical neighbours, next to a
+  hole, is one whose fill is wrong.
 
 and maps them to one number, their weighted geometric mean `confidence = prod(term ** weight) ** (1 /
-sum(weight))` (any one term near 0 pulls the frame down, however good the others are).  The sgbm
-backend has no network: its terms leave `agreement` and `net_lr` out, and its mean runs over the
-other terms and their weights (NETWORK_TERMS).  The terms are computed by `confidence_terms`, the
-number by `frame_confidence` (pure).  The weights were chosen on synthetic scenes with exact GT and
-degraded copies of them (`benchmarks/bench_confidence.py --synthetic ... --fit`), without the real GT
-frames, then checked on the real GT frames (`benchmarks/bench_confidence.py`).
+sum(weight))` (any one term near 0 pulls the frame down, however good the others are).  A term only
+some backends compute (OPTIONAL_TERMS) is left out of the others' mean with its weight: the sgbm
+backend has no network, so its terms leave `agreement` and `net_lr` out (NETWORK_TERMS); only the
+sgbm backend row-fills SGBM's holes, so only its terms have `fill_consistency` (ROW_FILL_TERMS) and
+the fused and stereonet confidences are as they were without it.  The terms are computed by
+`confidence_terms`, the number by `frame_confidence` (pure).  The weights were chosen on synthetic
+scenes with exact GT and degraded copies of them (`benchmarks/bench_confidence.py --synthetic ...
+--fit`; `fill_consistency`: `benchmarks/fit_fill_consistency.py`), without the real GT frames, then
+checked on the real GT frames (`benchmarks/bench_confidence.py`).
 """
 
 from __future__ import annotations
@@ -35,12 +43,18 @@ import numpy as np
 
 from stereonet.errors import BackendError
 
-__all__ = ["ConfidenceConfig", "TERMS", "NETWORK_TERMS", "confidence_terms", "frame_confidence", "zncc_at_disparity"]
+__all__ = ["ConfidenceConfig", "TERMS", "NETWORK_TERMS", "ROW_FILL_TERMS", "OPTIONAL_TERMS", "confidence_terms",
+           "fill_jump_share", "frame_confidence", "zncc_at_disparity"]
 
-TERMS = ("exposure", "texture", "sgbm_density", "photometric", "agreement", "net_lr")
+TERMS = ("exposure", "texture", "sgbm_density", "photometric", "agreement", "net_lr", "fill_consistency")
 # Terms only a backend with a network can compute; a backend without one (sgbm) leaves them out of
 # its terms, and `frame_confidence` then leaves them and their weights out of the mean.
 NETWORK_TERMS = ("agreement", "net_lr")
+# Terms of a depth that is SGBM's trusted matches with its holes row-filled (the sgbm backend only).
+ROW_FILL_TERMS = ("fill_consistency",)
+OPTIONAL_TERMS = NETWORK_TERMS + ROW_FILL_TERMS
+# A jump between vertical neighbours counts when it would be a D1 error (KITTI: > 3 px and > 5 %).
+D1_PX, D1_REL = 3.0, 0.05
 
 
 @dataclass(frozen=True)
@@ -55,13 +69,22 @@ class ConfidenceConfig:
         explains the pair (`photometric`).
     agree_px: px within which the network's disparity agrees with SGBM's trusted match (`agreement`).
     net_lr_px: px within which the network's left view and its right view agree at the match (`net_lr`).
+    fill_jump_max: the `fill_jump_share` (a share of the frame's vertical pixel pairs) at which
+        `fill_consistency` reaches 0.  Default 0.1.
     weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default
-        (0.5, 0, 2, 0, 2, 2): exposure, SGBM density, agreement and the network's left-right
+        (0.5, 0, 2, 0, 2, 2, 8): exposure, SGBM density, agreement and the network's left-right
         consistency; the best worst-case Spearman rank correlation with D1-all over the three
         backends (ties within 0.005: the best mean) on 6 synthetic 1242x375 scenes (seed 2020) and
         48 degraded copies of them, shipped checkpoint (a grid of 0, 0.5, 1, 2 per term;
         `benchmarks/bench_confidence.py --synthetic runs/fusion-synth --fit`), chosen without the
-        real GT frames.  Spearman there: fused 0.885, stereonet 0.895, sgbm 0.739.
+        real GT frames.  Spearman there: fused 0.885, stereonet 0.895, sgbm 0.739.  And for the sgbm
+        backend alone, `fill_consistency` with weight 8 (fill_jump_max 0.1): the best sgbm Spearman
+        of a grid (weight 1 to 32, fill_jump_max 0.05, 0.1, 0.2) on all 12 synthetic scenes and
+        their 96 copies (0.829 there, 0.762 without the term) among the points that keep the
+        threshold rule 0.03 clear there, keep 20 real KITTI odometry frames without GT 0.03 above
+        the threshold and 5 of them above their copies at each degradation's stronger level
+        (`benchmarks/fit_fill_consistency.py`); chosen without the real GT frames, then checked on
+        them (sgbm Spearman 0.804, 0.607 without).
     """
 
     dark_level: int = 10
@@ -70,7 +93,8 @@ class ConfidenceConfig:
     zncc_min: float = 0.6
     agree_px: float = 3.0
     net_lr_px: float = 1.0
-    weights: tuple[float, ...] = (0.5, 0.0, 2.0, 0.0, 2.0, 2.0)
+    fill_jump_max: float = 0.1
+    weights: tuple[float, ...] = (0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 8.0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.dark_level < self.bright_level <= 255:
@@ -80,7 +104,7 @@ class ConfidenceConfig:
             raise BackendError(f"confidence texture_gradient must be a finite number >= 0, got {self.texture_gradient}")
         if not -1 <= self.zncc_min <= 1:
             raise BackendError(f"confidence zncc_min must be in [-1, 1], got {self.zncc_min}")
-        for name in ("agree_px", "net_lr_px"):
+        for name in ("agree_px", "net_lr_px", "fill_jump_max"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise BackendError(f"confidence {name} must be a finite number > 0, got {value!r}")
@@ -98,12 +122,12 @@ class ConfidenceConfig:
 
 def frame_confidence(terms: dict[str, float], cfg: ConfidenceConfig) -> float:
     """confidence in [0, 1] = (prod over TERMS of clip(term, 0, 1) ** weight) ** (1 / sum of the
-    weights used).  Terms with weight 0 may be missing; a NETWORK_TERMS term missing from `terms`
-    (a backend without a network) is left out together with its weight.  Raises BackendError for
-    any other missing weighted term, or a non-finite one."""
+    weights used).  Terms with weight 0 may be missing; an OPTIONAL_TERMS term missing from `terms`
+    (a backend without a network, or one that does not row-fill SGBM) is left out together with its
+    weight.  Raises BackendError for any other missing weighted term, or a non-finite one."""
     value, total = 1.0, 0.0
     for name, weight in zip(TERMS, cfg.weights):
-        if weight == 0 or (name in NETWORK_TERMS and name not in terms):
+        if weight == 0 or (name in OPTIONAL_TERMS and name not in terms):
             continue
         term = terms.get(name)
         if term is None or not math.isfinite(term):
@@ -143,9 +167,29 @@ def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
     return np.where(denom > 1e-3, cov / np.maximum(denom, 1e-3), 0).astype(np.float32)
 
 
+def fill_jump_share(disparity: np.ndarray, holes: np.ndarray) -> float:
+    """The share of the (H - 1) x W vertically adjacent pixel pairs, at least one of them in `holes`,
+    whose disparities differ by a D1 error (> D1_PX px and > D1_REL of the larger one).
+
+    disparity: (H, W) float px, a row-filled map (every pixel answered); holes: (H, W) bool, the
+    pixels the fill set.  A fill that is right continues the rows above and below it; a wrong one
+    (a noisy match copied along the row, a background carried across a slanted surface) breaks off.
+    Jumps between two matched pixels (mostly real depth edges) are not counted."""
+    if disparity.shape != holes.shape or disparity.ndim != 2:
+        raise BackendError(f"fill_jump_share needs a (H, W) disparity and a holes mask of its size, got "
+                           f"{disparity.shape}, {holes.shape}")
+    if disparity.shape[0] < 2:
+        return 0.0
+    a, b = disparity[1:].astype(np.float32), disparity[:-1].astype(np.float32)
+    gap = np.abs(a - b)
+    jump = (gap > np.float32(D1_PX)) & (gap > np.float32(D1_REL) * np.maximum(a, b))
+    return float(np.mean(jump & (holes[1:] | holes[:-1])))
+
+
 def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
                      sgbm_trusted: np.ndarray, cfg: ConfidenceConfig, sgbm: np.ndarray | None = None,
-                     net: np.ndarray | None = None, net_right: np.ndarray | None = None) -> dict[str, float]:
+                     net: np.ndarray | None = None, net_right: np.ndarray | None = None,
+                     row_filled: bool = False) -> dict[str, float]:
     """The terms (TERMS) of one frame, each a share in [0, 1].
 
     left, right: (H, W, 3) uint8 RGB (or (H, W) grey); disparity: (H, W) float px of the left view
@@ -153,7 +197,9 @@ def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     left-right consistent pixels; sgbm: (H, W) float px, SGBM's disparity (read where trusted);
     net, net_right: (H, W) float px, the network's disparity of the left and the right view.
     `agreement` (needs sgbm and net) and `net_lr` (needs net and net_right) are left out of the
-    result when their inputs are None (a backend without a network).
+    result when their inputs are None (a backend without a network).  row_filled: `disparity` is
+    SGBM's trusted matches with the other pixels filled along their rows (the sgbm backend's
+    depth); only then is `fill_consistency` computed (on the pixels outside sgbm_trusted).
     """
     gl, gr = _grey(left), _grey(right)
     if gl.shape != disparity.shape or gr.shape != gl.shape or valid.shape != gl.shape or sgbm_trusted.shape != gl.shape:
@@ -186,4 +232,7 @@ def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         inside = (xs >= 0) & (xs < w)
         at = net_right[np.arange(h)[:, None], np.clip(xs, 0, w - 1)]
         out["net_lr"] = float(np.mean(inside & (np.abs(at - net) <= cfg.net_lr_px)))
+    if row_filled:
+        share = fill_jump_share(np.where(np.isfinite(disparity), disparity, 0), ~sgbm_trusted)
+        out["fill_consistency"] = min(1.0, max(0.0, 1.0 - share / cfg.fill_jump_max))
     return out

@@ -17,7 +17,8 @@ from bench_confidence import check, fit  # noqa: E402
 
 def _rows() -> pd.DataFrame:
     """Two backends over 8 frames: `agreement` (fused only) and `sgbm_density` order the frames
-    exactly by D1-all, the other terms are noise; the sgbm backend has no agreement term (NaN)."""
+    exactly by D1-all, the other terms are noise; the sgbm backend has no agreement term (NaN), the
+    fused one no fill_consistency (NaN)."""
     rng = np.random.default_rng(0)
     d1 = np.linspace(0.05, 0.6, 8)
     rows = []
@@ -28,13 +29,15 @@ def _rows() -> pd.DataFrame:
             row["sgbm_density"] = 1.0 - d
             row["agreement"] = 1.0 - d if backend == "fused" else np.nan
             row["net_lr"] = rng.uniform(0.2, 1.0) if backend == "fused" else np.nan
+            row["fill_consistency"] = rng.uniform(0.2, 1.0) if backend == "sgbm" else np.nan
             rows.append(row)
     return pd.DataFrame(rows)
 
 
 def test_fit_finds_the_terms_that_rank_the_frames_and_a_threshold_between():
     rows = _rows()
-    cfg, threshold = fit(rows, ConfidenceConfig())
+    no_fill = ConfidenceConfig(weights=(0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0))
+    cfg, threshold = fit(rows, no_fill)
     w = dict(zip(TERMS, cfg.weights))
     assert w["sgbm_density"] > 0 and w["agreement"] + w["sgbm_density"] > 0
     assert all(w[t] == 0 for t in ("exposure", "texture", "photometric", "net_lr"))  # noise terms unused
@@ -43,5 +46,17 @@ def test_fit_finds_the_terms_that_rank_the_frames_and_a_threshold_between():
         assert res[backend]["spearman"] == pytest.approx(1.0)
         assert res[backend]["untouched_kept"] == 3 and res[backend]["bad_dropped"] == res[backend]["bad"] > 0
     # A weighting on noise ranks worse.
-    noisy = ConfidenceConfig(weights=(2.0, 2.0, 0.0, 2.0, 0.0, 0.0))
+    noisy = ConfidenceConfig(weights=(2.0, 2.0, 0.0, 2.0, 0.0, 0.0, 0.0))
     assert check(rows, noisy, 0.0)["fused"]["spearman"] < 0.9
+
+
+def test_fit_keeps_the_row_fill_weight_it_is_given():
+    """fill_consistency (sgbm's alone) is chosen by benchmarks/fit_fill_consistency.py, not by this grid:
+    the fit keeps base's weight for it, and the noise it is here costs sgbm its exact ranking."""
+    rows = _rows()
+    cfg, _ = fit(rows, ConfidenceConfig())
+    w = dict(zip(TERMS, cfg.weights))
+    assert w["fill_consistency"] == ConfidenceConfig().weights[TERMS.index("fill_consistency")] > 0
+    assert w["sgbm_density"] > 0
+    res = check(rows, cfg, 0.0)
+    assert res["sgbm"]["spearman"] < 1.0  # with the noise held in, sgbm ranks worse than the exact 1 without it

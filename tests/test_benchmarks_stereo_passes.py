@@ -21,7 +21,7 @@ from stereo_passes import from_passes, passes  # noqa: E402
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("weights", [None, (0.5, 0.5, 2.0, 2.0, 1.0, 1.0)], ids=["default", "net_lr"])
+@pytest.mark.parametrize("weights", [None, (0.5, 0.5, 2.0, 2.0, 1.0, 1.0, 0.0)], ids=["default", "net_lr"])
 def test_from_passes_gives_each_backends_own_disparity_and_confidence(tmp_path, weights):
     ckpt = tmp_path / "net.pt"
     save_checkpoint(ckpt, build_model(small_config()), step=0)
@@ -37,6 +37,8 @@ def test_from_passes_gives_each_backends_own_disparity_and_confidence(tmp_path, 
         disparity, confidence = from_passes(name, frame, p, confidence=conf)
         np.testing.assert_allclose(disparity, fill_invalid(result.disparity, result.valid), atol=1e-5, err_msg=name)
         assert confidence == result.confidence, name
-    assert "agreement" not in from_passes("sgbm", frame, p)[1]["terms"]  # no network: no network terms
+    sgbm_terms = from_passes("sgbm", frame, p)[1]["terms"]
+    assert "agreement" not in sgbm_terms and "fill_consistency" in sgbm_terms  # no network; its own row fill
+    assert "fill_consistency" not in from_passes("fused", frame, p)[1]["terms"]
     with pytest.raises(ValueError, match="unknown backend"):
         from_passes("gt", frame, p)

@@ -133,6 +133,9 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     # The network terms: computed by the backends with a network, left out by sgbm (it has none).
     assert {"agreement", "net_lr"} <= set(fused.confidence["terms"]) and "agreement" in net.confidence["terms"]
     assert not {"agreement", "net_lr"} & set(classic.confidence["terms"]) and 0 < classic.confidence["confidence"] <= 1
+    # The row fill's term: the sgbm backend's alone (its depth is SGBM's matches row-filled).
+    assert "fill_consistency" in classic.confidence["terms"]
+    assert "fill_consistency" not in fused.confidence["terms"] and "fill_consistency" not in net.confidence["terms"]
 
 
 def test_an_uncertainty_config_is_for_the_fused_backend_only():

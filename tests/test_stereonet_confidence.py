@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stereonet.confidence import NETWORK_TERMS, TERMS, ConfidenceConfig, confidence_terms, frame_confidence, zncc_at_disparity
+from stereonet.confidence import (NETWORK_TERMS, ROW_FILL_TERMS, TERMS, ConfidenceConfig, confidence_terms, fill_jump_share,
+                                  frame_confidence, zncc_at_disparity)
 from stereonet.errors import BackendError
 
 
@@ -18,7 +19,7 @@ def _pair(shift: int = 4, size: tuple[int, int] = (40, 80), seed: int = 0) -> tu
 
 
 def test_frame_confidence_is_the_weighted_geometric_mean_of_clipped_terms():
-    cfg = ConfidenceConfig(weights=(1.0, 0.0, 2.0, 0.5, 0.0, 0.0))
+    cfg = ConfidenceConfig(weights=(1.0, 0.0, 2.0, 0.5, 0.0, 0.0, 0.0))
     terms = {"exposure": 0.9, "sgbm_density": 0.5, "photometric": 0.64}  # texture: weight 0, may be missing
     assert frame_confidence(terms, cfg) == pytest.approx((0.9 * 0.25 * 0.8) ** (1 / 3.5))
     assert frame_confidence({**terms, "exposure": 1.7}, cfg) == pytest.approx((0.25 * 0.8) ** (1 / 3.5))  # clipped
@@ -32,8 +33,9 @@ def test_frame_confidence_is_the_weighted_geometric_mean_of_clipped_terms():
         frame_confidence({**terms, "photometric": float("nan")}, cfg)
 
 
-@pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0, 0.0, 0.0)}, {"weights": (0,) * 6},
-                                 {"agree_px": 0.0}, {"net_lr_px": float("nan")},
+@pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0, 0.0, 0.0, 0.0)}, {"weights": (0,) * 7},
+                                 {"weights": (0.5, 0.0, 2.0, 0.0, 2.0, 2.0)},  # six: a weight per term, the fill's too
+                                 {"agree_px": 0.0}, {"net_lr_px": float("nan")}, {"fill_jump_max": 0.0},
                                  {"dark_level": 200, "bright_level": 100}, {"zncc_min": 1.5},
                                  {"texture_gradient": float("inf")}])
 def test_config_refuses_bad_values_naming_them(bad):
@@ -58,7 +60,7 @@ def test_terms_follow_the_depth_and_the_image():
     half[:, : left.shape[1] // 2] = False
     good = confidence_terms(left, right, np.full(left.shape, 4.0, np.float32), valid, half, cfg)
     bad = confidence_terms(left, right, np.full(left.shape, 11.0, np.float32), valid, half, cfg)
-    assert set(good) == set(TERMS) - set(NETWORK_TERMS)  # no network given: no network terms
+    assert set(good) == set(TERMS) - set(NETWORK_TERMS) - set(ROW_FILL_TERMS)  # no network, no row fill: neither
     assert good["sgbm_density"] == pytest.approx(0.5)
     assert good["exposure"] == 1.0 and good["texture"] > 0.5
     assert good["photometric"] > 0.8 > 0.3 > bad["photometric"]
@@ -70,13 +72,13 @@ def test_terms_follow_the_depth_and_the_image():
 
 
 def test_network_terms_left_out_only_for_a_backend_without_a_network():
-    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 2.0, 0.0))
+    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0))
     base = {"exposure": 0.81, "sgbm_density": 0.64}
     # sgbm: no agreement term, so the mean is over exposure and density alone, with their weights.
     assert frame_confidence(base, cfg) == pytest.approx((0.81 * 0.64) ** 0.5)
     assert frame_confidence({**base, "agreement": 0.25}, cfg) == pytest.approx((0.81 * 0.64 * 0.25 ** 2) ** 0.25)
     with pytest.raises(BackendError, match="no weighted term"):
-        frame_confidence({}, ConfidenceConfig(weights=(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)))
+        frame_confidence({}, ConfidenceConfig(weights=(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)))
     with pytest.raises(BackendError, match="exposure"):  # a term every backend has is never skipped
         frame_confidence({"sgbm_density": 0.5}, cfg)
 
@@ -100,3 +102,53 @@ def test_agreement_and_network_lr_follow_the_network():
     assert "net_lr" not in confidence_terms(left, right, good, valid, trusted, cfg, sgbm, good)
     with pytest.raises(BackendError, match="net_right"):
         confidence_terms(left, right, good, valid, trusted, cfg, sgbm, good, good[:3])
+
+
+def test_fill_jump_share_counts_d1_sized_vertical_jumps_next_to_a_hole_only():
+    disp = np.full((4, 5), 20.0, np.float32)
+    holes = np.zeros((4, 5), bool)
+    assert fill_jump_share(disp, holes) == 0.0  # a flat map has no jump
+    disp[2, 1] = 30.0  # 10 px off: a D1 error against the rows above and below it
+    assert fill_jump_share(disp, holes) == 0.0  # between two matched pixels: a depth edge, not counted
+    holes[2, 1] = True
+    assert fill_jump_share(disp, holes) == pytest.approx(2 / 15)  # pairs (1, 2) and (2, 3) of column 1, of 3 x 5
+    disp[2, 1] = 22.5  # 2.5 px: under 3 px, not a D1 error
+    assert fill_jump_share(disp, holes) == 0.0
+    far = np.full((4, 5), 100.0, np.float32)
+    far[2, 1] = 104.0  # 4 px but 4 % of 104: not a D1 error either
+    assert fill_jump_share(far, holes) == 0.0
+    assert fill_jump_share(disp[:1], holes[:1]) == 0.0  # one row: no vertical pair
+    with pytest.raises(BackendError, match="fill_jump_share"):
+        fill_jump_share(disp, holes[:3])
+
+
+def test_fill_consistency_only_for_a_row_filled_sgbm_depth_and_falls_with_its_streaks():
+    left, right = _pair(shift=4)
+    cfg = ConfidenceConfig(texture_gradient=2.0, fill_jump_max=0.1)
+    valid = np.ones(left.shape, bool)
+    trusted = valid.copy()
+    trusted[:, 30:50] = False  # a hole 20 px wide in every row, filled
+    clean = np.full(left.shape, 4.0, np.float32)  # the fill continues the rows above and below
+    streaky = clean.copy()
+    streaky[1::2, 30:50] = 12.0  # every other row of the hole filled 8 px off: a jump at every pair there
+    t_clean = confidence_terms(left, right, clean, valid, trusted, cfg, row_filled=True)
+    t_streaky = confidence_terms(left, right, streaky, valid, trusted, cfg, row_filled=True)
+    assert t_clean["fill_consistency"] == 1.0
+    share = (39 * 20) / (39 * 80)  # every one of the 39 row pairs jumps in the hole's 20 columns
+    assert t_streaky["fill_consistency"] == pytest.approx(max(0.0, 1 - share / 0.1))  # 0: 25 % is over 10 %
+    milder = ConfidenceConfig(texture_gradient=2.0, fill_jump_max=0.5)
+    assert confidence_terms(left, right, streaky, valid, trusted, milder, row_filled=True)["fill_consistency"] == \
+        pytest.approx(1 - share / 0.5)
+    assert "fill_consistency" not in confidence_terms(left, right, streaky, valid, trusted, cfg)  # not row-filled
+    # The terms the others share are the same with or without it; only the confidence moves.
+    both = confidence_terms(left, right, streaky, valid, trusted, cfg, row_filled=True)
+    assert {k: v for k, v in both.items() if k != "fill_consistency"} == confidence_terms(left, right, streaky, valid,
+                                                                                         trusted, cfg)
+    assert frame_confidence(t_streaky, cfg) < frame_confidence(t_clean, cfg)
+
+
+def test_a_missing_fill_term_is_left_out_with_its_weight():
+    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.0))
+    base = {"exposure": 0.81, "sgbm_density": 0.64}
+    assert frame_confidence(base, cfg) == pytest.approx((0.81 * 0.64) ** 0.5)  # fused / stereonet: no fill term
+    assert frame_confidence({**base, "fill_consistency": 0.5}, cfg) == pytest.approx((0.81 * 0.64 * 0.25) ** 0.25)

@@ -56,11 +56,13 @@ class DepthResult:
 
 def frame_confidence_of(frame: StereoFrame, disparity: np.ndarray, valid: np.ndarray, trusted: np.ndarray,
                         cfg: ConfidenceConfig, sgbm: np.ndarray | None = None, net: np.ndarray | None = None,
-                        net_right: np.ndarray | None = None) -> dict[str, Any]:
+                        net_right: np.ndarray | None = None, row_filled: bool = False) -> dict[str, Any]:
     """{"confidence", "terms"} of one backend's disparity on `frame` (trusted: SGBM's left-right
     consistent pixels; sgbm, net, net_right: SGBM's and the network's disparities for the network
-    terms, None for a backend without a network); the terms rounded to 6 digits, as the shards store them."""
-    terms = confidence_terms(frame.left, frame.right, disparity, valid, trusted, cfg, sgbm, net, net_right)
+    terms, None for a backend without a network; row_filled: `disparity` is SGBM's trusted matches
+    row-filled, the sgbm backend's, which adds `fill_consistency`); the terms rounded to 6 digits,
+    as the shards store them."""
+    terms = confidence_terms(frame.left, frame.right, disparity, valid, trusted, cfg, sgbm, net, net_right, row_filled)
     return {"confidence": round(frame_confidence(terms, cfg), 6), "terms": {k: round(v, 6) for k, v in terms.items()}}
 
 
@@ -157,11 +159,12 @@ class SgbmBackend:
         d_l, d_r = sgbm_both_views(frame.left, frame.right, self.cfg)
         valid = lr_check(d_l, d_r, self.cfg.lr_tolerance)
         result = depth_from_disparity(np.where(valid, d_l, 0), valid, frame.calib.fx, frame.calib.baseline)
-        # The photometric term reads the depth a run scores and labels: SGBM's, filled KITTI-style.
-        # No network: the network terms (agreement, net_lr) are left out of its confidence.
+        # The photometric term reads the depth a run scores and labels: SGBM's, filled KITTI-style,
+        # and so does fill_consistency (the fill is where SGBM's errors are).  No network: the network
+        # terms (agreement, net_lr) are left out of its confidence.
         filled = fill_invalid(result.disparity, result.valid)
         return replace(result, confidence=frame_confidence_of(frame, filled, np.ones(valid.shape, bool), valid,
-                                                              self.confidence))
+                                                              self.confidence, row_filled=True))
 
 
 class GtBackend:
