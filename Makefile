@@ -132,8 +132,10 @@ ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threa
 CHECKPOINT ?=
 # Frames whose depth confidence (no GT) is below this are listed in failures.csv and left out
 # (pipeline/labelling/run.py KITTI_MIN_CONFIDENCE; 0 keeps every frame, as `qseg-pipeline labels` does).
-# Only the network backends filter by default: SGBM's confidence has no network terms and ranks
-# real frames by D1-all poorly (Spearman 0.61), so DEPTH=sgbm keeps every frame unless asked.
+# Only the network backends filter by default: SGBM's confidence, without network terms, ranked real
+# frames by D1-all poorly (Spearman 0.61) when this was set, so DEPTH=sgbm keeps every frame unless
+# asked.  With its fill_consistency term it ranks them at 0.80 (docs/BENCHMARKS.md), only just at the
+# target; the default was left as it was.
 MIN_CONFIDENCE ?= $(if $(NEEDS_NET),0.59,0)
 NEEDS_NET = $(filter stereonet fused,$(DEPTH))
 ADAPTING = $(if $(NEEDS_NET),$(if $(CHECKPOINT),,$(filter-out 0,$(ADAPT_STEPS))))

@@ -55,9 +55,10 @@ __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "m
 # 48 degraded copies (every backend's depth, the shipped checkpoint), the geometric mean of the lowest
 # untouched frame's confidence and the highest of a copy over 40 % D1-all (benchmarks/bench_confidence.py
 # --synthetic ... --fit), chosen without the real GT frames; checked on them and their degraded copies
-# after.  `make labels` passes it for DEPTH=fused|stereonet only (SGBM, without network terms, ranks real
-# frames poorly).  The command's own default keeps every frame: a barely trained network or tiny synthetic
-# scenes score below it.
+# after.  `make labels` passes it for DEPTH=fused|stereonet only (SGBM, without network terms, ranked real
+# frames poorly when it was set; with its fill_consistency term it meets the target only just, and its
+# threshold check holds at 0.59).  The command's own default keeps every frame: a barely trained network
+# or tiny synthetic scenes score below it.
 KITTI_MIN_CONFIDENCE = 0.59
 DEFAULT_MIN_CONFIDENCE = 0.0
 
