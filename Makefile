@@ -132,10 +132,10 @@ ADAPT_ARGS ?= --supervision sgbm --crop 512x160 --batch-size 2 --lr 2e-4 --threa
 CHECKPOINT ?=
 # Frames whose depth confidence (no GT) is below this are listed in failures.csv and left out
 # (pipeline/labelling/run.py KITTI_MIN_CONFIDENCE, kept equal by tests/test_make_labels.py; 0 keeps every
-# frame, as `qseg-pipeline labels` does).
-# Only the network backends filter by default: SGBM's confidence has no network terms and ranks
-# real frames by D1-all poorly (Spearman 0.61), so DEPTH=sgbm keeps every frame unless asked.
-MIN_CONFIDENCE ?= $(if $(NEEDS_NET),0.59,0)
+# frame, as `qseg-pipeline labels` does).  Every stereo backend filters by default: SGBM's confidence,
+# without network terms, ranked real frames poorly (Spearman 0.61) until its fill_consistency term (0.80,
+# docs/BENCHMARKS.md; 5/5 untouched GT frames kept, 2/2 copies over 40 % D1-all dropped); DEPTH=gt keeps all.
+MIN_CONFIDENCE ?= $(if $(filter gt,$(DEPTH)),0,0.59)
 NEEDS_NET = $(filter stereonet fused,$(DEPTH))
 ADAPTING = $(if $(NEEDS_NET),$(if $(CHECKPOINT),,$(filter-out 0,$(ADAPT_STEPS))))
 LABEL_CKPT = $(if $(CHECKPOINT),$(CHECKPOINT),$(if $(ADAPTING),$(ADAPT_DIR)/stereonet.pt,$(SHIPPED_CKPT)))

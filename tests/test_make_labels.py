@@ -27,6 +27,6 @@ def _passed_threshold(depth: str) -> float:
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
 @pytest.mark.parametrize("depth, expected", [("fused", KITTI_MIN_CONFIDENCE), ("stereonet", KITTI_MIN_CONFIDENCE),
-                                             ("sgbm", 0.0), ("gt", 0.0)])
+                                             ("sgbm", KITTI_MIN_CONFIDENCE), ("gt", 0.0)])
 def test_make_labels_passes_the_stages_threshold(depth, expected):
     assert _passed_threshold(depth) == expected
