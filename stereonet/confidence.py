@@ -114,9 +114,17 @@ class ConfidenceConfig:
                                f"{', '.join(TERMS)}), got {self.weights!r}")
         object.__setattr__(self, "weights", tuple(float(w) for w in weights))
 
-    def to_dict(self) -> dict:
+    def to_dict(self, row_filled: bool = True) -> dict:
+        """The config as provenance: weights by term name.  row_filled=False (a backend whose depth
+        is not SGBM's row fill: it never computes ROW_FILL_TERMS) leaves those terms' weight and
+        `fill_jump_max` out, so that its provenance and a labelling run's config hash are what they
+        were before the terms existed (its runs written then still resume)."""
         out = asdict(self)
         out["weights"] = dict(zip(TERMS, self.weights))
+        if not row_filled:
+            del out["fill_jump_max"]
+            for name in ROW_FILL_TERMS:
+                del out["weights"][name]
         return out
 
 

@@ -143,3 +143,13 @@ def test_an_uncertainty_config_is_for_the_fused_backend_only():
 
     with pytest.raises(BackendError, match="'sgbm' reports no uncertainty"):
         make_backend("sgbm", uncertainty=UncertaintyConfig(edge_radius=0))
+
+
+def test_only_the_sgbm_backend_records_the_row_fill_confidence_term(tmp_path):
+    """The provenance of each backend's confidence names the terms it computes (and so what its
+    labelling runs hash): fill_consistency for sgbm, whose depth is SGBM's row fill, not for the others."""
+    ckpt = tmp_path / "net.pt"
+    save_checkpoint(ckpt, build_model(SMALL), step=0)
+    for name in ("sgbm", "stereonet", "fused"):
+        conf = make_backend(name, None if name == "sgbm" else ckpt).config()["confidence"]
+        assert ("fill_consistency" in conf["weights"]) == ("fill_jump_max" in conf) == (name == "sgbm"), name

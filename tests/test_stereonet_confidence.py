@@ -152,3 +152,14 @@ def test_a_missing_fill_term_is_left_out_with_its_weight():
     base = {"exposure": 0.81, "sgbm_density": 0.64}
     assert frame_confidence(base, cfg) == pytest.approx((0.81 * 0.64) ** 0.5)  # fused / stereonet: no fill term
     assert frame_confidence({**base, "fill_consistency": 0.5}, cfg) == pytest.approx((0.81 * 0.64 * 0.25) ** 0.25)
+
+
+def test_provenance_of_a_backend_that_does_not_row_fill_leaves_the_fill_term_out():
+    """fused and stereonet never compute fill_consistency: their provenance (and so a labelling run's
+    config hash) is what it was before the term existed, so runs written then still resume."""
+    cfg = ConfidenceConfig()
+    full, other = cfg.to_dict(), cfg.to_dict(row_filled=False)
+    assert full["fill_jump_max"] == cfg.fill_jump_max and set(full["weights"]) == set(TERMS)
+    assert "fill_jump_max" not in other and set(other["weights"]) == set(TERMS) - set(ROW_FILL_TERMS)
+    assert {k: v for k, v in full.items() if k not in ("fill_jump_max", "weights")} == \
+           {k: v for k, v in other.items() if k != "weights"}

@@ -108,7 +108,8 @@ class StereoNetBackend:
 
     def config(self) -> dict[str, Any]:
         return {"backend": self.name, "checkpoint": str(self.checkpoint), "checkpoint_sha256": self._sha256,
-                "step": self._step, "model_config": self.model.cfg.to_dict(), "confidence": self.confidence.to_dict()}
+                "step": self._step, "model_config": self.model.cfg.to_dict(),
+                "confidence": self.confidence.to_dict(row_filled=False)}
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 RGB pair -> (H, W) float32 disparity px."""
@@ -227,7 +228,7 @@ class FusedBackend:
         net = {k: v for k, v in self.net.config().items() if k != "confidence"}
         sgbm = {k: v for k, v in self.sgbm.config().items() if k != "confidence"}
         return {"backend": self.name, "stereonet": net, "sgbm": sgbm, "uncertainty": self.uncertainty.to_dict(),
-                "fusion": self.fusion.to_dict(), "confidence": self.confidence.to_dict()}
+                "fusion": self.fusion.to_dict(), "confidence": self.confidence.to_dict(row_filled=False)}
 
     def __call__(self, frame: StereoFrame) -> DepthResult:
         _check_frame(frame)
