@@ -1,0 +1,114 @@
+"""Where the fused backend's D1 errors lie: SGBM's trusted pixels, the holes, the image border; and the hole headroom.
+
+The fused disparity (stereonet.fusion) has four kinds of pixels, each with its own way of going
+wrong, so a change aimed at one of them is judged by that one's share:
+
+- `trusted`: SGBM's left-right consistent matches, kept as they are;
+- `hole_network` / `hole_fill`: SGBM's holes where the network answered (x - d >= 0), which took
+  the network's disparity or SGBM's row fill (`FusionConfig`'s logistic hole rule);
+- `border`: holes left of the right image (the network's x - d < 0), where `FusionConfig.border`
+  decides; `rest`: rows without a trusted pixel.
+
+Each share is the region's wrong pixels (D1: error > 3 px and > 5 %) over all pixels with a target,
+so the shares add up to the frame's D1-all.  `hole_oracle` is what a perfect per-pixel pick between
+the two hole candidates would leave wrong in the answered holes (both candidates wrong): the
+headroom of the hole rule is hole_network + hole_fill - hole_oracle.  It prints one row per frame
+for the synthetic scenes (exact GT), the 20 odometry pairs (target: the wider SGBM of
+calibrate_fusion.py, which has no target in true occlusions) and the real GT frames (scoring only:
+nothing here picks a parameter).  Reads the passes calibrate_fusion.py and bench_fusion.py cache.
+
+    python benchmarks/fusion_errors.py --cache runs/passes [--sets synthetic,odometry,real]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from pipeline.depth.backends import StereoNetBackend
+from pipeline.depth.shipped import default_checkpoint
+from stereonet.fusion import FusionConfig, fused_disparity, hole_runs, network_answered
+from stereonet.sgbm import SgbmConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from calibrate_fusion import ODOMETRY, d1_good, odometry_frames, synthetic_frames  # noqa: E402
+from real_frames import load_real_frame, real_frame_names  # noqa: E402
+from stereo_passes import passes  # noqa: E402
+
+REGIONS = ("trusted", "hole_network", "hole_fill", "border", "rest")
+SYNTH_ROOT = Path(__file__).resolve().parents[1] / "runs" / "fusion-synth"
+
+
+def error_breakdown(fused: np.ndarray, trusted: np.ndarray, took: np.ndarray, net: np.ndarray, fill: np.ndarray,
+                    target: np.ndarray, target_valid: np.ndarray) -> dict[str, float]:
+    """{region: share of the target pixels that lie in it and are wrong} for REGIONS, plus "d1_all"
+    (their sum) and "hole_oracle" (answered hole pixels where both the network and the fill are wrong).
+
+    fused: (H, W) float px, the fused map; trusted: (H, W) bool SGBM's trusted pixels; took: (H, W)
+    bool the hole pixels that took the network; net: (H, W) float px the network's raw disparity;
+    fill: (H, W) float px SGBM's row fill (`hole_runs`); target, target_valid: (H, W) the truth.
+    """
+    n = max(1, int(target_valid.sum()))
+    bad = ~d1_good(fused, target) & target_valid
+    answered = network_answered(net)
+    has_fill = trusted.any(axis=1, keepdims=True)
+    hole = ~trusted & answered & has_fill
+    regions = {"trusted": trusted, "hole_network": hole & took, "hole_fill": hole & ~took,
+               "border": ~trusted & ~answered & has_fill}
+    regions["rest"] = ~(regions["trusted"] | hole | regions["border"])
+    out = {name: float((bad & mask).sum()) / n for name, mask in regions.items()}
+    out["d1_all"] = float(bad.sum()) / n
+    both_wrong = hole & target_valid & ~d1_good(net, target) & ~d1_good(fill, target)
+    out["hole_oracle"] = float(both_wrong.sum()) / n
+    return out
+
+
+def frame_breakdown(p: dict[str, np.ndarray], frame, target: np.ndarray, target_valid: np.ndarray,
+                    cfg: FusionConfig) -> dict[str, float]:
+    """error_breakdown of one frame from its passes (benchmarks/stereo_passes.py), as the fused backend fuses it."""
+    grey = [cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in (frame.left, frame.right)]
+    fused, trusted, took = fused_disparity(grey[0], grey[1], p["d_l"], p["d_r"], p["net_l"], p["net_r"],
+                                           SgbmConfig().lr_tolerance, cfg)
+    fill = hole_runs(np.where(trusted, p["d_l"], 0).astype(np.float32), trusted)["fill"]
+    return error_breakdown(fused, trusted, took, p["net_l"], fill, target, target_valid)
+
+
+def real_gt_frames():
+    for name in real_frame_names():
+        frame = load_real_frame(name)
+        yield name, frame, frame.gt_disparity, frame.gt_disparity > 0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint (default: the shipped one)")
+    parser.add_argument("--cache", default=None, help="the passes cache of bench_fusion.py / calibrate_fusion.py")
+    parser.add_argument("--sets", default="synthetic,odometry,real")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    net = StereoNetBackend(default_checkpoint(args.checkpoint), "cpu")
+    cache = Path(args.cache) if args.cache else None
+    sources = {"synthetic": lambda: ((f.frame_id, f, t, v) for f, t, v in synthetic_frames(SYNTH_ROOT, 12, 2020)),
+               "odometry": lambda: ((f.frame_id, f, t, v) for f, t, v in odometry_frames(ODOMETRY, 20, cache)),
+               "real": real_gt_frames}
+    cols = ("d1_all",) + REGIONS + ("hole_oracle",)
+    for name in args.sets.split(","):
+        if name not in sources:
+            raise SystemExit(f"unknown set {name!r}; choose from {', '.join(sources)}")
+        print(f"\n{name} (% of the pixels with a target)\n{'frame':<28}" + "".join(f"{c:>13}" for c in cols))
+        rows = []
+        for frame_id, frame, target, valid in sources[name]():
+            p = passes(net, frame, cache / name if cache else None)
+            rows.append(frame_breakdown(p, frame, target, valid, FusionConfig()))
+            print(f"{frame_id[:27]:<28}" + "".join(f"{100 * rows[-1][c]:>13.2f}" for c in cols), flush=True)
+        print(f"{'mean':<28}" + "".join(f"{100 * np.mean([r[c] for r in rows]):>13.2f}" for c in cols))
+
+
+if __name__ == "__main__":
+    main()
