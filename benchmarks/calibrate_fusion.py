@@ -20,6 +20,9 @@ fused map each rule gives, and writes benchmarks/out/fusion.json with the coeffi
 scores the coefficients in use (FusionConfig's defaults) on the same pixels and recommends replacing
 them only when the refit's hole D1-all is lower on both sets (a GT-free rule; then check the real
 GT frames with `benchmarks/bench_fusion.py --fit benchmarks/out/fusion.json`, scoring only).
+The fit and its hole scores are the network-or-fill pick alone: SGBM's unchecked matches, which
+replace the pick afterwards where they match the images better (`FusionConfig.unchecked_margin`),
+are not part of them (bench_fusion.py scores the whole fused map).
 
 The refit for a new checkpoint is this one command (CPU, one thread; the passes of each frame are
 cached under --cache by the checkpoint's hash, so a rerun of the same checkpoint takes about a

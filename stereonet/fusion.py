@@ -31,6 +31,16 @@ of evidence that needs no ground truth (`fusion_features`):
   the fill's case) or farther than the fill (`net_below_fill`).
 
 The network is taken where that probability exceeds `threshold`, the fill elsewhere (`fuse_holes`).
+Two more candidates are there: SGBM's unchecked matches, the left view's (its minimum-cost
+disparity, which failed the left-right check) and the right view's carried into the left view
+(`right_to_left`: each right pixel's match lands on the left pixel it names).  Where one explains
+the images better than the pick (its texture-weighted ZNCC higher by more than `unchecked_margin`)
+and disagrees with it (by > 3 px and > 5 %, the D1 sense), it replaces the pick (`unchecked_wins`;
+the left view's first, then the right view's against what is left; at the image border too, after
+the border rule below: `prefer_unchecked`): a failed left-right check says the two views disagree,
+not which of them is wrong, and the image match of a textured patch says it better than the hole
+rule's priors.  Smooth candidates (a row's interpolation, the nearer bound) gain nothing by this
+test: a ZNCC comparison only ranks values that are matches.
 Left of where the right camera sees (the network's x - d < 0: no match exists, so SGBM has none and
 the photometric evidence is void) both candidates are guesses.  The row fill copies the first
 matched pixel to its right, the farther of what bounds the run; the network sees the surface from
@@ -55,8 +65,8 @@ from stereonet.errors import BackendError
 from stereonet.evaluate import fill_invalid
 from stereonet.sgbm import lr_check
 
-__all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "fuse_holes",
-           "fused_disparity", "network_answered", "BORDER_RULES"]
+__all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "unchecked_wins",
+           "right_to_left", "prefer_unchecked", "fuse_holes", "fused_disparity", "network_answered", "BORDER_RULES"]
 
 BORDER_RULES = ("nearer", "network", "fill")
 FEATURES = ("bias", "zncc_gain", "zncc_net", "zncc_fill", "texture", "lr_occluded", "lr_other",
@@ -78,6 +88,11 @@ class FusionConfig:
     border: in SGBM's holes where the network's match lies left of the right image (x - d < 0), take
         the nearer of the network's guess and the row fill ("nearer"), the guess ("network") or the
         fill ("fill").
+    unchecked_margin: in the holes (the image border's included), SGBM's unchecked match replaces the
+        value (network, fill or border rule) where its texture-weighted 7 x 7 ZNCC exceeds the value's
+        by more than this and the two differ in the D1 sense (`unchecked_wins`); None: never.
+    unchecked_right: whether SGBM's right-view match, carried into the left view (`right_to_left`),
+        is tried the same way after the left view's (needs unchecked_margin).
     """
 
     # The first 14: fitted by benchmarks/calibrate_fusion.py (12 synthetic scenes, seed 2020, and the 20
@@ -96,6 +111,14 @@ class FusionConfig:
     texture_std: float = 8.0
     # Chosen by the synthetic scenes' D1-all (exact GT); docs/BENCHMARKS.md, "The image border".
     border: str = "nearer"
+    # Chosen on the 12 synthetic scenes and the 20 odometry pairs, without the real GT frames: hole
+    # D1-all 0.069 / 0.213 for 0 against 0.082-0.099 / 0.216-0.219 for 0.05-0.2 and 0.106 / 0.221 for
+    # None (synthetic / odometry).  The real GT frames were scored alongside (in the same runs, for
+    # the left view's match), and no choice went against these sets (docs/BENCHMARKS.md, "SGBM's
+    # unchecked matches").
+    unchecked_margin: float | None = 0.0
+    # Chosen the same way: hole D1-all without it 0.090 / 0.219.
+    unchecked_right: bool = True
 
     def __post_init__(self) -> None:
         coefficients = tuple(float(c) for c in self.coefficients)
@@ -113,6 +136,11 @@ class FusionConfig:
             raise BackendError(f"fusion texture_std must be a finite number > 0, got {self.texture_std}")
         if self.border not in BORDER_RULES:
             raise BackendError(f"fusion border must be one of {', '.join(BORDER_RULES)}, got {self.border!r}")
+        m = self.unchecked_margin
+        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m < 2):
+            raise BackendError(f"fusion unchecked_margin must be None or a number in [0, 2) (a ZNCC gain), got {m!r}")
+        if not isinstance(self.unchecked_right, bool):
+            raise BackendError(f"fusion unchecked_right must be true or false, got {self.unchecked_right!r}")
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -208,6 +236,42 @@ def network_probability(features: np.ndarray, cfg: FusionConfig) -> np.ndarray:
     return (1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))).astype(np.float32)
 
 
+def _d1_apart(value: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(H, W) bool: `value` is off `reference` by more than 3 px and more than 5 % of it (the D1 sense)."""
+    err = np.abs(value - reference)
+    return (err > 3) & (err > 0.05 * reference)
+
+
+def unchecked_wins(left: np.ndarray, right: np.ndarray, pick: np.ndarray, raw: np.ndarray, texture: np.ndarray,
+                   margin: float) -> np.ndarray:
+    """(H, W) bool: where SGBM's unchecked match `raw` (px, <= 0: none) should replace `pick` (px).
+
+    Its ZNCC (7 x 7, `zncc_at_disparity`), scaled by `texture` (in [0, 1]: a flat patch matches at
+    any disparity), exceeds the pick's by more than `margin`, and the two differ in the D1 sense (a
+    near-equal value would only trade noise; 5 % of the pick).
+    """
+    gain = (zncc_at_disparity(left, right, raw) - zncc_at_disparity(left, right, pick)) * texture
+    return (raw > 0) & (gain > np.float32(margin)) & _d1_apart(raw, pick)
+
+
+def right_to_left(d_r: np.ndarray) -> np.ndarray:
+    """(H, W) float32 px: the right view's disparities (H, W; <= 0: none) carried into the left view.
+
+    The right pixel xr with disparity d shows the point the left view sees at x = xr + d (rounded);
+    where two land on one left pixel the larger (nearer) wins, as it hides the other; 0 where none lands.
+    """
+    h, w = d_r.shape
+    ys, xr = np.nonzero((d_r > 0) & np.isfinite(d_r))
+    d = d_r[ys, xr].astype(np.float32)
+    xl = np.rint(xr + d).astype(np.int64)
+    inside = xl < w
+    ys, xl, d = ys[inside], xl[inside], d[inside]
+    order = np.argsort(d, kind="stable")  # written in increasing disparity: the nearest is written last
+    out = np.zeros((h, w), np.float32)
+    out[ys[order], xl[order]] = d[order]
+    return out
+
+
 def fuse_holes(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, trusted: np.ndarray,
                raw: np.ndarray, net: np.ndarray, net_right: np.ndarray, net_valid: np.ndarray,
                cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -224,6 +288,23 @@ def fuse_holes(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarray, tr
     no_fill = ~trusted.any(axis=1, keepdims=True)
     take = ~trusted & net_valid & (no_fill | (network_probability(feats, cfg) > np.float32(cfg.threshold)))
     return np.where(take, net, fill).astype(np.float32), take
+
+
+def prefer_unchecked(left: np.ndarray, right: np.ndarray, disp: np.ndarray, where: np.ndarray,
+                     candidates: list[np.ndarray], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """((H, W) float32 disparity px, (H, W) bool: the pixels a candidate replaced).
+
+    Each of `candidates` ((H, W) px, <= 0: none; SGBM's unchecked matches) in turn replaces `disp`
+    at the `where` pixels where it `unchecked_wins` (cfg.unchecked_margin), the next one against
+    what the ones before left.
+    """
+    texture = np.minimum(1.0, _patch_std(left) / np.float32(cfg.texture_std))
+    replaced = np.zeros(disp.shape, bool)
+    for other in candidates:
+        better = where & unchecked_wins(left, right, disp, other, texture, cfg.unchecked_margin)
+        disp = np.where(better, other, disp).astype(np.float32)
+        replaced |= better
+    return disp, replaced
 
 
 def network_answered(net: np.ndarray) -> np.ndarray:
@@ -244,8 +325,10 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
     SGBM's left-right check (`lr_tolerance` px) picks the trusted pixels, `fuse_holes` fills the
     holes where the network answered (`network_answered`); left of the right image (the network's
     x - d < 0) the holes follow `cfg.border` (the nearer of the network's guess and the row fill,
-    one of them); what is left (rows without a trusted pixel) takes its row's nearest answered neighbour
-    (`stereonet.evaluate.fill_invalid`)."""
+    one of them); in every hole of a row with a trusted pixel SGBM's unchecked matches, d_l and then
+    `right_to_left(d_r)` (if cfg.unchecked_right), replace that value where they match the images
+    better (`prefer_unchecked`; not if cfg.unchecked_margin is None); what is left (rows without a
+    trusted pixel) takes its row's nearest answered neighbour (`stereonet.evaluate.fill_invalid`)."""
     trusted = lr_check(d_l, d_r, lr_tolerance)
     net_valid = network_answered(net)
     answer = np.where(net_valid, net, 0).astype(np.float32)
@@ -257,4 +340,9 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
         border = net if cfg.border == "network" else np.maximum(net, np.where(answered, disp, 0))
         disp = np.where(guess, border, disp).astype(np.float32)
         answered |= guess
+    if cfg.unchecked_margin is not None:
+        candidates = [d_l] + ([right_to_left(d_r)] if cfg.unchecked_right else [])
+        hole = ~trusted & trusted.any(axis=1, keepdims=True)
+        disp, replaced = prefer_unchecked(left, right, disp, hole, candidates, cfg)
+        took = took & ~replaced
     return fill_invalid(disp, answered), trusted, took

@@ -118,17 +118,23 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     net = network(frame)
     assert fused.valid.all()  # every pixel answers, the left border included
     np.testing.assert_array_equal(fused.disparity[classic.valid], classic.disparity[classic.valid])
-    # In SGBM's holes each pixel is either the network's value or SGBM's own row fill (stereonet.fusion);
-    # at the image border (the network's x - d < 0) the nearer of its guess there and the fill.
+    # In SGBM's holes each pixel is the network's value, SGBM's own row fill or one of SGBM's unchecked
+    # matches (the left view's, the right view's carried over; stereonet.fusion); at the image border
+    # (the network's x - d < 0) the nearer of its guess there and the fill, or an unchecked match.
+    from stereonet.fusion import right_to_left
+    from stereonet.sgbm import sgbm_both_views
+
     filled = fill_invalid(classic.disparity, classic.valid)
     hole = ~classic.valid & classic.valid.any(axis=1, keepdims=True)
     guess = network.disparity(frame.left, frame.right)
     border = hole & ~net.valid
     assert border.any()
+    d_l, d_r = sgbm_both_views(frame.left, frame.right, SgbmConfig())
     took_net = np.isclose(fused.disparity, net.disparity)
     took_fill = np.isclose(fused.disparity, filled)
-    assert (took_net | took_fill)[hole & ~border].all()
-    assert np.allclose(fused.disparity[border], np.maximum(guess, filled)[border])
+    took_sgbm = np.isclose(fused.disparity, d_l) | np.isclose(fused.disparity, right_to_left(d_r))
+    assert (took_net | took_fill | took_sgbm)[hole & ~border].all()
+    assert (np.isclose(fused.disparity, np.maximum(guess, filled)) | took_sgbm)[border].all()
     assert 0 < fused.confidence["confidence"] <= 1 and set(fused.confidence["terms"]) >= {"sgbm_density"}
     # The network terms: computed by the backends with a network, left out by sgbm (it has none).
     assert {"agreement", "net_lr"} <= set(fused.confidence["terms"]) and "agreement" in net.confidence["terms"]

@@ -7,7 +7,7 @@ import pytest
 
 from stereonet.errors import BackendError
 from stereonet.fusion import (FEATURES, FusionConfig, fuse_holes, fused_disparity, fusion_features, hole_runs,
-                              network_answered)
+                              network_answered, prefer_unchecked, right_to_left, unchecked_wins)
 
 
 def test_hole_runs_give_the_background_fill_width_gap_and_openness():
@@ -68,7 +68,9 @@ def test_fuse_holes_leaves_the_fill_where_the_network_did_not_answer():
 
 
 @pytest.mark.parametrize("bad", [{"coefficients": (1.0,)}, {"threshold": 1.0}, {"density_radius": 0},
-                                 {"texture_std": 0.0}, {"coefficients": (float("nan"),) * len(FEATURES)}])
+                                 {"texture_std": 0.0}, {"coefficients": (float("nan"),) * len(FEATURES)},
+                                 {"unchecked_margin": -0.1}, {"unchecked_margin": 2.0}, {"unchecked_margin": True},
+                                 {"unchecked_right": "yes"}])
 def test_config_refuses_bad_values(bad):
     with pytest.raises(BackendError, match="fusion"):
         FusionConfig(**bad)
@@ -127,7 +129,9 @@ def test_the_image_border_takes_the_nearer_of_the_networks_guess_and_the_row_fil
     coeffs = _coefficients(-5.0)  # holes inside the image keep the fill
 
     def fuse(rule: str) -> np.ndarray:
-        disp, _, took = fused_disparity(left, right, d_l, truth, net, net, 1.0, FusionConfig(coefficients=coeffs, border=rule))
+        # unchecked_margin None: the right view (truth everywhere) would otherwise correct the border (tested below).
+        cfg = FusionConfig(coefficients=coeffs, border=rule, unchecked_margin=None)
+        disp, _, took = fused_disparity(left, right, d_l, truth, net, net, 1.0, cfg)
         assert not took[border].any()  # a guess is not a network match
         assert (disp[trusted] == truth[trusted]).all()
         return disp
@@ -140,3 +144,69 @@ def test_the_image_border_takes_the_nearer_of_the_networks_guess_and_the_row_fil
     assert (fill[~border] == guess[~border]).all() and (nearer[~border] == guess[~border]).all()
     with pytest.raises(BackendError, match="border must be one of"):
         FusionConfig(border="guess")
+
+
+def test_right_to_left_carries_each_right_match_to_the_left_pixel_it_names():
+    d_r = np.array([[0, 2, 2, -1, 3, 0, 0, 0]], np.float32)  # x_r 1 -> x 3, x_r 2 -> x 4, x_r 4 -> x 7
+    assert right_to_left(d_r)[0].tolist() == [0, 0, 0, 2, 2, 0, 0, 3]
+    clash = np.array([[5, 0, 0, 2, 0, 0, 0, 0]], np.float32)  # x_r 0 and x_r 3 both name x 5: the nearer hides the other
+    assert right_to_left(clash)[0].tolist() == [0, 0, 0, 0, 0, 5, 0, 0]
+    assert right_to_left(np.array([[0, 0, 0, 0, 0, 0, 9, 0]], np.float32)).sum() == 0  # lands right of the image
+
+
+def test_unchecked_wins_where_it_matches_the_images_better_and_differs():
+    left, right, _, _, truth = _scene()
+    tex = np.ones(truth.shape, np.float32)
+    inner = (slice(4, 20), slice(12, 60))  # away from the borders of the 7 x 7 window and of the right image
+    assert unchecked_wins(left, right, truth + 8, truth, tex, 0.0)[inner].all()  # the right match beats a wrong pick
+    assert not unchecked_wins(left, right, truth, truth + 8, tex, 0.0)[inner].any()  # ... not the other way round
+    assert not unchecked_wins(left, right, truth + 2.5, truth, tex, 0.0)[inner].any()  # within 3 px: no trade
+    assert not unchecked_wins(left, right, truth + 8, -np.ones_like(truth), tex, 0.0).any()  # no match
+    assert not unchecked_wins(left, right, truth + 8, truth, np.zeros_like(tex), 0.0).any()  # a flat patch proves nothing
+    assert not unchecked_wins(left, right, truth + 8, truth, tex, 1.99)[inner].any()  # the margin
+
+
+def test_prefer_unchecked_tries_each_candidate_in_turn_inside_the_mask():
+    left, right, _, _, truth = _scene()
+    disp = truth + 8.0  # a wrong value everywhere
+    where = np.zeros(truth.shape, bool)
+    where[:, 16:44] = True
+    first = np.where((np.arange(64) >= 20) & (np.arange(64) < 30), truth, -1).astype(np.float32)
+    second = np.where((np.arange(64) >= 30) & (np.arange(64) < 40), truth, 0).astype(np.float32)
+    out, replaced = prefer_unchecked(left, right, disp, where, [first, second], FusionConfig())
+    inner = np.ix_(np.r_[4:20], np.r_[22:27, 33:38])  # away from where one candidate's window meets the other's
+    assert np.allclose(out[inner], truth[inner]) and replaced[inner].all()
+    assert (out[~where] == disp[~where]).all() and not replaced[~where].any()
+    assert np.allclose(out[:, 44:], disp[:, 44:])
+
+
+def test_fused_disparity_takes_sgbms_unchecked_match_where_it_matches_better():
+    left, right, _, _, truth = _scene()
+    d_l = truth.copy()
+    d_l[:, 20:40] = -1  # SGBM's hole ...
+    d_l[:, 24:28] = truth[:, 24:28]  # ... where it did match these pixels right,
+    d_r = truth.copy()
+    d_r[:, 20:24] = truth[:, 20:24] + 3  # but the right view disagrees at their match: the check fails
+    net = truth + 8.0  # a wrong network, taken everywhere in the holes
+    rows = np.r_[3:21]
+    for margin, expect in ((0.0, truth), (None, net)):
+        cfg = FusionConfig(coefficients=_coefficients(5.0), unchecked_margin=margin, unchecked_right=False)
+        disp, trusted, took = fused_disparity(left, right, d_l, d_r, net, net, 1.0, cfg)
+        assert not trusted[:, 24:28].any()
+        assert np.allclose(disp[rows, 24:28], expect[rows, 24:28])
+        assert took[rows, 24:28].all() == (margin is None)  # a replaced pixel did not take the network
+        assert np.allclose(disp[rows, 32:38], net[rows, 32:38])  # no unchecked match there
+
+
+def test_the_image_border_takes_the_right_views_match_where_it_matches_better():
+    # As in the border test above: SGBM's left view has no match in the left 8 columns, the network
+    # guesses a near surface there; the right view saw the true 4 px, which lands on x >= 4.
+    left, right, _, trusted, truth = _scene(1)
+    trusted[:, :8] = False
+    d_l = np.where(trusted, truth, -1).astype(np.float32)
+    net = truth.copy()
+    net[:, :8] = 12.0
+    disp, _, took = fused_disparity(left, right, d_l, truth, net, net, 1.0, FusionConfig(coefficients=_coefficients(-5.0)))
+    rows = np.r_[3:5, 6:21]  # row 5 has no trusted pixel, so no fill and no unchecked rule
+    assert np.allclose(disp[rows, 4:8], truth[rows, 4:8]) and not took[:, :8].any()
+    assert (disp[rows, :3] == 12.0).all()  # x - 4 < 0: the right view never saw these pixels
