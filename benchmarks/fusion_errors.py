@@ -4,8 +4,9 @@ The fused disparity (stereonet.fusion) has four kinds of pixels, each with its o
 wrong, so a change aimed at one of them is judged by that one's share:
 
 - `trusted`: SGBM's left-right consistent matches, kept as they are;
-- `hole_network` / `hole_fill`: SGBM's holes where the network answered (x - d >= 0), which took
-  the network's disparity or SGBM's row fill (`FusionConfig`'s logistic hole rule);
+- `hole_network` / `hole_fill` / `hole_unchecked`: SGBM's holes where the network answered
+  (x - d >= 0), which took the network's disparity or SGBM's row fill (`FusionConfig`'s logistic
+  hole rule), or one of SGBM's unchecked matches that replaced the pick (`prefer_unchecked`);
 - `border`: holes left of the right image (the network's x - d < 0), where `FusionConfig.border`
   decides; `rest`: rows without a trusted pixel.
 
@@ -40,7 +41,7 @@ from calibrate_fusion import ODOMETRY, d1_good, odometry_frames, synthetic_frame
 from real_frames import load_real_frame, real_frame_names  # noqa: E402
 from stereo_passes import passes  # noqa: E402
 
-REGIONS = ("trusted", "hole_network", "hole_fill", "border", "rest")
+REGIONS = ("trusted", "hole_network", "hole_fill", "hole_unchecked", "border", "rest")
 SYNTH_ROOT = Path(__file__).resolve().parents[1] / "runs" / "fusion-synth"
 
 
@@ -51,15 +52,17 @@ def error_breakdown(fused: np.ndarray, trusted: np.ndarray, took: np.ndarray, ne
 
     fused: (H, W) float px, the fused map; trusted: (H, W) bool SGBM's trusted pixels; took: (H, W)
     bool the hole pixels that took the network; net: (H, W) float px the network's raw disparity;
-    fill: (H, W) float px SGBM's row fill (`hole_runs`); target, target_valid: (H, W) the truth.
+    fill: (H, W) float px SGBM's row fill (`hole_runs`; a hole pixel that took neither it nor the
+    network took an unchecked match); target, target_valid: (H, W) the truth.
     """
     n = max(1, int(target_valid.sum()))
     bad = ~d1_good(fused, target) & target_valid
     answered = network_answered(net)
     has_fill = trusted.any(axis=1, keepdims=True)
     hole = ~trusted & answered & has_fill
-    regions = {"trusted": trusted, "hole_network": hole & took, "hole_fill": hole & ~took,
-               "border": ~trusted & ~answered & has_fill}
+    kept_fill = hole & ~took & (fused == fill)
+    regions = {"trusted": trusted, "hole_network": hole & took, "hole_fill": kept_fill,
+               "hole_unchecked": hole & ~took & ~kept_fill, "border": ~trusted & ~answered & has_fill}
     regions["rest"] = ~(regions["trusted"] | hole | regions["border"])
     out = {name: float((bad & mask).sum()) / n for name, mask in regions.items()}
     out["d1_all"] = float(bad.sum()) / n
@@ -101,13 +104,13 @@ def main() -> None:
     for name in args.sets.split(","):
         if name not in sources:
             raise SystemExit(f"unknown set {name!r}; choose from {', '.join(sources)}")
-        print(f"\n{name} (% of the pixels with a target)\n{'frame':<28}" + "".join(f"{c:>13}" for c in cols))
+        print(f"\n{name} (% of the pixels with a target)\n{'frame':<28}" + "".join(f"{c:>15}" for c in cols))
         rows = []
         for frame_id, frame, target, valid in sources[name]():
             p = passes(net, frame, cache / name if cache else None)
             rows.append(frame_breakdown(p, frame, target, valid, FusionConfig()))
-            print(f"{frame_id[:27]:<28}" + "".join(f"{100 * rows[-1][c]:>13.2f}" for c in cols), flush=True)
-        print(f"{'mean':<28}" + "".join(f"{100 * np.mean([r[c] for r in rows]):>13.2f}" for c in cols))
+            print(f"{frame_id[:27]:<28}" + "".join(f"{100 * rows[-1][c]:>15.2f}" for c in cols), flush=True)
+        print(f"{'mean':<28}" + "".join(f"{100 * np.mean([r[c] for r in rows]):>15.2f}" for c in cols))
 
 
 if __name__ == "__main__":

@@ -13,26 +13,27 @@ from fusion_errors import REGIONS, error_breakdown  # noqa: E402
 
 def test_error_breakdown_splits_the_wrong_pixels_by_region_and_counts_both_wrong_holes():
     # One row of 20 px, truth 4 px.  x 0-1: left of the right image for the network (x - d < 0);
-    # x 2-15: trusted (x 2 wrong); x 16-19: a hole where the network answered.
+    # x 2-14: trusted (x 2 wrong); x 15-19: a hole where the network answered.
     target = np.full((1, 20), 4.0, np.float32)
     trusted = np.zeros((1, 20), bool)
-    trusted[0, 2:16] = True
+    trusted[0, 2:15] = True
     net = np.full((1, 20), 4.0, np.float32)
     net[0, :2] = 10
     net[0, 17:] = 12
     fill = np.full((1, 20), 4.0, np.float32)
-    fill[0, [16, 18, 19]] = 12
+    fill[0, [15, 16, 18, 19]] = 12
     took = np.zeros((1, 20), bool)
     took[0, 16:18] = True  # x 16: the right pick (network); x 17: the wrong one (network, the fill was right)
     fused = np.where(took, net, fill)
     fused[0, 2] = 50  # a wrong trusted match
     fused[0, 0] = 10  # a wrong border guess
+    fused[0, 15] = 20  # neither the network nor the fill: an unchecked match (wrong; the network was right)
     out = error_breakdown(fused, trusted, took, net, fill, target, np.ones((1, 20), bool))
     assert out["trusted"] == 0.05 and out["border"] == 0.05
     assert out["hole_network"] == 0.05  # x 17
     assert out["hole_fill"] == 0.1  # x 18, 19: the fill kept, wrong
-    assert out["rest"] == 0.0
-    assert out["hole_oracle"] == 0.1  # x 18, 19: both candidates wrong; x 16, 17 had a right one
+    assert out["hole_unchecked"] == 0.05 and out["rest"] == 0.0
+    assert out["hole_oracle"] == 0.1  # x 18, 19: both candidates wrong; x 15-17 had a right one
     assert np.isclose(out["d1_all"], sum(out[r] for r in REGIONS))
 
 
