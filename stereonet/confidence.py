@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 
 from stereonet.errors import BackendError
+from stereonet.evaluate import d1_exceeds
 
 __all__ = ["ConfidenceConfig", "TERMS", "NETWORK_TERMS", "ROW_FILL_TERMS", "OPTIONAL_TERMS", "confidence_terms",
            "fill_jump_share", "frame_confidence", "zncc_at_disparity"]
@@ -53,8 +54,6 @@ NETWORK_TERMS = ("agreement", "net_lr")
 # Terms of a depth that is SGBM's trusted matches with its holes row-filled (the sgbm backend only).
 ROW_FILL_TERMS = ("fill_consistency",)
 OPTIONAL_TERMS = NETWORK_TERMS + ROW_FILL_TERMS
-# A jump between vertical neighbours counts when it would be a D1 error (KITTI: > 3 px and > 5 %).
-D1_PX, D1_REL = 3.0, 0.05
 
 
 @dataclass(frozen=True)
@@ -177,7 +176,7 @@ def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
 
 def fill_jump_share(disparity: np.ndarray, holes: np.ndarray) -> float:
     """The share of the (H - 1) x W vertically adjacent pixel pairs, at least one of them in `holes`,
-    whose disparities differ by a D1 error (> D1_PX px and > D1_REL of the larger one).
+    whose disparities differ by a D1 error (> 3 px and > 5 % of the larger one: `d1_exceeds`).
 
     disparity: (H, W) float px, a row-filled map (every pixel answered); holes: (H, W) bool, the
     pixels the fill set.  A fill that is right continues the rows above and below it; a wrong one
@@ -189,8 +188,7 @@ def fill_jump_share(disparity: np.ndarray, holes: np.ndarray) -> float:
     if disparity.shape[0] < 2:
         return 0.0
     a, b = disparity[1:].astype(np.float32), disparity[:-1].astype(np.float32)
-    gap = np.abs(a - b)
-    jump = (gap > np.float32(D1_PX)) & (gap > np.float32(D1_REL) * np.maximum(a, b))
+    jump = d1_exceeds(np.abs(a - b), np.maximum(a, b))
     return float(np.mean(jump & (holes[1:] | holes[:-1])))
 
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["fill_invalid", "disparity_metrics", "depth_metrics", "frame_metrics",
+__all__ = ["fill_invalid", "d1_exceeds", "disparity_metrics", "depth_metrics", "frame_metrics",
            "summarize", "METRICS", "MAX_DEPTH"]
 
 MAX_DEPTH = 80.0  # m: the usual cap of KITTI depth evaluation
@@ -33,6 +33,12 @@ def fill_invalid(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid, disp, fill).astype(np.float32)
 
 
+def d1_exceeds(err: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """bool, elementwise: a disparity error `err` (px, >= 0) is a D1 error against `reference` (px):
+    more than 3 px and more than 5 % of it (KITTI's D1 outlier).  Computed in err's dtype."""
+    return (err > 3) & (err > 0.05 * reference)
+
+
 def disparity_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     """EPE (px), D1-all (error > 3 px and > 5 % of GT), bad-1/2/3 (error > k px), fractions in [0, 1],
     over the pixels with GT (gt > 0).  pred, gt: (H, W) float px."""
@@ -42,7 +48,7 @@ def disparity_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     err = np.abs(pred[mask] - gt[mask])
     return {
         "epe": float(err.mean()),
-        "d1_all": float(((err > 3) & (err > 0.05 * gt[mask])).mean()),
+        "d1_all": float(d1_exceeds(err, gt[mask]).mean()),
         "bad1": float((err > 1).mean()),
         "bad2": float((err > 2).mean()),
         "bad3": float((err > 3).mean()),

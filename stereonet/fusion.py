@@ -62,7 +62,7 @@ import numpy as np
 
 from stereonet.confidence import zncc_at_disparity
 from stereonet.errors import BackendError
-from stereonet.evaluate import fill_invalid
+from stereonet.evaluate import d1_exceeds, fill_invalid
 from stereonet.sgbm import lr_check
 
 __all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "unchecked_wins",
@@ -182,6 +182,12 @@ def _patch_std(grey: np.ndarray, size: int = 7) -> np.ndarray:
     return np.sqrt(np.maximum(m2 - m * m, 0))
 
 
+def _texture_weight(grey: np.ndarray, cfg: FusionConfig) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: how textured each 7 x 7 patch is, min(1, std / cfg.texture_std) (a flat
+    patch matches at any disparity, so its photometric evidence counts for less)."""
+    return np.minimum(1.0, _patch_std(grey) / np.float32(cfg.texture_std))
+
+
 def _window_mean(a: np.ndarray, radius: int) -> np.ndarray:
     size = 2 * radius + 1
     return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
@@ -204,7 +210,7 @@ def fusion_features(left: np.ndarray, right: np.ndarray, trusted_disp: np.ndarra
     """
     runs = hole_runs(trusted_disp, trusted)
     fill = runs["fill"]
-    tex = np.minimum(1.0, _patch_std(left) / np.float32(cfg.texture_std))
+    tex = _texture_weight(left, cfg)
     z_net = zncc_at_disparity(left, right, net) * tex
     z_fill = zncc_at_disparity(left, right, fill) * tex
     h, w = net.shape
@@ -236,12 +242,6 @@ def network_probability(features: np.ndarray, cfg: FusionConfig) -> np.ndarray:
     return (1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))).astype(np.float32)
 
 
-def _d1_apart(value: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """(H, W) bool: `value` is off `reference` by more than 3 px and more than 5 % of it (the D1 sense)."""
-    err = np.abs(value - reference)
-    return (err > 3) & (err > 0.05 * reference)
-
-
 def unchecked_wins(left: np.ndarray, right: np.ndarray, pick: np.ndarray, raw: np.ndarray, texture: np.ndarray,
                    margin: float) -> np.ndarray:
     """(H, W) bool: where SGBM's unchecked match `raw` (px, <= 0: none) should replace `pick` (px).
@@ -251,7 +251,7 @@ def unchecked_wins(left: np.ndarray, right: np.ndarray, pick: np.ndarray, raw: n
     near-equal value would only trade noise; 5 % of the pick).
     """
     gain = (zncc_at_disparity(left, right, raw) - zncc_at_disparity(left, right, pick)) * texture
-    return (raw > 0) & (gain > np.float32(margin)) & _d1_apart(raw, pick)
+    return (raw > 0) & (gain > np.float32(margin)) & d1_exceeds(np.abs(raw - pick), pick)
 
 
 def right_to_left(d_r: np.ndarray) -> np.ndarray:
@@ -298,7 +298,7 @@ def prefer_unchecked(left: np.ndarray, right: np.ndarray, disp: np.ndarray, wher
     at the `where` pixels where it `unchecked_wins` (cfg.unchecked_margin), the next one against
     what the ones before left.
     """
-    texture = np.minimum(1.0, _patch_std(left) / np.float32(cfg.texture_std))
+    texture = _texture_weight(left, cfg)
     replaced = np.zeros(disp.shape, bool)
     for other in candidates:
         better = where & unchecked_wins(left, right, disp, other, texture, cfg.unchecked_margin)

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from pipeline.cli import main
 from pipeline.depth.backends import make_backend
 from pipeline.depth.scores import evaluate_frames
-from stereonet.evaluate import depth_metrics, disparity_metrics, fill_invalid, frame_metrics, summarize
+from stereonet.evaluate import d1_exceeds, depth_metrics, disparity_metrics, fill_invalid, frame_metrics, summarize
 
 from _stereonet_helpers import make_frame
 
@@ -81,3 +81,9 @@ def test_cli_eval_errors(synth_root, tmp_path):
     assert res.exit_code == 1 and "nope.pt: no such checkpoint file" in res.output
     res = CliRunner().invoke(main, ["stereonet", "eval", str(synth_root), "--backend", "sgbm", "--split", "nope"])
     assert res.exit_code == 1 and "no frames in split 'nope'" in res.output
+
+
+def test_d1_exceeds_needs_both_3_px_and_5_percent():
+    err = np.array([3.0, 3.5, 3.5, 5.0, 5.0], np.float32)
+    ref = np.array([10.0, 60.0, 80.0, 99.0, 101.0], np.float32)  # 5 %: 0.5, 3, 4, 4.95, 5.05 px
+    assert d1_exceeds(err, ref).tolist() == [False, True, False, True, False]
