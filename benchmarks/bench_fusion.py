@@ -36,11 +36,10 @@ from stereonet.fusion import BORDER_RULES, FusionConfig
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from real_frames import KITTI_FRAMES, load_real_frame, real_frame_names  # noqa: E402
 from stereo_passes import from_passes, passes  # noqa: E402
-from synth_frames import synthetic_manifest  # noqa: E402
+from synth_frames import FUSION_SYNTH_ROOT, synthetic_manifest  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "fusion_real.json"
 BACKENDS = ("sgbm", "stereonet", "fused")
-SYNTH_ROOT = Path(__file__).resolve().parents[1] / "runs" / "fusion-synth"  # calibrate_fusion.py's scenes
 
 
 def score(net, frame, cache: Path | None, fusion: FusionConfig) -> dict[str, float]:
@@ -52,7 +51,7 @@ def score(net, frame, cache: Path | None, fusion: FusionConfig) -> dict[str, flo
 
 def synthetic_rows(net, count: int, cache: Path | None, fusion: FusionConfig) -> dict[str, dict[str, float]]:
     """D1-all per backend on `count` synthetic scenes (exact GT), one table."""
-    man = synthetic_manifest(SYNTH_ROOT, max(count, 12), "1242x375", 2020, "stereo2015")
+    man = synthetic_manifest(FUSION_SYNTH_ROOT, max(count, 12), "1242x375", 2020, "stereo2015")
     rows = {}
     for i in range(min(count, len(man))):
         frame = man.load_frame(i)

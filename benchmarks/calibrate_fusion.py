@@ -57,7 +57,7 @@ from stereonet.sgbm import SgbmConfig, lr_check, sgbm_disparity
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from stereo_passes import network_answer, passes  # noqa: E402
-from synth_frames import synthetic_manifest  # noqa: E402
+from synth_frames import FUSION_SYNTH_ROOT, synthetic_manifest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ODOMETRY = REPO.parent / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
@@ -185,7 +185,7 @@ def fit_sets(data: dict[str, list[dict]], columns: list[int]) -> tuple[np.ndarra
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=None, help="stereonet checkpoint (default: the shipped one)")
-    parser.add_argument("--synth-root", default=str(REPO / "runs/fusion-synth"))
+    parser.add_argument("--synth-root", default=str(FUSION_SYNTH_ROOT))
     parser.add_argument("--synth-frames", type=int, default=12)
     parser.add_argument("--synth-seed", type=int, default=2020)
     parser.add_argument("--odometry", default=str(ODOMETRY))

@@ -50,11 +50,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_confidence import BAD_D1, spearman  # noqa: E402
 from degrade import KINDS, degraded_copies  # noqa: E402
 from stereo_passes import from_passes, passes  # noqa: E402
+from synth_frames import FUSION_SYNTH_ROOT  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "fill_consistency.json"
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 ODOMETRY = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo" / "dataset"
-SYNTHETIC = Path(__file__).resolve().parents[1] / "runs" / "fusion-synth"
 GRID = {"fill_jump_max": (0.05, 0.1, 0.2), "weight": (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)}
 STRONGER = {f"{kind}-{levels[-1]:g}" for kind, levels in KINDS.items()}  # each kind's worse level, as copies are tagged
 
@@ -116,7 +116,7 @@ def score(synthetic: pd.DataFrame, unlabelled: pd.DataFrame, fill_jump_max: floa
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--synthetic", default=str(SYNTHETIC), help="synthetic root with exact GT")
+    parser.add_argument("--synthetic", default=str(FUSION_SYNTH_ROOT), help="synthetic root with exact GT")
     parser.add_argument("--frames", type=int, default=12, help="synthetic frames used (each with its 8 copies)")
     parser.add_argument("--unlabelled", default=str(ODOMETRY), help="real frames without GT")
     parser.add_argument("--copies-of", type=int, default=5,

@@ -40,9 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calibrate_fusion import ODOMETRY, d1_good, odometry_frames, synthetic_frames  # noqa: E402
 from real_frames import load_real_frame, real_frame_names  # noqa: E402
 from stereo_passes import passes  # noqa: E402
+from synth_frames import FUSION_SYNTH_ROOT  # noqa: E402
 
 REGIONS = ("trusted", "hole_network", "hole_fill", "hole_unchecked", "border", "rest")
-SYNTH_ROOT = Path(__file__).resolve().parents[1] / "runs" / "fusion-synth"
 
 
 def error_breakdown(fused: np.ndarray, trusted: np.ndarray, took: np.ndarray, net: np.ndarray, fill: np.ndarray,
@@ -97,7 +97,7 @@ def main() -> None:
     cv2.setNumThreads(1)
     net = StereoNetBackend(default_checkpoint(args.checkpoint), "cpu")
     cache = Path(args.cache) if args.cache else None
-    sources = {"synthetic": lambda: ((f.frame_id, f, t, v) for f, t, v in synthetic_frames(SYNTH_ROOT, 12, 2020)),
+    sources = {"synthetic": lambda: ((f.frame_id, f, t, v) for f, t, v in synthetic_frames(FUSION_SYNTH_ROOT, 12, 2020)),
                "odometry": lambda: ((f.frame_id, f, t, v) for f, t, v in odometry_frames(ODOMETRY, 20, cache)),
                "real": real_gt_frames}
     cols = ("d1_all",) + REGIONS + ("hole_oracle",)

@@ -13,7 +13,11 @@ from click.testing import CliRunner
 from pipeline.cli import main as cli
 from pipeline.inputs.manifest import Manifest, manifest_or_root
 
-__all__ = ["synthetic_manifest"]
+__all__ = ["synthetic_manifest", "FUSION_SYNTH_ROOT"]
+
+# The 12 KITTI-sized synthetic scenes (seed 2020) on which fusion and confidence choices are made
+# without the real GT frames (calibrate_fusion.py, bench_fusion.py, fusion_errors.py, fit_fill_consistency.py).
+FUSION_SYNTH_ROOT = Path(__file__).resolve().parents[1] / "runs" / "fusion-synth"
 
 
 def synthetic_manifest(root: Path, frames: int, size: str, seed: int, layout: str) -> Manifest:

@@ -57,8 +57,8 @@ __all__ = ["LabellingError", "LabelRunConfig", "RunSummary", "run_labelling", "m
 # --synthetic ... --fit), chosen without the real GT frames; checked on them and their degraded copies
 # after.  `make labels` passes it for every stereo backend, 0 for DEPTH=gt (SGBM, without network terms,
 # ranked real frames poorly when it was set and got 0; with its fill_consistency term it meets the target
-# only just, and its threshold check holds at 0.59, so it filters too; tests/test_make_labels.py).  The command's own default keeps every frame: a barely trained network
-# or tiny synthetic scenes score below it.
+# only just, and its threshold check holds at 0.59, so it filters too; tests/test_make_labels.py).  The
+# command's own default keeps every frame: a barely trained network or tiny synthetic scenes score below it.
 KITTI_MIN_CONFIDENCE = 0.59
 DEFAULT_MIN_CONFIDENCE = 0.0
 

@@ -337,7 +337,7 @@ def _check_entries(directory: Path, where: str, index: dict, facts: dict[str, di
             if fact and key in index and index[key] != fact[key]:
                 add(name, f"{key} {fact[key]!r} differs from the index's {index[key]!r}")
     total = sum(int(e.get("frames", 0)) for e in entries.values())
-    if "num_frames" not in index and where.endswith(".json") and Path(where).match(PART_PATTERN):
+    if "num_frames" not in index and Path(where).match(PART_PATTERN):
         # Parts written before the writer recorded the field: nothing is wrong with the shards.
         add("num_frames", f"missing, the shards listed hold {total}: a part written before qseg recorded it "
                           "(rerunning the task rewrites the part and keeps its shards; `qseg-pipeline index` "
