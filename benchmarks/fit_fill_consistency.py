@@ -42,7 +42,7 @@ import pandas as pd
 from pipeline.base.io_utils import atomic_write_text
 from pipeline.inputs.manifest import manifest_or_root
 from pipeline.labelling.run import KITTI_MIN_CONFIDENCE
-from stereonet.confidence import TERMS, ConfidenceConfig, fill_jump_share, frame_confidence
+from stereonet.confidence import TERMS, ConfidenceConfig, fill_consistency, fill_jump_share, frame_confidence
 from stereonet.evaluate import disparity_metrics
 from stereonet.sgbm import SgbmConfig, lr_check
 
@@ -87,9 +87,9 @@ def confidences(rows: pd.DataFrame, fill_jump_max: float, weight: float) -> np.n
     weights = dict(zip(TERMS, ConfidenceConfig().weights), fill_consistency=weight)
     cfg = replace(ConfidenceConfig(), fill_jump_max=fill_jump_max, weights=tuple(weights[t] for t in TERMS))
     shared = [t for t in ("exposure", "texture", "sgbm_density", "photometric") if t in rows]
-    fill = np.clip(1 - rows["fill_jump_share"].to_numpy() / fill_jump_max, 0.0, 1.0)
-    return np.array([frame_confidence({**{t: r[t] for t in shared}, "fill_consistency": float(f)}, cfg)
-                     for (_, r), f in zip(rows.iterrows(), fill)])
+    return np.array([frame_confidence({**{t: r[t] for t in shared},
+                                       "fill_consistency": fill_consistency(r["fill_jump_share"], fill_jump_max)}, cfg)
+                     for _, r in rows.iterrows()])
 
 
 def score(synthetic: pd.DataFrame, unlabelled: pd.DataFrame, fill_jump_max: float, weight: float,

@@ -45,7 +45,7 @@ from stereonet.errors import BackendError
 from stereonet.evaluate import d1_exceeds
 
 __all__ = ["ConfidenceConfig", "TERMS", "NETWORK_TERMS", "ROW_FILL_TERMS", "OPTIONAL_TERMS", "confidence_terms",
-           "fill_jump_share", "frame_confidence", "zncc_at_disparity"]
+           "fill_jump_share", "fill_consistency", "frame_confidence", "zncc_at_disparity"]
 
 TERMS = ("exposure", "texture", "sgbm_density", "photometric", "agreement", "net_lr", "fill_consistency")
 # Terms only a backend with a network can compute; a backend without one (sgbm) leaves them out of
@@ -192,6 +192,12 @@ def fill_jump_share(disparity: np.ndarray, holes: np.ndarray) -> float:
     return float(np.mean(jump & (holes[1:] | holes[:-1])))
 
 
+def fill_consistency(share: float, fill_jump_max: float) -> float:
+    """The `fill_consistency` term of a frame whose `fill_jump_share` is `share`: 1 - share / fill_jump_max,
+    clipped to [0, 1]."""
+    return min(1.0, max(0.0, 1.0 - share / fill_jump_max))
+
+
 def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
                      sgbm_trusted: np.ndarray, cfg: ConfidenceConfig, sgbm: np.ndarray | None = None,
                      net: np.ndarray | None = None, net_right: np.ndarray | None = None,
@@ -240,5 +246,5 @@ def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         out["net_lr"] = float(np.mean(inside & (np.abs(at - net) <= cfg.net_lr_px)))
     if row_filled:
         share = fill_jump_share(np.where(np.isfinite(disparity), disparity, 0), ~sgbm_trusted)
-        out["fill_consistency"] = min(1.0, max(0.0, 1.0 - share / cfg.fill_jump_max))
+        out["fill_consistency"] = fill_consistency(share, cfg.fill_jump_max)
     return out
