@@ -79,9 +79,8 @@ def score_frame(name: str, backend, seeds: int, figure: bool = False) -> dict:
     frame = load_real_frame(name)
     fused = backend(frame)
     gt = depth_from_disparity(frame.gt_disparity, frame.gt_disparity > 0, frame.calib.fx, frame.calib.baseline)
-    ref, ref_fit = segment_depth(gt.depth, gt.valid, frame.calib,
-                                 LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance),
-                                 seed=frame_seed(frame.frame_id))
+    ref_cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance)
+    ref, ref_fit = segment_depth(gt.depth, gt.valid, frame.calib, ref_cfg, seed=frame_seed(frame.frame_id))
     cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["fused"].disparity_tolerance)
 
     def score(label: np.ndarray) -> float:
@@ -93,7 +92,6 @@ def score_frame(name: str, backend, seeds: int, figure: bool = False) -> dict:
               for k in range(seeds)]
     by_seed = [score(label) for label, _ in fitted]
     oracle = segment(fused.depth, fused.valid, frame.calib, ref_fit.plane, cfg, fused.uncertainty)
-    ref_cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance)
     by_ref_seed = [score(segment_depth(gt.depth, gt.valid, frame.calib, ref_cfg, frame_seed(frame.frame_id) + k)[0])
                    for k in range(1, seeds)]
     row = {"frame": name, "fitted": by_seed[0], "gt_plane": score(oracle), "seeds": by_seed,
