@@ -57,6 +57,10 @@ OUT = Path(__file__).resolve().parent / "out" / "confidence.json"
 BAD_D1 = 0.40  # copies above this D1-all must be dropped
 
 
+# Terms whose weight fit() holds: each has its own script, which chooses it with its scale.
+HELD_TERMS = ROW_FILL_TERMS + ("sharpness",)
+
+
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     """Spearman's rank correlation (average ranks for ties)."""
     ra, rb = pd.Series(a).rank().to_numpy(), pd.Series(b).rank().to_numpy()
@@ -124,11 +128,12 @@ def check(rows: pd.DataFrame, cfg: ConfidenceConfig, threshold: float) -> dict:
 
 def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, float]:
     """The grid weights (0, 0.5, 1, 2 per term of TERMS) with the best worst-case Spearman over the
-    backends, and their threshold.  The ROW_FILL_TERMS (the sgbm backend's alone) keep base's weights:
-    they are chosen for sgbm by benchmarks/fit_fill_consistency.py."""
+    backends, and their threshold.  The HELD_TERMS keep base's weights: the ROW_FILL_TERMS (the sgbm
+    backend's alone) are chosen for sgbm by benchmarks/fit_fill_consistency.py, `sharpness` (with
+    its reference) by benchmarks/fit_sharpness.py."""
     grid = [0.0, 0.5, 1.0, 2.0]
     fixed = dict(zip(TERMS, base.weights))
-    axes = [[fixed[t]] if t in ROW_FILL_TERMS else grid for t in TERMS]
+    axes = [[fixed[t]] if t in HELD_TERMS else grid for t in TERMS]
     combos = np.array([w for w in itertools.product(*axes) if any(w)])
     worst, mean_rho = np.full(len(combos), np.inf), np.zeros(len(combos))
     for _, part in rows.groupby("backend", sort=False):

@@ -83,8 +83,9 @@ def measure(root: Path, n: int, copies_of: set[int], cache: Path | None) -> pd.D
 
 
 def confidences(rows: pd.DataFrame, fill_jump_max: float, weight: float) -> np.ndarray:
-    """Each row's sgbm confidence with fill_consistency at this scale and weight (the other weights: defaults)."""
-    weights = dict(zip(TERMS, ConfidenceConfig().weights), fill_consistency=weight)
+    """Each row's sgbm confidence with fill_consistency at this scale and weight (the other weights:
+    defaults, but `sharpness` 0: it came after this choice, which the script reproduces)."""
+    weights = dict(zip(TERMS, ConfidenceConfig().weights), fill_consistency=weight, sharpness=0.0)
     cfg = replace(ConfidenceConfig(), fill_jump_max=fill_jump_max, weights=tuple(weights[t] for t in TERMS))
     shared = [t for t in ("exposure", "texture", "sgbm_density", "photometric") if t in rows]
     return np.array([frame_confidence({**{t: r[t] for t in shared},

@@ -10,6 +10,10 @@ wrong, so a change aimed at one of them is judged by that one's share:
 - `border`: holes left of the right image (the network's x - d < 0), where `FusionConfig.border`
   decides; `rest`: rows without a trusted pixel.
 
+A pixel's region is named by what it held before the hole median settled the map (`hole_median`);
+whether it is wrong, by the final map.  `median_fixed` and `median_broke` count the target pixels
+the median turned from wrong to right and from right to wrong.
+
 Each share is the region's wrong pixels (D1: error > 3 px and > 5 %) over all pixels with a target,
 so the shares add up to the frame's D1-all.  `hole_oracle` is what a perfect per-pixel pick between
 the two hole candidates would leave wrong in the answered holes (both candidates wrong): the
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -45,22 +50,25 @@ from synth_frames import FUSION_SYNTH_ROOT  # noqa: E402
 REGIONS = ("trusted", "hole_network", "hole_fill", "hole_unchecked", "border", "rest")
 
 
-def error_breakdown(fused: np.ndarray, trusted: np.ndarray, took: np.ndarray, net: np.ndarray, fill: np.ndarray,
-                    target: np.ndarray, target_valid: np.ndarray) -> dict[str, float]:
+def error_breakdown(fused: np.ndarray, pick: np.ndarray, trusted: np.ndarray, took: np.ndarray, net: np.ndarray,
+                    fill: np.ndarray, target: np.ndarray, target_valid: np.ndarray) -> dict[str, float]:
     """{region: share of the target pixels that lie in it and are wrong} for REGIONS, plus "d1_all"
-    (their sum) and "hole_oracle" (answered hole pixels where both the network and the fill are wrong).
+    (their sum), "hole_oracle" (answered hole pixels where both the network and the fill are wrong),
+    "median_fixed" and "median_broke" (pixels wrong in `pick` and right in `fused`, and the reverse).
 
-    fused: (H, W) float px, the fused map; trusted: (H, W) bool SGBM's trusted pixels; took: (H, W)
+    fused: (H, W) float px, the fused map; pick: (H, W) float px, the same before the hole median
+    (which names each pixel's region); trusted: (H, W) bool SGBM's trusted pixels; took: (H, W)
     bool the hole pixels that took the network; net: (H, W) float px the network's raw disparity;
     fill: (H, W) float px SGBM's row fill (`hole_runs`; a hole pixel that took neither it nor the
     network took an unchecked match); target, target_valid: (H, W) the truth.
     """
     n = max(1, int(target_valid.sum()))
     bad = ~d1_good(fused, target) & target_valid
+    bad_pick = ~d1_good(pick, target) & target_valid
     answered = network_answered(net)
     has_fill = trusted.any(axis=1, keepdims=True)
     hole = ~trusted & answered & has_fill
-    kept_fill = hole & ~took & (fused == fill)
+    kept_fill = hole & ~took & (pick == fill)
     regions = {"trusted": trusted, "hole_network": hole & took, "hole_fill": kept_fill,
                "hole_unchecked": hole & ~took & ~kept_fill, "border": ~trusted & ~answered & has_fill}
     regions["rest"] = ~(regions["trusted"] | hole | regions["border"])
@@ -68,6 +76,8 @@ def error_breakdown(fused: np.ndarray, trusted: np.ndarray, took: np.ndarray, ne
     out["d1_all"] = float(bad.sum()) / n
     both_wrong = hole & target_valid & ~d1_good(net, target) & ~d1_good(fill, target)
     out["hole_oracle"] = float(both_wrong.sum()) / n
+    out["median_fixed"] = float((bad_pick & ~bad).sum()) / n
+    out["median_broke"] = float((~bad_pick & bad).sum()) / n
     return out
 
 
@@ -75,10 +85,11 @@ def frame_breakdown(p: dict[str, np.ndarray], frame, target: np.ndarray, target_
                     cfg: FusionConfig) -> dict[str, float]:
     """error_breakdown of one frame from its passes (benchmarks/stereo_passes.py), as the fused backend fuses it."""
     grey = [cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in (frame.left, frame.right)]
-    fused, trusted, took = fused_disparity(grey[0], grey[1], p["d_l"], p["d_r"], p["net_l"], p["net_r"],
-                                           SgbmConfig().lr_tolerance, cfg)
+    args = (grey[0], grey[1], p["d_l"], p["d_r"], p["net_l"], p["net_r"], SgbmConfig().lr_tolerance)
+    fused, trusted, took = fused_disparity(*args, cfg)
+    pick, _, _ = fused_disparity(*args, replace(cfg, hole_median_passes=0))
     fill = hole_runs(np.where(trusted, p["d_l"], 0).astype(np.float32), trusted)["fill"]
-    return error_breakdown(fused, trusted, took, p["net_l"], fill, target, target_valid)
+    return error_breakdown(fused, pick, trusted, took, p["net_l"], fill, target, target_valid)
 
 
 def real_gt_frames():
@@ -100,7 +111,7 @@ def main() -> None:
     sources = {"synthetic": lambda: ((f.frame_id, f, t, v) for f, t, v in synthetic_frames(FUSION_SYNTH_ROOT, 12, 2020)),
                "odometry": lambda: ((f.frame_id, f, t, v) for f, t, v in odometry_frames(ODOMETRY, 20, cache)),
                "real": real_gt_frames}
-    cols = ("d1_all",) + REGIONS + ("hole_oracle",)
+    cols = ("d1_all",) + REGIONS + ("hole_oracle", "median_fixed", "median_broke")
     for name in args.sets.split(","):
         if name not in sources:
             raise SystemExit(f"unknown set {name!r}; choose from {', '.join(sources)}")

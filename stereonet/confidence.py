@@ -19,7 +19,13 @@ signals that need no GT, each a share in [0, 1]:
   along each row): 1 - `fill_jump_share` / `fill_jump_max`, clipped to [0, 1].  The row fill is
   where SGBM's errors are, and a wrong fill rarely agrees with the rows above and below it: a frame
   whose filled map jumps by a D1 error (> 3 px and > 5 %) between vertical neighbours, next to a
-  hole, is one whose fill is wrong.
+  hole, is one whose fill is wrong;
+- `sharpness`: min(1, `sharpness_ratio` / `sharpness_ref`), the left image's finest detail against
+  the next coarser band's (`sharpness_ratio`; a ratio, so exposure and contrast cancel).  A blurred
+  frame (defocus, rain on the lens, motion) still matches everywhere, smoothly and wrongly: SGBM
+  stays dense and the photometric match is high, so nothing else above says it.  A sharp camera
+  frame sits at the cap (KITTI odometry frames: 0.64 to 0.67 against the reference 0.5), noise only
+  raises the ratio, and the cap keeps it from being rewarded.
 
 and maps them to one number, their weighted geometric mean `confidence = prod(term ** weight) ** (1 /
 sum(weight))` (any one term near 0 pulls the frame down, however good the others are).  A term only
@@ -45,9 +51,10 @@ from stereonet.errors import BackendError
 from stereonet.evaluate import d1_exceeds
 
 __all__ = ["ConfidenceConfig", "TERMS", "NETWORK_TERMS", "ROW_FILL_TERMS", "OPTIONAL_TERMS", "confidence_terms",
-           "fill_jump_share", "fill_consistency", "frame_confidence", "zncc_at_disparity"]
+           "fill_jump_share", "fill_consistency", "frame_confidence", "sharpness_ratio", "zncc_at_disparity"]
 
-TERMS = ("exposure", "texture", "sgbm_density", "photometric", "agreement", "net_lr", "fill_consistency")
+TERMS = ("exposure", "texture", "sgbm_density", "photometric", "agreement", "net_lr", "fill_consistency",
+         "sharpness")
 # Terms only a backend with a network can compute; a backend without one (sgbm) leaves them out of
 # its terms, and `frame_confidence` then leaves them and their weights out of the mean.
 NETWORK_TERMS = ("agreement", "net_lr")
@@ -70,6 +77,7 @@ class ConfidenceConfig:
     net_lr_px: px within which the network's left view and its right view agree at the match (`net_lr`).
     fill_jump_max: the `fill_jump_share` (a share of the frame's vertical pixel pairs) at which
         `fill_consistency` reaches 0.  Default 0.1.
+    sharpness_ref: the `sharpness_ratio` at and above which `sharpness` is 1.  Default 0.5.
     weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default
         (0.5, 0, 2, 0, 2, 2, 8): exposure, SGBM density, agreement and the network's left-right
         consistency; the best worst-case Spearman rank correlation with D1-all over the three
@@ -83,7 +91,11 @@ class ConfidenceConfig:
         threshold rule 0.03 clear there, keep 20 real KITTI odometry frames without GT 0.03 above
         the threshold and 5 of them above their copies at each degradation's stronger level
         (`benchmarks/fit_fill_consistency.py`); chosen without the real GT frames, then checked on
-        them (sgbm Spearman 0.804, 0.607 without).
+        them (sgbm Spearman 0.804, 0.607 without).  And `sharpness` with weight 1 (sharpness_ref
+        0.5), for every backend: the best worst-case Spearman over the three backends of a grid
+        (weight 0, 0.5, 1, 2; sharpness_ref 0.3 to 0.6), every other weight held, on the 6
+        synthetic scenes and 48 copies above (`benchmarks/fit_sharpness.py`), chosen without the
+        real GT frames; the real GT frames were scored only after.
     """
 
     dark_level: int = 10
@@ -93,7 +105,8 @@ class ConfidenceConfig:
     agree_px: float = 3.0
     net_lr_px: float = 1.0
     fill_jump_max: float = 0.1
-    weights: tuple[float, ...] = (0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 8.0)
+    sharpness_ref: float = 0.5
+    weights: tuple[float, ...] = (0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 8.0, 1.0)
 
     def __post_init__(self) -> None:
         if not 0 <= self.dark_level < self.bright_level <= 255:
@@ -103,7 +116,7 @@ class ConfidenceConfig:
             raise BackendError(f"confidence texture_gradient must be a finite number >= 0, got {self.texture_gradient}")
         if not -1 <= self.zncc_min <= 1:
             raise BackendError(f"confidence zncc_min must be in [-1, 1], got {self.zncc_min}")
-        for name in ("agree_px", "net_lr_px", "fill_jump_max"):
+        for name in ("agree_px", "net_lr_px", "fill_jump_max", "sharpness_ref"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise BackendError(f"confidence {name} must be a finite number > 0, got {value!r}")
@@ -174,6 +187,17 @@ def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
     return np.where(denom > 1e-3, cov / np.maximum(denom, 1e-3), 0).astype(np.float32)
 
 
+def sharpness_ratio(grey: np.ndarray) -> float:
+    """The finest detail of a grey image (H, W) against the next band: mean |g - G1 * g| / mean |G1 * g -
+    G3 * g|, G_s a Gaussian blur of sigma s px (0 for a flat image: a second band under 0.001 grey levels).  Exposure and contrast scale both
+    bands alike and cancel; a blur removes the first band before the second; noise adds to the first."""
+    g = grey.astype(np.float32)
+    b1 = cv2.GaussianBlur(g, (0, 0), 1.0)
+    b3 = cv2.GaussianBlur(g, (0, 0), 3.0)
+    coarse = float(np.mean(np.abs(b1 - b3)))
+    return float(np.mean(np.abs(g - b1))) / coarse if coarse > 1e-3 else 0.0
+
+
 def fill_jump_share(disparity: np.ndarray, holes: np.ndarray) -> float:
     """The share of the (H - 1) x W vertically adjacent pixel pairs, at least one of them in `holes`,
     whose disparities differ by a D1 error (> 3 px and > 5 % of the larger one: `d1_exceeds`).
@@ -232,7 +256,8 @@ def confidence_terms(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         photometric = float(np.mean(zncc[look] >= np.float32(cfg.zncc_min)))
     else:
         photometric = 0.0
-    out = {"exposure": exposure, "texture": texture, "sgbm_density": density, "photometric": photometric}
+    out = {"exposure": exposure, "texture": texture, "sgbm_density": density, "photometric": photometric,
+           "sharpness": min(1.0, sharpness_ratio(gl) / cfg.sharpness_ref)}
     if sgbm is not None and net is not None:
         # Of SGBM's trusted matches (right on all but a few % of them on KITTI), the share the network
         # reproduces: a frame where the two independent matchers agree is one where both work.

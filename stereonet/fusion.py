@@ -41,6 +41,12 @@ the border rule below: `prefer_unchecked`): a failed left-right check says the t
 not which of them is wrong, and the image match of a textured patch says it better than the hole
 rule's priors.  Smooth candidates (a row's interpolation, the nearer bound) gain nothing by this
 test: a ZNCC comparison only ranks values that are matches.
+Last, the hole values settle (`hole_median`): a 5 x 5 median of the fused map, repeated
+`hole_median_passes` times, replaces every hole pixel's value while SGBM's trusted matches and the
+unchecked matches that won stay as they are.  The hole rule decides pixel by pixel, so its picks
+form speckle where the two candidates are close in evidence (an isolated network value in a run of
+fill, or the reverse), and its edges between candidates wander; the median takes the value most of
+the neighbourhood agrees on and, repeated, carries the anchored matches a few pixels into the hole.
 Left of where the right camera sees (the network's x - d < 0: no match exists, so SGBM has none and
 the photometric evidence is void) both candidates are guesses.  The row fill copies the first
 matched pixel to its right, the farther of what bounds the run; the network sees the surface from
@@ -66,7 +72,8 @@ from stereonet.evaluate import d1_exceeds, fill_invalid
 from stereonet.sgbm import lr_check
 
 __all__ = ["FEATURES", "FusionConfig", "hole_runs", "fusion_features", "network_probability", "unchecked_wins",
-           "right_to_left", "prefer_unchecked", "fuse_holes", "fused_disparity", "network_answered", "BORDER_RULES"]
+           "right_to_left", "prefer_unchecked", "hole_median", "fuse_holes", "fused_disparity", "network_answered",
+           "BORDER_RULES"]
 
 BORDER_RULES = ("nearer", "network", "fill")
 FEATURES = ("bias", "zncc_gain", "zncc_net", "zncc_fill", "texture", "lr_occluded", "lr_other",
@@ -93,6 +100,8 @@ class FusionConfig:
         by more than this and the two differ in the D1 sense (`unchecked_wins`); None: never.
     unchecked_right: whether SGBM's right-view match, carried into the left view (`right_to_left`),
         is tried the same way after the left view's (needs unchecked_margin).
+    hole_median_passes: how many times the 5 x 5 median of `hole_median` runs over the holes at the
+        end, SGBM's trusted matches and the unchecked matches that won held fixed; 0: never.
     """
 
     # The first 14: fitted by benchmarks/calibrate_fusion.py (12 synthetic scenes, seed 2020, and the 20
@@ -119,6 +128,14 @@ class FusionConfig:
     unchecked_margin: float | None = 0.0
     # Chosen the same way: hole D1-all without it 0.090 / 0.219.
     unchecked_right: bool = True
+    # Chosen on the 12 synthetic scenes and the 20 odometry pairs (D1-all of the whole map, the
+    # odometry pairs' target only in holes): 0 / 4 / 8 / 16 / 32 / 64 passes give 3.79 / 3.63 / 3.59 /
+    # 3.57 / 3.55 / 3.53 % and 2.48 / 2.18 / 2.14 / 2.13 / 2.12 / 2.12 %; 32, where the odometry
+    # pairs stop gaining.  Holding the unchecked matches fixed too was chosen on the same sets (3.57 /
+    # 2.13 % at 16 passes against 3.62 / 2.15 % with only the trusted fixed).  The real GT frames were
+    # printed in the same runs; no choice went against the GT-free sets (docs/BENCHMARKS.md, "Settling
+    # the holes").
+    hole_median_passes: int = 32
 
     def __post_init__(self) -> None:
         coefficients = tuple(float(c) for c in self.coefficients)
@@ -141,6 +158,9 @@ class FusionConfig:
             raise BackendError(f"fusion unchecked_margin must be None or a number in [0, 2) (a ZNCC gain), got {m!r}")
         if not isinstance(self.unchecked_right, bool):
             raise BackendError(f"fusion unchecked_right must be true or false, got {self.unchecked_right!r}")
+        n = self.hole_median_passes
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 1000:
+            raise BackendError(f"fusion hole_median_passes must be an integer in [0, 1000], got {n!r}")
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -307,6 +327,16 @@ def prefer_unchecked(left: np.ndarray, right: np.ndarray, disp: np.ndarray, wher
     return disp, replaced
 
 
+def hole_median(disp: np.ndarray, fixed: np.ndarray, passes: int) -> np.ndarray:
+    """(H, W) float32 px: `disp` ((H, W) px, dense) after `passes` rounds of a 5 x 5 median
+    (cv2.medianBlur, the border replicated), each round replacing every pixel that is not `fixed`
+    ((H, W) bool: the anchors) by the median of its window in the map the round before."""
+    out = disp.astype(np.float32)
+    for _ in range(passes):
+        out = np.where(fixed, out, cv2.medianBlur(out, 5))
+    return out
+
+
 def network_answered(net: np.ndarray) -> np.ndarray:
     """(H, W) bool: where the network's disparity (H, W) names a pixel of the right image (x - d >= 0,
     d > 0, finite).  Elsewhere its value is a guess: the right camera saw nothing there."""
@@ -328,7 +358,9 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
     one of them); in every hole of a row with a trusted pixel SGBM's unchecked matches, d_l and then
     `right_to_left(d_r)` (if cfg.unchecked_right), replace that value where they match the images
     better (`prefer_unchecked`; not if cfg.unchecked_margin is None); what is left (rows without a
-    trusted pixel) takes its row's nearest answered neighbour (`stereonet.evaluate.fill_invalid`)."""
+    trusted pixel) takes its row's nearest answered neighbour (`stereonet.evaluate.fill_invalid`);
+    last, the 5 x 5 median of `hole_median` runs cfg.hole_median_passes times over everything but
+    the trusted pixels and the unchecked matches that won."""
     trusted = lr_check(d_l, d_r, lr_tolerance)
     net_valid = network_answered(net)
     answer = np.where(net_valid, net, 0).astype(np.float32)
@@ -340,9 +372,11 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
         border = net if cfg.border == "network" else np.maximum(net, np.where(answered, disp, 0))
         disp = np.where(guess, border, disp).astype(np.float32)
         answered |= guess
+    replaced = np.zeros(trusted.shape, bool)
     if cfg.unchecked_margin is not None:
         candidates = [d_l] + ([right_to_left(d_r)] if cfg.unchecked_right else [])
         hole = ~trusted & trusted.any(axis=1, keepdims=True)
         disp, replaced = prefer_unchecked(left, right, disp, hole, candidates, cfg)
         took = took & ~replaced
-    return fill_invalid(disp, answered), trusted, took
+    disp = hole_median(fill_invalid(disp, answered), trusted | replaced, cfg.hole_median_passes)
+    return disp, trusted, took

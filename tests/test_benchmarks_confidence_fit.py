@@ -36,7 +36,7 @@ def _rows() -> pd.DataFrame:
 
 def test_fit_finds_the_terms_that_rank_the_frames_and_a_threshold_between():
     rows = _rows()
-    no_fill = ConfidenceConfig(weights=(0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0))
+    no_fill = ConfidenceConfig(weights=(0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 0.0, 0.0))
     cfg, threshold = fit(rows, no_fill)
     w = dict(zip(TERMS, cfg.weights))
     assert w["sgbm_density"] > 0 and w["agreement"] + w["sgbm_density"] > 0
@@ -46,17 +46,19 @@ def test_fit_finds_the_terms_that_rank_the_frames_and_a_threshold_between():
         assert res[backend]["spearman"] == pytest.approx(1.0)
         assert res[backend]["untouched_kept"] == 3 and res[backend]["bad_dropped"] == res[backend]["bad"] > 0
     # A weighting on noise ranks worse.
-    noisy = ConfidenceConfig(weights=(2.0, 2.0, 0.0, 2.0, 0.0, 0.0, 0.0))
+    noisy = ConfidenceConfig(weights=(2.0, 2.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0))
     assert check(rows, noisy, 0.0)["fused"]["spearman"] < 0.9
 
 
-def test_fit_keeps_the_row_fill_weight_it_is_given():
-    """fill_consistency (sgbm's alone) is chosen by benchmarks/fit_fill_consistency.py, not by this grid:
-    the fit keeps base's weight for it, and the noise it is here costs sgbm its exact ranking."""
+def test_fit_keeps_the_row_fill_and_sharpness_weights_it_is_given():
+    """fill_consistency (sgbm's alone) is chosen by benchmarks/fit_fill_consistency.py and sharpness by
+    benchmarks/fit_sharpness.py, not by this grid: the fit keeps base's weights for them, and the noise
+    they are here costs sgbm its exact ranking."""
     rows = _rows()
     cfg, _ = fit(rows, ConfidenceConfig())
     w = dict(zip(TERMS, cfg.weights))
     assert w["fill_consistency"] == ConfidenceConfig().weights[TERMS.index("fill_consistency")] > 0
+    assert w["sharpness"] == ConfidenceConfig().weights[TERMS.index("sharpness")] > 0
     assert w["sgbm_density"] > 0
     res = check(rows, cfg, 0.0)
     assert res["sgbm"]["spearman"] < 1.0  # with the noise held in, sgbm ranks worse than the exact 1 without it

@@ -21,7 +21,7 @@ from stereo_passes import from_passes, passes  # noqa: E402
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("weights", [None, (0.5, 0.5, 2.0, 2.0, 1.0, 1.0, 0.0)], ids=["default", "net_lr"])
+@pytest.mark.parametrize("weights", [None, (0.5, 0.5, 2.0, 2.0, 1.0, 1.0, 0.0, 1.0)], ids=["default", "net_lr"])
 def test_from_passes_gives_each_backends_own_disparity_and_confidence(tmp_path, weights):
     ckpt = tmp_path / "net.pt"
     save_checkpoint(ckpt, build_model(small_config()), step=0)

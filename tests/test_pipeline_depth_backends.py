@@ -118,11 +118,16 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     net = network(frame)
     assert fused.valid.all()  # every pixel answers, the left border included
     np.testing.assert_array_equal(fused.disparity[classic.valid], classic.disparity[classic.valid])
-    # In SGBM's holes each pixel is the network's value, SGBM's own row fill or one of SGBM's unchecked
-    # matches (the left view's, the right view's carried over; stereonet.fusion); at the image border
-    # (the network's x - d < 0) the nearer of its guess there and the fill, or an unchecked match.
-    from stereonet.fusion import right_to_left
+    # Before the hole median (hole_median_passes 0), in SGBM's holes each pixel is the network's value,
+    # SGBM's own row fill or one of SGBM's unchecked matches (the left view's, the right view's carried
+    # over; stereonet.fusion); at the image border (the network's x - d < 0) the nearer of its guess
+    # there and the fill, or an unchecked match.  The median (the default) then changes holes only.
+    from stereonet.fusion import FusionConfig, right_to_left
     from stereonet.sgbm import sgbm_both_views
+
+    picked = make_backend("fused", checkpoint=ckpt, device="cpu", fusion=FusionConfig(hole_median_passes=0))(frame)
+    np.testing.assert_array_equal(picked.disparity[classic.valid], fused.disparity[classic.valid])
+    assert (picked.disparity != fused.disparity).any()
 
     filled = fill_invalid(classic.disparity, classic.valid)
     hole = ~classic.valid & classic.valid.any(axis=1, keepdims=True)
@@ -130,11 +135,11 @@ def test_fused_backend_is_dense_and_keeps_sgbm_where_it_is_trusted(tmp_path):
     border = hole & ~net.valid
     assert border.any()
     d_l, d_r = sgbm_both_views(frame.left, frame.right, SgbmConfig())
-    took_net = np.isclose(fused.disparity, net.disparity)
-    took_fill = np.isclose(fused.disparity, filled)
-    took_sgbm = np.isclose(fused.disparity, d_l) | np.isclose(fused.disparity, right_to_left(d_r))
+    took_net = np.isclose(picked.disparity, net.disparity)
+    took_fill = np.isclose(picked.disparity, filled)
+    took_sgbm = np.isclose(picked.disparity, d_l) | np.isclose(picked.disparity, right_to_left(d_r))
     assert (took_net | took_fill | took_sgbm)[hole & ~border].all()
-    assert (np.isclose(fused.disparity, np.maximum(guess, filled)) | took_sgbm)[border].all()
+    assert (np.isclose(picked.disparity, np.maximum(guess, filled)) | took_sgbm)[border].all()
     assert 0 < fused.confidence["confidence"] <= 1 and set(fused.confidence["terms"]) >= {"sgbm_density"}
     # The network terms: computed by the backends with a network, left out by sgbm (it has none).
     assert {"agreement", "net_lr"} <= set(fused.confidence["terms"]) and "agreement" in net.confidence["terms"]

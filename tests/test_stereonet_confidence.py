@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stereonet.confidence import (NETWORK_TERMS, ROW_FILL_TERMS, TERMS, ConfidenceConfig, confidence_terms, fill_jump_share,
-                                  frame_confidence, zncc_at_disparity)
+                                  frame_confidence, sharpness_ratio, zncc_at_disparity)
 from stereonet.errors import BackendError
 
 
@@ -19,7 +19,7 @@ def _pair(shift: int = 4, size: tuple[int, int] = (40, 80), seed: int = 0) -> tu
 
 
 def test_frame_confidence_is_the_weighted_geometric_mean_of_clipped_terms():
-    cfg = ConfidenceConfig(weights=(1.0, 0.0, 2.0, 0.5, 0.0, 0.0, 0.0))
+    cfg = ConfidenceConfig(weights=(1.0, 0.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0))
     terms = {"exposure": 0.9, "sgbm_density": 0.5, "photometric": 0.64}  # texture: weight 0, may be missing
     assert frame_confidence(terms, cfg) == pytest.approx((0.9 * 0.25 * 0.8) ** (1 / 3.5))
     assert frame_confidence({**terms, "exposure": 1.7}, cfg) == pytest.approx((0.25 * 0.8) ** (1 / 3.5))  # clipped
@@ -33,9 +33,11 @@ def test_frame_confidence_is_the_weighted_geometric_mean_of_clipped_terms():
         frame_confidence({**terms, "photometric": float("nan")}, cfg)
 
 
-@pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0, 0.0, 0.0, 0.0)}, {"weights": (0,) * 7},
-                                 {"weights": (0.5, 0.0, 2.0, 0.0, 2.0, 2.0)},  # six: a weight per term, the fill's too
+@pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)},
+                                 {"weights": (0,) * 8},
+                                 {"weights": (0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 8.0)},  # seven: a weight per term, sharpness's too
                                  {"agree_px": 0.0}, {"net_lr_px": float("nan")}, {"fill_jump_max": 0.0},
+                                 {"sharpness_ref": 0.0},
                                  {"dark_level": 200, "bright_level": 100}, {"zncc_min": 1.5},
                                  {"texture_gradient": float("inf")}])
 def test_config_refuses_bad_values_naming_them(bad):
@@ -72,13 +74,13 @@ def test_terms_follow_the_depth_and_the_image():
 
 
 def test_network_terms_left_out_only_for_a_backend_without_a_network():
-    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0))
+    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0))
     base = {"exposure": 0.81, "sgbm_density": 0.64}
     # sgbm: no agreement term, so the mean is over exposure and density alone, with their weights.
     assert frame_confidence(base, cfg) == pytest.approx((0.81 * 0.64) ** 0.5)
     assert frame_confidence({**base, "agreement": 0.25}, cfg) == pytest.approx((0.81 * 0.64 * 0.25 ** 2) ** 0.25)
     with pytest.raises(BackendError, match="no weighted term"):
-        frame_confidence({}, ConfidenceConfig(weights=(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)))
+        frame_confidence({}, ConfidenceConfig(weights=(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)))
     with pytest.raises(BackendError, match="exposure"):  # a term every backend has is never skipped
         frame_confidence({"sgbm_density": 0.5}, cfg)
 
@@ -148,7 +150,7 @@ def test_fill_consistency_only_for_a_row_filled_sgbm_depth_and_falls_with_its_st
 
 
 def test_a_missing_fill_term_is_left_out_with_its_weight():
-    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.0))
+    cfg = ConfidenceConfig(weights=(1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.0, 0.0))
     base = {"exposure": 0.81, "sgbm_density": 0.64}
     assert frame_confidence(base, cfg) == pytest.approx((0.81 * 0.64) ** 0.5)  # fused / stereonet: no fill term
     assert frame_confidence({**base, "fill_consistency": 0.5}, cfg) == pytest.approx((0.81 * 0.64 * 0.25) ** 0.25)
@@ -163,3 +165,27 @@ def test_provenance_of_a_backend_that_does_not_row_fill_leaves_the_fill_term_out
     assert "fill_jump_max" not in other and set(other["weights"]) == set(TERMS) - set(ROW_FILL_TERMS)
     assert {k: v for k, v in full.items() if k not in ("fill_jump_max", "weights")} == \
            {k: v for k, v in other.items() if k != "weights"}
+
+
+def test_sharpness_falls_with_blur_and_not_with_exposure_or_noise():
+    import cv2
+
+    rng = np.random.default_rng(3)
+    # A scene with detail at every scale: noise blurred by several widths, summed.
+    base = sum(cv2.GaussianBlur(rng.normal(0, 40, (120, 200)).astype(np.float32), (0, 0), s) * s for s in (0.5, 1, 2, 4))
+    sharp = np.clip(base + 128, 0, 255).astype(np.uint8)
+    blurred = cv2.GaussianBlur(sharp, (0, 0), 3.0)
+    darker = np.round(sharp.astype(np.float32) * 0.5).astype(np.uint8)
+    noisy = np.clip(sharp + rng.normal(0, 12, sharp.shape), 0, 255).astype(np.uint8)
+    r = sharpness_ratio(sharp)
+    assert sharpness_ratio(blurred) < 0.5 * r
+    assert sharpness_ratio(darker) == pytest.approx(r, rel=0.1)  # a ratio: exposure cancels
+    assert sharpness_ratio(noisy) > r
+    assert sharpness_ratio(np.full((20, 30), 90, np.uint8)) == 0.0  # a flat image has no detail
+    # The term: the ratio against the reference, capped at 1 (noise is not rewarded).
+    valid, trusted, disp = np.ones(sharp.shape, bool), np.ones(sharp.shape, bool), np.zeros(sharp.shape, np.float32)
+    cfg = ConfidenceConfig(sharpness_ref=r)
+    assert confidence_terms(sharp, sharp, disp, valid, trusted, cfg)["sharpness"] == pytest.approx(1.0)
+    assert confidence_terms(noisy, noisy, disp, valid, trusted, cfg)["sharpness"] == 1.0
+    assert confidence_terms(blurred, blurred, disp, valid, trusted, cfg)["sharpness"] == pytest.approx(
+        sharpness_ratio(blurred) / r)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from stereonet.errors import BackendError
-from stereonet.fusion import (FEATURES, FusionConfig, fuse_holes, fused_disparity, fusion_features, hole_runs,
-                              network_answered, prefer_unchecked, right_to_left, unchecked_wins)
+from stereonet.fusion import (FEATURES, FusionConfig, fuse_holes, fused_disparity, fusion_features, hole_median,
+                              hole_runs, network_answered, prefer_unchecked, right_to_left, unchecked_wins)
 
 
 def test_hole_runs_give_the_background_fill_width_gap_and_openness():
@@ -70,7 +70,8 @@ def test_fuse_holes_leaves_the_fill_where_the_network_did_not_answer():
 @pytest.mark.parametrize("bad", [{"coefficients": (1.0,)}, {"threshold": 1.0}, {"density_radius": 0},
                                  {"texture_std": 0.0}, {"coefficients": (float("nan"),) * len(FEATURES)},
                                  {"unchecked_margin": -0.1}, {"unchecked_margin": 2.0}, {"unchecked_margin": True},
-                                 {"unchecked_right": "yes"}])
+                                 {"unchecked_right": "yes"}, {"hole_median_passes": -1},
+                                 {"hole_median_passes": 1.5}, {"hole_median_passes": True}])
 def test_config_refuses_bad_values(bad):
     with pytest.raises(BackendError, match="fusion"):
         FusionConfig(**bad)
@@ -129,8 +130,9 @@ def test_the_image_border_takes_the_nearer_of_the_networks_guess_and_the_row_fil
     coeffs = _coefficients(-5.0)  # holes inside the image keep the fill
 
     def fuse(rule: str) -> np.ndarray:
-        # unchecked_margin None: the right view (truth everywhere) would otherwise correct the border (tested below).
-        cfg = FusionConfig(coefficients=coeffs, border=rule, unchecked_margin=None)
+        # unchecked_margin None: the right view (truth everywhere) would otherwise correct the border (tested
+        # below); hole_median_passes 0: the rule's own values, before the median settles them.
+        cfg = FusionConfig(coefficients=coeffs, border=rule, unchecked_margin=None, hole_median_passes=0)
         disp, _, took = fused_disparity(left, right, d_l, truth, net, net, 1.0, cfg)
         assert not took[border].any()  # a guess is not a network match
         assert (disp[trusted] == truth[trusted]).all()
@@ -210,3 +212,35 @@ def test_the_image_border_takes_the_right_views_match_where_it_matches_better():
     rows = np.r_[3:5, 6:21]  # row 5 has no trusted pixel, so no fill and no unchecked rule
     assert np.allclose(disp[rows, 4:8], truth[rows, 4:8]) and not took[:, :8].any()
     assert (disp[rows, :3] == 12.0).all()  # x - 4 < 0: the right view never saw these pixels
+
+
+def test_hole_median_settles_speckle_and_keeps_the_anchors():
+    disp = np.full((20, 30), 10.0, np.float32)
+    fixed = np.zeros(disp.shape, bool)
+    fixed[:, :8] = True
+    disp[:, :8] = 4.0  # an anchored surface at 4 px ...
+    disp[3, 2] = 50.0  # ... with one wild anchor, which stays
+    disp[10, 20] = disp[15, 25] = 30.0  # speckle in the hole
+    disp[:, 8:10] = 30.0  # a thin wrong band along the anchors
+    assert (hole_median(disp, fixed, 0) == disp).all()
+    out = hole_median(disp, fixed, 4)
+    assert (out[fixed] == disp[fixed]).all()
+    assert out[10, 20] == 10.0 and out[15, 25] == 10.0  # one value against 24 neighbours
+    assert (out[2:18, 8:10] != 30.0).all()  # the band sits between 4 and 10 px, not on its own value
+    assert (out[:, 14:] == 10.0).all()  # away from the edge, the hole's own value is kept
+
+
+def test_fused_disparity_settles_hole_speckle_and_keeps_trusted_pixels():
+    left, right, _, trusted, truth = _scene()
+    d_l = np.where(trusted, truth, -1).astype(np.float32)
+    net = truth + 8.0  # wrong, and taken everywhere in the holes ...
+    net[:, 22:38] = truth[:, 22:38]  # ... but right in the hole's core,
+    net[10, 30] = truth[10, 30] + 9.0  # bar one speckle
+    coeffs = _coefficients(5.0)
+    raw, _, _ = fused_disparity(left, right, d_l, truth, net, net, 1.0,
+                                FusionConfig(coefficients=coeffs, unchecked_margin=None, hole_median_passes=0))
+    settled, trusted_out, took = fused_disparity(left, right, d_l, truth, net, net, 1.0,
+                                                 FusionConfig(coefficients=coeffs, unchecked_margin=None))
+    assert raw[10, 30] == truth[10, 30] + 9.0 and settled[10, 30] == truth[10, 30]
+    assert (settled[trusted_out] == truth[trusted_out]).all()
+    assert took[10, 30]  # the pick is reported as the rule made it
