@@ -348,7 +348,8 @@ def fused_disparity(left: np.ndarray, right: np.ndarray, d_l: np.ndarray, d_r: n
                     net_right: np.ndarray, lr_tolerance: float, cfg: FusionConfig
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The fused backend's disparity from its passes: ((H, W) float32 px, 100 % dense; (H, W) bool
-    SGBM's trusted pixels; (H, W) bool the hole pixels that took the network's match).
+    SGBM's trusted pixels; (H, W) bool the hole pixels that took the network's match: the hole rule's pick,
+    before the median settled the values).
 
     left, right: (H, W) grey; d_l, d_r: SGBM's unchecked disparities of both views (<= 0: no
     match); net, net_right: the network's of both views, as it predicted them (guesses included).
