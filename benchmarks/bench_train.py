@@ -37,7 +37,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from labels.classes import CLASS_NAMES  # noqa: E402
-from labels.metrics import CLASS_NAMES  # noqa: E402
 from pipeline import __version__  # noqa: E402
 from pipeline.report import paper_figures as paper  # noqa: E402
 from pipeline.base.io_utils import atomic_write_text  # noqa: E402
@@ -145,7 +144,7 @@ def beside_paper(result: dict) -> str:
     lines.append("| paper sparse predicted | " + " | ".join(f"{v:.1f}" for v in paper.TABLE3_LEVEL_PERCENT["sparse18"])
                  + " |")
     h, w = ev["sparse"]["image_size"]
-    lines += ["", f"| Table IV | GFLOPs | at | params (M) | peak memory |", "|---" * 5 + "|"]
+    lines += ["", "| Table IV | GFLOPs | at | params (M) | peak memory |", "|---" * 5 + "|"]
     lines += [f"| {name} | {e['table4']['gflops_per_frame']:.1f} (2 per multiply-add) | {w}x{h} | "
               f"{e['table4']['params_m']:.1f} | {e['table4']['peak_memory_mb']:.0f} MiB (CPU RSS) |" for name, e in ours]
     lines += [f"| {name} | {paper.TABLE4_COST[k]['gflops']:.0f} (convention not stated) | not stated | "

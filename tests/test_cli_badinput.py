@@ -6,7 +6,6 @@ multi-sentence checkpoint messages); the other bad-input cases have tests in the
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import pytest
 import torch

@@ -3,7 +3,6 @@ runs that refuse to clobber each other, one-line errors, torchrun."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
