@@ -6,7 +6,6 @@ multi-sentence checkpoint messages); the other bad-input cases have tests in the
 
 from __future__ import annotations
 
-
 import pytest
 import torch
 from click.testing import CliRunner

@@ -125,6 +125,33 @@ def test_workers_do_not_change_the_weights(tmp_path):
     assert _equal(*(_weights(p) for p in runs))
 
 
+_WORKERS_AFTER_OPENCV = """
+import sys
+from pathlib import Path
+import cv2
+import numpy as np
+sys.path.insert(0, sys.argv[2])
+from test_pipeline_stereo_streaming import QUIET, _cfg, _frames
+from _stereonet_helpers import small_config
+from pipeline.depth.training import train
+from pipeline.depth.training_data import FrameListSource
+from stereonet.objective import LossConfig
+cv2.setNumThreads(2)
+for _ in range(5):  # the parent's OpenCV pool has run on 2 threads before the workers fork
+    cv2.GaussianBlur(np.random.rand(1000, 1000).astype(np.float32), (0, 0), 3)
+train(FrameListSource(_frames()), Path(sys.argv[1]), _cfg(steps=2, workers=2), small_config(), LossConfig(), {}, **QUIET)
+assert cv2.getNumThreads() == 2  # the parent's count is back
+print("trained")
+"""
+
+
+def test_data_workers_start_after_the_parent_ran_opencv_on_several_threads(tmp_path):
+    # A forked worker that set OpenCV's thread count waited forever on the parent's pool threads.
+    proc = subprocess.run([sys.executable, "-c", _WORKERS_AFTER_OPENCV, str(tmp_path / "run"),
+                           str(Path(__file__).resolve().parent)], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0 and "trained" in proc.stdout, proc.stderr[-2000:]
+
+
 def test_a_run_resumed_after_a_crash_ends_bit_identical_to_an_uninterrupted_one(tmp_path, monkeypatch):
     torch.set_num_threads(1)
     source = FrameListSource(_frames())

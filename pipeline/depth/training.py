@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 from pipeline.base.distributed import DistContext, all_reduce_sum, cleanup_distributed, setup_distributed, wrap_model
 from pipeline.base.errors import PipelineError, TrainingDiverged
+from pipeline.base.fork_threads import one_opencv_thread
 from pipeline.depth.proxy_cache import ProxyCache
 from pipeline.base.run_lock import hold_run_lock
 from pipeline.depth.checkpoint import load_init, read_checkpoint, save_checkpoint
@@ -223,11 +224,9 @@ def _warn(message: str) -> None:
 
 
 def _worker_init(_worker_id: int) -> None:
-    # each data worker computes on one core: the training process keeps its own threads
-    import cv2
-
+    # Each data worker computes on one core: the training process keeps its own threads.  OpenCV's
+    # one thread comes from the parent, set around the fork (`_batches`): setting it here can hang.
     torch.set_num_threads(1)
-    cv2.setNumThreads(1)
 
 
 def _batches(source: FrameSource, cfg: TrainConfig, crop: tuple[int, int], start: int, rank: int,
@@ -236,8 +235,10 @@ def _batches(source: FrameSource, cfg: TrainConfig, crop: tuple[int, int], start
     data = StereoBatches(source, cfg.batch_size, crop, cfg.flip_prob, cfg.seed, rank, proxies)
     if cfg.workers == 0:
         return (data[s] for s in range(start, cfg.steps))
-    return iter(DataLoader(data, batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
-                           worker_init_fn=_worker_init, prefetch_factor=2))
+    loader = DataLoader(data, batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
+                        worker_init_fn=_worker_init, prefetch_factor=2)
+    with one_opencv_thread():  # iter() forks the workers
+        return iter(loader)
 
 
 class _BadFrameLog:

@@ -29,6 +29,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator
 
 from pipeline.base.errors import PipelineError
+from pipeline.base.fork_threads import one_opencv_thread
 from pipeline.labelling.work import FrameOutcome, FrameWork
 
 __all__ = ["WorkerLost", "outcomes"]
@@ -78,16 +79,10 @@ def _start_workers(pool: ProcessPoolExecutor) -> None:
 
     Each worker computes on one torch and one OpenCV thread: the run's parallelism is its worker
     processes, and N workers that each spread SGBM and torch over every core would oversubscribe
-    the machine N times.  OpenCV's count is set before the fork, not in the worker: there,
-    cv2.setNumThreads can wait forever on the parent's pool threads, which a fork does not copy."""
-    import cv2
-
-    ours = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
+    the machine N times.  OpenCV's count is set before the fork, not in the worker
+    (`pipeline.base.fork_threads`)."""
+    with one_opencv_thread():
         pool.submit(int, 0).result()
-    finally:
-        cv2.setNumThreads(ours)
 
 
 def _call(step: str, arg: Any) -> FrameOutcome:
