@@ -77,7 +77,8 @@ def main() -> None:
     parser.add_argument("--rows", required=True, help="bench_confidence.py's JSON of a synthetic run")
     parser.add_argument("--synthetic", default=str(FUSION_SYNTH_ROOT), help="the synthetic root those rows came from")
     parser.add_argument("--frames", type=int, default=6, help="synthetic frames the rows cover")
-    parser.add_argument("--unlabelled", default=str(ODOMETRY), help="real frames without GT, for their untouched ratios")
+    parser.add_argument("--unlabelled", default=str(ODOMETRY),
+                        help="real frames without GT, for their untouched ratios")
     parser.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
     rows = pd.DataFrame(json.loads(Path(args.rows).read_text())["rows"]).drop(columns=["sharpness"], errors="ignore")
@@ -99,8 +100,9 @@ def main() -> None:
     pick = near.loc[near["mean"].idxmax()]
     print(f"\npick: sharpness_ref {pick['sharpness_ref']}, weight {pick['weight']} (worst {pick['worst']:.3f}, "
           f"mean {pick['mean']:.3f})")
-    atomic_write_text(args.out, json.dumps({"grid": grid, "pick": {k: float(pick[k]) for k in ("sharpness_ref", "weight")},
-                                            "odometry_untouched_ratio": odometry}, indent=1))
+    chosen = {k: float(pick[k]) for k in ("sharpness_ref", "weight")}
+    atomic_write_text(args.out, json.dumps({"grid": grid, "pick": chosen, "odometry_untouched_ratio": odometry},
+                                           indent=1))
     print(f"wrote {args.out}")
 
 

@@ -79,7 +79,7 @@ class ConfidenceConfig:
         `fill_consistency` reaches 0.  Default 0.1.
     sharpness_ref: the `sharpness_ratio` at and above which `sharpness` is 1.  Default 0.5.
     weights: the weight of each term of TERMS in the geometric mean (0: not used).  Default
-        (0.5, 0, 2, 0, 2, 2, 8): exposure, SGBM density, agreement and the network's left-right
+        (0.5, 0, 2, 0, 2, 2, 8, 1): exposure, SGBM density, agreement and the network's left-right
         consistency; the best worst-case Spearman rank correlation with D1-all over the three
         backends (ties within 0.005: the best mean) on 6 synthetic 1242x375 scenes (seed 2020) and
         48 degraded copies of them, shipped checkpoint (a grid of 0, 0.5, 1, 2 per term;
@@ -189,8 +189,9 @@ def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
 
 def sharpness_ratio(grey: np.ndarray) -> float:
     """The finest detail of a grey image (H, W) against the next band: mean |g - G1 * g| / mean |G1 * g -
-    G3 * g|, G_s a Gaussian blur of sigma s px (0 for a flat image: a second band under 0.001 grey levels).  Exposure and contrast scale both
-    bands alike and cancel; a blur removes the first band before the second; noise adds to the first."""
+    G3 * g|, G_s a Gaussian blur of sigma s px (0 for a flat image: a second band under 0.001 grey
+    levels).  Exposure and contrast scale both bands alike and cancel; a blur removes the first band
+    before the second; noise adds to the first."""
     g = grey.astype(np.float32)
     b1 = cv2.GaussianBlur(g, (0, 0), 1.0)
     b3 = cv2.GaussianBlur(g, (0, 0), 3.0)

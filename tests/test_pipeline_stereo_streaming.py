@@ -139,7 +139,8 @@ from stereonet.objective import LossConfig
 cv2.setNumThreads(2)
 for _ in range(5):  # the parent's OpenCV pool has run on 2 threads before the workers fork
     cv2.GaussianBlur(np.random.rand(1000, 1000).astype(np.float32), (0, 0), 3)
-train(FrameListSource(_frames()), Path(sys.argv[1]), _cfg(steps=2, workers=2), small_config(), LossConfig(), {}, **QUIET)
+train(FrameListSource(_frames()), Path(sys.argv[1]), _cfg(steps=2, workers=2), small_config(), LossConfig(), {},
+      **QUIET)
 assert cv2.getNumThreads() == 2  # the parent's count is back
 print("trained")
 """

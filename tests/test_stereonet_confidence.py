@@ -35,7 +35,8 @@ def test_frame_confidence_is_the_weighted_geometric_mean_of_clipped_terms():
 
 @pytest.mark.parametrize("bad", [{"weights": (1.0, 1.0)}, {"weights": (1.0, -1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)},
                                  {"weights": (0,) * 8},
-                                 {"weights": (0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 8.0)},  # seven: a weight per term, sharpness's too
+                                 # seven: one weight per term is owed, sharpness's too
+                                 {"weights": (0.5, 0.0, 2.0, 0.0, 2.0, 2.0, 8.0)},
                                  {"agree_px": 0.0}, {"net_lr_px": float("nan")}, {"fill_jump_max": 0.0},
                                  {"sharpness_ref": 0.0},
                                  {"dark_level": 200, "bright_level": 100}, {"zncc_min": 1.5},
@@ -172,7 +173,8 @@ def test_sharpness_falls_with_blur_and_not_with_exposure_or_noise():
 
     rng = np.random.default_rng(3)
     # A scene with detail at every scale: noise blurred by several widths, summed.
-    base = sum(cv2.GaussianBlur(rng.normal(0, 40, (120, 200)).astype(np.float32), (0, 0), s) * s for s in (0.5, 1, 2, 4))
+    noise = [rng.normal(0, 40, (120, 200)).astype(np.float32) for _ in range(4)]
+    base = sum(cv2.GaussianBlur(n, (0, 0), s) * s for n, s in zip(noise, (0.5, 1, 2, 4)))
     sharp = np.clip(base + 128, 0, 255).astype(np.uint8)
     blurred = cv2.GaussianBlur(sharp, (0, 0), 3.0)
     darker = np.round(sharp.astype(np.float32) * 0.5).astype(np.uint8)
