@@ -21,11 +21,13 @@ that SGBM trusted), which is what the tolerance has to cover.  The GT only score
 frame-to-frame jitter of the plane fitted to the fused depth (the car's height over the road hardly
 changes in 0.1 s) for each tolerance.
 
-    python benchmarks/bench_label_ceiling.py [--work runs/default] [--checkpoint CKPT] [--odometry]
+    python benchmarks/bench_label_ceiling.py [--work runs/default] [--checkpoint CKPT] [--odometry] [--figure PNG]
 
 `--work`: a `bench_default_labels.py --work` folder; each frame then uses the network adapted to it
 there (what `make labels` used), and its stored labels are checked against the in-process ones.
-Without it, every frame uses `--checkpoint` (default: the shipped network, no adaptation).
+Without it, every frame uses `--checkpoint` (default: the shipped network, no adaptation).  `--figure`
+draws, per frame, the painted leaves of the reference, of the default path, of perfect depth with the
+reference's plane, and of the reference with its worst other seed.
 Prints markdown tables, writes benchmarks/out/label_ceiling.json.
 """
 
@@ -37,6 +39,7 @@ import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from labels.calibration import Calibration
@@ -46,6 +49,7 @@ from labels.ground import frame_seed
 from labels.metrics import confusion_matrix, iou_per_class, mean_iou
 from labels.quadtree import compile_quadtree, decode_quadtree
 from labels.segment import segment, segment_depth
+from pipeline.base.draw import colourise, save_png, tile, titled
 from pipeline.base.frames import StereoFrame
 from pipeline.base.io_utils import atomic_write_text
 from pipeline.depth.backends import make_backend
@@ -61,6 +65,8 @@ OUT = Path(__file__).resolve().parent / "out" / "label_ceiling.json"
 ODOMETRY = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 WORK_TAGS = {name: name.lower().replace(" ", "-") for name in KITTI_FRAMES}  # bench_default_labels' folders
 TOLERANCES = (1.0, 0.5, 0.25)
+PANEL = (440, 128)  # W, H of each figure panel
+FIGURE_CASES = ("default", "GT depth, reference plane")  # drawn beside the reference and its worst other seed
 
 
 @dataclass(frozen=True)
@@ -144,7 +150,7 @@ def frame_checkpoint(work: Path, name: str) -> Path:
     return Path(depth.get("stereonet", depth)["checkpoint"])
 
 
-def score_frame(name: str, checkpoint: str | None, work: Path | None, seeds: int = 4) -> dict:
+def score_frame(name: str, checkpoint: str | None, work: Path | None, seeds: int = 4, figure: bool = False) -> dict:
     frame = load_real_frame(name)
     if work is not None:
         checkpoint = str(frame_checkpoint(work, name))
@@ -160,20 +166,32 @@ def score_frame(name: str, checkpoint: str | None, work: Path | None, seeds: int
              "GT depth": (perfect, fused_cfg, None), "GT depth, reference plane": (perfect, fused_cfg, ref_fit.plane),
              "GT depth, 0.5 px": (perfect, half, None), "fused, 0.5 px": (fused, half, None)}
     row: dict = {"frame": name, "checkpoint": checkpoint, "miou": {}, "iou": {}}
+    drawn = [(f"{name}: the reference (--depth gt)", ref_leaves, None)]  # (title, painted leaves, leaf mIoU)
     for case, (x, cfg, plane) in cases.items():
         label, leaves = painted_leaves(x, cfg, plane)
         cm = confusion_matrix(leaves, ref_leaves)
         row["miou"][case] = mean_iou(cm)
+        if case in FIGURE_CASES:
+            drawn.append((case, leaves, row["miou"][case]))
         row["iou"][case] = dict(zip(CLASS_NAMES, map(float, iou_per_class(cm))))
         if case == "default" and work is not None:
             row["matches_stored_run"] = bool(np.array_equal(label, stored_label(work / WORK_TAGS[name] / "fused")))
-    others = [mean_iou(confusion_matrix(painted_leaves(replace(ref, seed=ref.seed + k), ref_cfg)[1], ref_leaves))
-              for k in range(1, seeds + 1)]
+    other_leaves = [painted_leaves(replace(ref, seed=ref.seed + k), ref_cfg)[1] for k in range(1, seeds + 1)]
+    others = [mean_iou(confusion_matrix(leaves, ref_leaves)) for leaves in other_leaves]
     row["reference_seeds"] = others
     if others:
         row["miou"]["reference, other seeds"] = min(others)
+        drawn.append(("the reference, its worst other seed", other_leaves[int(np.argmin(others))], min(others)))
+    if figure:
+        row["panels"] = [panel(leaves, title, miou) for title, leaves, miou in drawn]
     row["road_error_px"] = road_disparity_error(fused, ref, ref_label)
     return row
+
+
+def panel(leaves: np.ndarray, title: str, miou: float | None) -> np.ndarray:
+    """One figure panel: painted leaves in the class colours, titled (with the leaf mIoU if given)."""
+    rgb = cv2.resize(colourise(leaves), PANEL, interpolation=cv2.INTER_NEAREST)
+    return titled(rgb, title if miou is None else f"{title}: {100 * miou:.1f} %")
 
 
 def odometry_jitter(checkpoint: str | None) -> dict[str, dict[str, float]]:
@@ -216,11 +234,13 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None, help="the network without --work (default: shipped)")
     parser.add_argument("--seeds", type=int, default=4, help="the reference's other RANSAC seeds to try")
     parser.add_argument("--odometry", action="store_true", help="also the plane jitter on the odometry pairs")
+    parser.add_argument("--figure", default=None, help="also draw every frame's painted leaves into this PNG")
     parser.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
-    rows = []
+    rows, panels = [], []
     for name in KITTI_FRAMES:
-        rows.append(score_frame(name, args.checkpoint, args.work, args.seeds))
+        rows.append(score_frame(name, args.checkpoint, args.work, args.seeds, figure=bool(args.figure)))
+        panels += rows[-1].pop("panels", [])
         print(f"{name}: " + ", ".join(f"{c} {100 * v:.1f}" for c, v in rows[-1]["miou"].items()), flush=True)
     mismatched = [r["frame"] for r in rows if r.get("matches_stored_run") is False]
     if mismatched:
@@ -233,6 +253,9 @@ def main() -> None:
               "mean": {c: float(np.mean([r["miou"][c] for r in rows])) for c in rows[0]["miou"]}}
     atomic_write_text(args.out, json.dumps(report, indent=1))
     print(f"\nwrote {args.out}")
+    if args.figure:
+        save_png(args.figure, tile(panels, cols=len(panels) // len(rows)))
+        print(f"wrote {args.figure}")
 
 
 if __name__ == "__main__":
