@@ -59,10 +59,9 @@ from pipeline.labelling.work import frame_geometry, target_size
 from pipeline.shards.store import ShardReader, read_index
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from real_frames import KITTI_FRAMES, REALDATA, load_real_frame  # noqa: E402
+from real_frames import KITTI_FRAMES, ODOMETRY_ROOT, load_real_frame  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "label_ceiling.json"
-ODOMETRY = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 WORK_TAGS = {name: name.lower().replace(" ", "-") for name in KITTI_FRAMES}  # bench_default_labels' folders
 TOLERANCES = (1.0, 0.5, 0.25)
 PANEL = (440, 128)  # W, H of each figure panel
@@ -196,7 +195,7 @@ def panel(leaves: np.ndarray, title: str, miou: float | None) -> np.ndarray:
 
 def odometry_jitter(checkpoint: str | None) -> dict[str, dict[str, float]]:
     """Per tolerance: the jitter of the plane fitted to the fused depth over the odometry pairs."""
-    manifest = manifest_or_root(ODOMETRY)
+    manifest = manifest_or_root(ODOMETRY_ROOT)
     backend = make_backend("fused", checkpoint, "cpu")
     config = LabelConfig(disparity_tolerance=BACKEND_SPECS["fused"].disparity_tolerance)
     inputs = [label_input(f, backend(f), config) for f in (manifest.load_frame(i) for i in range(len(manifest)))]

@@ -30,6 +30,7 @@ import dataclasses
 import json
 import zlib
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -54,8 +55,10 @@ import pipeline.shards.store
 from pipeline.synth import SynthConfig, load_truth, write_synth
 from train.data import Augment, ShardDataset
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_frames import ODOMETRY_ROOT  # noqa: E402
+
 OUT = Path(__file__).resolve().parent / "out" / "labels.json"
-ODOMETRY = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 TARGET_MS = 30.0  # segment + quadtree + encode + write, per frame, one core
 GT_MIN_IOU = 0.98  # --depth gt labels against the renderer's truth, every class (issue 14)
 ENCODINGS = {"before": 1, "gzip1": 1, "stored": None}  # name: the image's gzip level (baseline first)
@@ -70,12 +73,12 @@ def real_root(tmp: Path, frames: int) -> Path | None:
     """The odometry frames as a KITTI root the scanner reads (None when they are not beside the
     repo): the odometry layout itself once pipeline.inputs.kitti knows it, until then links in the
     `object` layout (image_2/3, calib/P2 P3, which the odometry calib.txt holds)."""
-    sequence = ODOMETRY / "dataset" / "sequences" / "00"
+    sequence = ODOMETRY_ROOT / "dataset" / "sequences" / "00"
     if not sequence.is_dir():
         print(f"{sequence}: the real KITTI odometry frames are not beside the repo; synthetic frames only")
         return None
     if "odometry" in LAYOUTS:
-        for candidate in (ODOMETRY / "dataset", ODOMETRY):
+        for candidate in (ODOMETRY_ROOT / "dataset", ODOMETRY_ROOT):
             try:
                 if detect_layout(candidate) == "odometry":
                     return candidate

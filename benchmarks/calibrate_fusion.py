@@ -56,11 +56,10 @@ from stereonet.fusion import FEATURES, FusionConfig, fusion_features, network_pr
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_disparity
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_frames import ODOMETRY_ROOT  # noqa: E402
 from stereo_passes import network_answer, passes  # noqa: E402
 from synth_frames import FUSION_SYNTH_ROOT, synthetic_manifest  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-ODOMETRY = REPO.parent / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 OUT = Path(__file__).resolve().parent / "out" / "fusion.json"
 
 
@@ -188,7 +187,7 @@ def main() -> None:
     parser.add_argument("--synth-root", default=str(FUSION_SYNTH_ROOT))
     parser.add_argument("--synth-frames", type=int, default=12)
     parser.add_argument("--synth-seed", type=int, default=2020)
-    parser.add_argument("--odometry", default=str(ODOMETRY))
+    parser.add_argument("--odometry", default=str(ODOMETRY_ROOT))
     parser.add_argument("--odometry-frames", type=int, default=20, help="the first N odometry pairs")
     parser.add_argument("--per-frame", type=int, default=20000, help="decisive pixels sampled per frame")
     parser.add_argument("--threads", type=int, default=1)

@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 import cv2
@@ -46,7 +47,9 @@ from pipeline.depth.backends import FusedBackend
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
 from stereonet.uncertainty import disparity_edges, disparity_sigma, fit_sigma_model, lr_inconsistency
 
-ODOMETRY = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti-odometry00-ChenJiahao-SLAM-Demo"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_frames import ODOMETRY_ROOT  # noqa: E402
+
 OUT = Path(__file__).resolve().parent / "out" / "uncertainty.json"
 
 
@@ -98,7 +101,7 @@ def plane_rows(backend: FusedBackend, frame, config: LabelConfig) -> dict[str, l
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("root", nargs="?", default=str(ODOMETRY), help="KITTI root or manifest of unlabelled pairs")
+    parser.add_argument("root", nargs="?", default=str(ODOMETRY_ROOT), help="KITTI root or manifest of unlabelled pairs")
     parser.add_argument("--checkpoint", required=True, help="the stereonet checkpoint of the fused backend")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--check-block-size", type=int, default=11, help="window of the check matcher (default 5 x 2 + 1)")

@@ -49,12 +49,12 @@ from stereonet.sgbm import SgbmConfig, lr_check
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_confidence import BAD_D1, spearman  # noqa: E402
 from degrade import KINDS, degraded_copies  # noqa: E402
+from real_frames import ODOMETRY_ROOT  # noqa: E402
 from stereo_passes import from_passes, passes  # noqa: E402
 from synth_frames import FUSION_SYNTH_ROOT  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "fill_consistency.json"
-REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
-ODOMETRY = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo" / "dataset"
+ODOMETRY = ODOMETRY_ROOT / "dataset"
 GRID = {"fill_jump_max": (0.05, 0.1, 0.2), "weight": (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)}
 STRONGER = {f"{kind}-{levels[-1]:g}" for kind, levels in KINDS.items()}  # each kind's worse level, as copies are tagged
 

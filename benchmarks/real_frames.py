@@ -19,9 +19,13 @@ from labels.calibration import Calibration
 from pipeline.base.frames import StereoFrame
 from pipeline.inputs.manifest import manifest_or_root
 
-__all__ = ["REALDATA", "KITTI_FRAMES", "MIDDLEBURY_FRAMES", "real_frame_names", "load_real_frame", "metric"]
+__all__ = ["REALDATA", "ODOMETRY_ROOT", "KITTI_FRAMES", "MIDDLEBURY_FRAMES", "real_frame_names", "load_real_frame",
+           "metric"]
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+# The 20 consecutive unlabelled pairs of KITTI odometry sequence 00: the real frames without GT that
+# GT-free choices are checked on.
+ODOMETRY_ROOT = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 # name: (root folder, frame_id in that root's manifest)
 KITTI_FRAMES = {
     "KITTI 2015 000000": ("kitti2015-000000-000001-PracticalDeepStereo", "stereo2015_training_000000"),
