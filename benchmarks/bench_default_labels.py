@@ -27,6 +27,7 @@ from pathlib import Path
 
 from labels.classes import CLASS_NAMES
 from pipeline.shard_tools.compare import compare_label_dirs
+from pipeline.shards.store import read_index
 
 REPO = Path(__file__).resolve().parents[1]
 REAL = REPO.parent / "shared" / "realdata"
@@ -51,6 +52,18 @@ def frame_root(src: Path, frame: str, dst: Path) -> Path:
     return dst
 
 
+def frame_tag(name: str) -> str:
+    """The work folder's sub-folder of frame `name` ("KITTI 2015 000000" -> "kitti-2015-000000")."""
+    return name.lower().replace(" ", "-")
+
+
+def run_checkpoint(run_dir: Path) -> Path:
+    """The stereonet checkpoint a labelling run in `run_dir` used (the fused backend records its
+    network under "stereonet", the stereonet backend at the top)."""
+    depth = read_index(run_dir)["config"]["depth"]
+    return Path(depth.get("stereonet", depth)["checkpoint"])
+
+
 def run(cmd: list[str]) -> str:
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
     if proc.returncode:
@@ -66,15 +79,14 @@ def d1(root: Path, backend: str, checkpoint: Path) -> float:
 
 def score_frame(name: str, work: Path, adapt_steps: int, make_args: list[str]) -> dict:
     folder, frame = FRAMES[name]
-    tag = name.lower().replace(" ", "-")
+    tag = frame_tag(name)
     root = frame_root(REAL / folder, frame, work / tag / "root")
     fused, gt = work / tag / "fused", work / tag / "gt"
     run(["make", "--no-print-directory", "labels", f"KITTI_ROOT={root}", f"OUT={fused}", f"ADAPT_STEPS={adapt_steps}",
          "LABELS_ARGS=--no-progress --overwrite", *make_args])
     run(["make", "--no-print-directory", "labels", f"KITTI_ROOT={root}", f"OUT={gt}", "DEPTH=gt",
          "LABELS_ARGS=--no-progress --overwrite"])
-    depth = json.loads((fused / "index.json").read_text())["config"]["depth"]
-    ckpt = Path(depth.get("stereonet", depth)["checkpoint"])  # fused records its network under "stereonet"
+    ckpt = run_checkpoint(fused)
     agreement = compare_label_dirs(fused, gt).to_dict()["leaves"]
     return {"frame": name, "adapt_steps": adapt_steps, "checkpoint": str(ckpt),
             "d1_network": d1(root, "stereonet", ckpt), "d1_fused": d1(root, "fused", ckpt),

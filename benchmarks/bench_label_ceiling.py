@@ -59,10 +59,10 @@ from pipeline.labelling.work import frame_geometry, target_size
 from pipeline.shards.store import ShardReader, read_index
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_default_labels import frame_tag, run_checkpoint  # noqa: E402
 from real_frames import KITTI_FRAMES, ODOMETRY_ROOT, load_real_frame  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "label_ceiling.json"
-WORK_TAGS = {name: name.lower().replace(" ", "-") for name in KITTI_FRAMES}  # bench_default_labels' folders
 TOLERANCES = (1.0, 0.5, 0.25)
 PANEL = (440, 128)  # W, H of each figure panel
 FIGURE_CASES = ("default", "GT depth, reference plane")  # drawn beside the reference and its worst other seed
@@ -143,16 +143,10 @@ def stored_label(run_dir: Path) -> np.ndarray:
         return reader.read_label(0)
 
 
-def frame_checkpoint(work: Path, name: str) -> Path:
-    """The network the default path used on this frame in a bench_default_labels work folder."""
-    depth = read_index(work / WORK_TAGS[name] / "fused")["config"]["depth"]
-    return Path(depth.get("stereonet", depth)["checkpoint"])
-
-
 def score_frame(name: str, checkpoint: str | None, work: Path | None, seeds: int = 4, figure: bool = False) -> dict:
     frame = load_real_frame(name)
     if work is not None:
-        checkpoint = str(frame_checkpoint(work, name))
+        checkpoint = str(run_checkpoint(work / frame_tag(name) / "fused"))
     fused_cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["fused"].disparity_tolerance)
     ref_cfg = LabelConfig(disparity_tolerance=BACKEND_SPECS["gt"].disparity_tolerance)
     fused = label_input(frame, make_backend("fused", checkpoint, "cpu")(frame), fused_cfg)
@@ -174,7 +168,7 @@ def score_frame(name: str, checkpoint: str | None, work: Path | None, seeds: int
             drawn.append((case, leaves, row["miou"][case]))
         row["iou"][case] = dict(zip(CLASS_NAMES, map(float, iou_per_class(cm))))
         if case == "default" and work is not None:
-            row["matches_stored_run"] = bool(np.array_equal(label, stored_label(work / WORK_TAGS[name] / "fused")))
+            row["matches_stored_run"] = bool(np.array_equal(label, stored_label(work / frame_tag(name) / "fused")))
     other_leaves = [painted_leaves(replace(ref, seed=ref.seed + k), ref_cfg)[1] for k in range(1, seeds + 1)]
     others = [mean_iou(confusion_matrix(leaves, ref_leaves)) for leaves in other_leaves]
     row["reference_seeds"] = others
