@@ -61,6 +61,12 @@ BAD_D1 = 0.40  # copies above this D1-all must be dropped
 HELD_TERMS = ROW_FILL_TERMS + ("sharpness",)
 
 
+def pick_robust(worst: np.ndarray, mean: np.ndarray, tie: float = 0.005) -> int:
+    """The index of the best candidate: the best worst case (worst (K,)), and among those within
+    `tie` of it the best mean (mean (K,)); the first such on equal means."""
+    return int(np.argmax(np.where(worst >= worst.max() - tie, mean, -np.inf)))
+
+
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     """Spearman's rank correlation (average ranks for ties)."""
     ra, rb = pd.Series(a).rank().to_numpy(), pd.Series(b).rank().to_numpy()
@@ -151,7 +157,7 @@ def fit(rows: pd.DataFrame, base: ConfidenceConfig) -> tuple[ConfidenceConfig, f
         mean_rho += np.nan_to_num(rho, nan=-1.0)
     # The worst case over the backends first (sgbm, without the network terms, often sets it), then
     # the mean over them among the combos within 0.005 of the best worst case.
-    best = combos[int(np.argmax(np.where(worst >= worst.max() - 0.005, mean_rho / len(rows["backend"].unique()), -np.inf)))]
+    best = combos[pick_robust(worst, mean_rho / len(rows["backend"].unique()))]
     cfg = ConfidenceConfig(**{**base.to_dict(), "weights": tuple(float(w) for w in best)})
     res = check(rows, cfg, 0.0)
     lows = [r["lowest_untouched"] for r in res.values()]

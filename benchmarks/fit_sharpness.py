@@ -30,7 +30,6 @@ import json
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 
@@ -39,17 +38,13 @@ from pipeline.inputs.manifest import manifest_or_root
 from stereonet.confidence import TERMS, ConfidenceConfig, sharpness_ratio
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_confidence import confidences, spearman  # noqa: E402
+from bench_confidence import confidences, pick_robust, spearman  # noqa: E402
 from degrade import degraded_copies  # noqa: E402
-from fit_fill_consistency import ODOMETRY  # noqa: E402
+from real_frames import ODOMETRY_ROOT  # noqa: E402
 from synth_frames import FUSION_SYNTH_ROOT  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "sharpness.json"
 GRID = {"sharpness_ref": (0.3, 0.4, 0.5, 0.6), "weight": (0.0, 0.5, 1.0, 2.0)}
-
-
-def grey_left(frame) -> np.ndarray:
-    return cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY)
 
 
 def ratios(root: Path, frames: int) -> pd.DataFrame:
@@ -59,7 +54,7 @@ def ratios(root: Path, frames: int) -> pd.DataFrame:
     for i in range(min(frames, len(man))):
         frame, name = man.load_frame(i), str(man.rows["frame_id"][i])
         for tag, copy in [("untouched", frame)] + degraded_copies(frame):
-            out.append({"frame": name, "copy": tag, "ratio": sharpness_ratio(grey_left(copy))})
+            out.append({"frame": name, "copy": tag, "ratio": sharpness_ratio(copy.left)})
     return pd.DataFrame(out)
 
 
@@ -77,7 +72,7 @@ def main() -> None:
     parser.add_argument("--rows", required=True, help="bench_confidence.py's JSON of a synthetic run")
     parser.add_argument("--synthetic", default=str(FUSION_SYNTH_ROOT), help="the synthetic root those rows came from")
     parser.add_argument("--frames", type=int, default=6, help="synthetic frames the rows cover")
-    parser.add_argument("--unlabelled", default=str(ODOMETRY),
+    parser.add_argument("--unlabelled", default=str(ODOMETRY_ROOT / "dataset"),
                         help="real frames without GT, for their untouched ratios")
     parser.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
@@ -85,7 +80,7 @@ def main() -> None:
     rows["frame"] = rows["frame"].astype(str)
     rows = rows.merge(ratios(Path(args.synthetic), args.frames), on=["frame", "copy"], validate="many_to_one")
     man = manifest_or_root(Path(args.unlabelled))
-    odometry = [sharpness_ratio(grey_left(man.load_frame(i))) for i in range(min(20, len(man)))]
+    odometry = [sharpness_ratio(man.load_frame(i).left) for i in range(min(20, len(man)))]
     print(f"untouched ratios, synthetic: {rows[rows['copy'] == 'untouched']['ratio'].min():.3f} to "
           f"{rows[rows['copy'] == 'untouched']['ratio'].max():.3f}; real odometry frames: {min(odometry):.3f} to "
           f"{max(odometry):.3f}")
@@ -96,8 +91,7 @@ def main() -> None:
                      "mean": float(np.mean(list(rho.values())))})
     table = pd.DataFrame(grid)
     print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-    near = table[table["worst"] >= table["worst"].max() - 0.005]
-    pick = near.loc[near["mean"].idxmax()]
+    pick = table.iloc[pick_robust(table["worst"].to_numpy(), table["mean"].to_numpy())]
     print(f"\npick: sharpness_ref {pick['sharpness_ref']}, weight {pick['weight']} (worst {pick['worst']:.3f}, "
           f"mean {pick['mean']:.3f})")
     chosen = {k: float(pick[k]) for k in ("sharpness_ref", "weight")}

@@ -187,12 +187,12 @@ def zncc_at_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
     return np.where(denom > 1e-3, cov / np.maximum(denom, 1e-3), 0).astype(np.float32)
 
 
-def sharpness_ratio(grey: np.ndarray) -> float:
-    """The finest detail of a grey image (H, W) against the next band: mean |g - G1 * g| / mean |G1 * g -
-    G3 * g|, G_s a Gaussian blur of sigma s px (0 for a flat image: a second band under 0.001 grey
-    levels).  Exposure and contrast scale both bands alike and cancel; a blur removes the first band
-    before the second; noise adds to the first."""
-    g = grey.astype(np.float32)
+def sharpness_ratio(image: np.ndarray) -> float:
+    """The finest detail of an image ((H, W) grey or (H, W, 3) RGB, taken grey) against the next band:
+    mean |g - G1 * g| / mean |G1 * g - G3 * g|, G_s a Gaussian blur of sigma s px (0 for a flat image:
+    a second band under 0.001 grey levels).  Exposure and contrast scale both bands alike and cancel;
+    a blur removes the first band before the second; noise adds to the first."""
+    g = _grey(image).astype(np.float32)
     b1 = cv2.GaussianBlur(g, (0, 0), 1.0)
     b3 = cv2.GaussianBlur(g, (0, 0), 3.0)
     coarse = float(np.mean(np.abs(b1 - b3)))
