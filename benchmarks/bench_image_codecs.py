@@ -19,10 +19,11 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from bench_labels import ODOMETRY, chunk_before, class_counts_before, fletcher32_before
+from bench_labels import chunk_before, class_counts_before, fletcher32_before
 from labels.quadtree import class_counts
 from pipeline import __version__
 from pipeline.shards.codec import encode_chunk, fletcher32
+from real_frames import ODOMETRY_ROOT
 
 OUT = Path(__file__).resolve().parent / "out" / "image_codecs.json"
 WIDTH, HEIGHT = 1216, 352
@@ -30,7 +31,7 @@ WIDTH, HEIGHT = 1216, 352
 
 def real_images() -> list[np.ndarray]:
     """(352, 1216, 3) uint8 RGB crops of the odometry left images."""
-    folder = ODOMETRY / "dataset" / "sequences" / "00" / "image_2"
+    folder = ODOMETRY_ROOT / "dataset" / "sequences" / "00" / "image_2"
     paths = sorted(folder.glob("*.png"))
     if not paths:
         raise SystemExit(f"{folder}: the real KITTI odometry frames are not beside the repo")

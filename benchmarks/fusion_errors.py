@@ -42,8 +42,8 @@ from stereonet.fusion import FusionConfig, fused_disparity, hole_runs, network_a
 from stereonet.sgbm import SgbmConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from calibrate_fusion import ODOMETRY, d1_good, odometry_frames, synthetic_frames  # noqa: E402
-from real_frames import load_real_frame, real_frame_names  # noqa: E402
+from calibrate_fusion import d1_good, odometry_frames, synthetic_frames  # noqa: E402
+from real_frames import ODOMETRY_ROOT, load_real_frame, real_frame_names  # noqa: E402
 from stereo_passes import passes  # noqa: E402
 from synth_frames import FUSION_SYNTH_ROOT  # noqa: E402
 
@@ -109,7 +109,7 @@ def main() -> None:
     net = StereoNetBackend(default_checkpoint(args.checkpoint), "cpu")
     cache = Path(args.cache) if args.cache else None
     sources = {"synthetic": lambda: ((f.frame_id, f, t, v) for f, t, v in synthetic_frames(FUSION_SYNTH_ROOT, 12, 2020)),
-               "odometry": lambda: ((f.frame_id, f, t, v) for f, t, v in odometry_frames(ODOMETRY, 20, cache)),
+               "odometry": lambda: ((f.frame_id, f, t, v) for f, t, v in odometry_frames(ODOMETRY_ROOT, 20, cache)),
                "real": real_gt_frames}
     cols = ("d1_all",) + REGIONS + ("hole_oracle", "median_fixed", "median_broke")
     for name in args.sets.split(","):
