@@ -56,7 +56,7 @@ from pipeline.depth.backends import make_backend
 from pipeline.depth.registry import BACKEND_SPECS
 from pipeline.inputs.manifest import manifest_or_root
 from pipeline.labelling.work import frame_geometry, target_size
-from pipeline.shards.store import ShardReader, read_index
+from pipeline.shards.store import ShardError, ShardReader, read_index
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_default_labels import frame_tag, run_checkpoint  # noqa: E402
@@ -232,7 +232,10 @@ def main() -> None:
     args = parser.parse_args()
     rows, panels = [], []
     for name in KITTI_FRAMES:
-        rows.append(score_frame(name, args.checkpoint, args.work, args.seeds, figure=bool(args.figure)))
+        try:
+            rows.append(score_frame(name, args.checkpoint, args.work, args.seeds, figure=bool(args.figure)))
+        except ShardError as err:  # a --work folder without this frame's finished run
+            raise SystemExit(f"--work {args.work}: {err}; run bench_default_labels.py --work there first") from None
         panels += rows[-1].pop("panels", [])
         print(f"{name}: " + ", ".join(f"{c} {100 * v:.1f}" for c, v in rows[-1]["miou"].items()), flush=True)
     mismatched = [r["frame"] for r in rows if r.get("matches_stored_run") is False]
