@@ -1,5 +1,6 @@
 # qseg: the pipeline's stages as make targets.  `make help` lists them.
-PYTHON ?= python
+# python where there is one, else python3 (systems that ship only python3)
+PYTHON ?= $(shell command -v python >/dev/null 2>&1 && echo python || echo python3)
 PIP ?= $(PYTHON) -m pip
 
 # Inputs and outputs of each stage (override on the command line: make labels KITTI_ROOT=/data/kitti)
@@ -20,11 +21,12 @@ ENCODER ?= resnet18
 TRAIN_OUT ?= runs/train-$(ARCH)-$(ENCODER)
 TRAIN_ARGS ?=
 
-# The default KITTI_ROOT is rendered on first use; any other root must exist.
-NEED_ROOT = @test -d $(KITTI_ROOT) || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) --no-print-directory synth) \
+# The default KITTI_ROOT is rendered on first use; any other root must exist.  Quoted: a root's path
+# may hold spaces ("/data/my kitti"); so is every use of KITTI_ROOT in a recipe.
+NEED_ROOT = @test -d "$(KITTI_ROOT)" || (test "$(KITTI_ROOT)" = "$(SYNTH_ROOT)" && $(MAKE) --no-print-directory synth) \
 	|| (echo "KITTI_ROOT $(KITTI_ROOT) does not exist" >&2; exit 2)
 
-.PHONY: help install test test-fast synth stereonet stereonet-real stereonet-ship labels train demo bench clean-demo
+.PHONY: help install test test-fast synth stereonet stereonet-real stereonet-ship adapt labels train demo bench clean-demo
 
 help:
 	@echo "make install                 install torch (CPU wheel if none yet) and qseg in editable mode"
@@ -34,8 +36,10 @@ help:
 	@echo "make stereonet-real          adapt the stereo network to REAL_ROOT's own pairs (no labels), score it"
 	@echo "make stereonet-ship          build the shipped stereo checkpoint (synthetic + 20 real odometry pairs)"
 	@echo "make labels KITTI_ROOT=.. OUT=.. DEPTH=fused|stereonet|sgbm|gt [ADAPT_STEPS=100]   write per-level HDF5 shards"
+	@echo "make adapt KITTI_ROOT=.. OUT=..   only the adaptation of make labels -> OUT-stereonet-adapt/stereonet.pt"
 	@echo "make train SHARDS=.. ARCH=sparse|dense|dense-lite ENCODER=resnet18|resnet50   train the network"
 	@echo "make demo                    the whole method end to end on synthetic scenes -> demo_out/REPORT.md"
+	@echo "make kitti-demo              label real KITTI pairs, train, score on the six GT frames -> kitti_out/REPORT.md"
 	@echo "make bench                   run every benchmark in benchmarks/"
 
 install:
@@ -55,7 +59,7 @@ synth:
 
 $(STEREONET_CKPT):
 	$(NEED_ROOT)
-	qseg-pipeline manifest $(KITTI_ROOT) -o $(STEREONET_DIR)/manifest.csv
+	qseg-pipeline manifest "$(KITTI_ROOT)" -o $(STEREONET_DIR)/manifest.csv
 	qseg-pipeline stereonet train $(STEREONET_DIR)/manifest.csv --out $(STEREONET_DIR) $(STEREONET_ARGS) \
 		$(if $(wildcard $(STEREONET_DIR)/last.pt),--resume)
 
@@ -121,6 +125,7 @@ $(SHIP_DIR)/stage5/stereonet.pt: $(SHIP_DIR)/stage4/stereonet.pt
 
 stereonet-ship: $(SHIP_DIR)/stage5/stereonet.pt
 	qseg-pipeline stereonet export $< $(SHIPPED_CKPT)
+	$(PYTHON) -m pipeline.depth.shipped  # records the shipped file's sha256 (pipeline/weights/stereonet-kitti.json)
 	$(PYTHON) benchmarks/bench_stereonet.py --checkpoint $(SHIPPED_CKPT) --out $(SHIP_DIR)/bench.json $(REAL_BENCH_ARGS)
 
 # make labels: DEPTH=fused (the default) or stereonet first adapts the shipped network to KITTI_ROOT's
@@ -142,14 +147,21 @@ LABEL_CKPT = $(if $(CHECKPOINT),$(CHECKPOINT),$(if $(ADAPTING),$(ADAPT_DIR)/ster
 
 $(ADAPT_DIR)/stereonet.pt:
 	$(NEED_ROOT)
-	qseg-pipeline manifest $(KITTI_ROOT) -o $(ADAPT_DIR)/manifest.csv
+	qseg-pipeline manifest "$(KITTI_ROOT)" -o $(ADAPT_DIR)/manifest.csv
 	qseg-pipeline stereonet train $(ADAPT_DIR)/manifest.csv --out $(ADAPT_DIR) --split all --steps $(ADAPT_STEPS) \
 		$(ADAPT_ARGS) $(if $(wildcard $(ADAPT_DIR)/last.pt),--resume,--init $(SHIPPED_CKPT))
 
+# make adapt: the adaptation step of `make labels` alone (the checkpoint a split run labels with, README
+# "Scaling out").
+adapt: $(ADAPT_DIR)/stereonet.pt
+
+# Before adapting (minutes), `labels --check-only` checks MIN_CONFIDENCE, LABELS_ARGS and OUT (seconds).
 labels:
 	$(NEED_ROOT)
+	$(if $(ADAPTING),qseg-pipeline labels "$(KITTI_ROOT)" --out $(OUT) --depth $(DEPTH) \
+		--min-confidence $(MIN_CONFIDENCE) $(LABELS_ARGS) --check-only)
 	$(if $(ADAPTING),$(MAKE) --no-print-directory $(ADAPT_DIR)/stereonet.pt)
-	qseg-pipeline labels $(KITTI_ROOT) --out $(OUT) --depth $(DEPTH) --min-confidence $(MIN_CONFIDENCE) \
+	qseg-pipeline labels "$(KITTI_ROOT)" --out $(OUT) --depth $(DEPTH) --min-confidence $(MIN_CONFIDENCE) \
 		$(if $(NEEDS_NET),--checkpoint $(LABEL_CKPT)) $(LABELS_ARGS)
 
 train:
@@ -245,6 +257,114 @@ $(D)/quality-gates.json: $(D)/REPORT.md
 
 clean-demo:
 	rm -rf $(D)
+
+# ---------------------------------------------------------------------------------------------
+# make kitti-demo: the network on real images (README "The network on real images").  The unlabelled
+# real pairs (the raw drive, the 20 odometry pairs) are labelled by the headline path (DEPTH=fused, the
+# shipped stereo network adapted to the raw drive's own pairs, ADAPT_STEPS steps), the six GT frames
+# twice (that same path, and --depth gt: the reference); the sparse and dense ResNet-18 quadtree
+# networks and dense-lite train on the unlabelled pairs' labels only (the raw drive's last
+# KITTI_DEMO_VAL_FRAMES frames are the validation split; the GT frames never train or tune anything),
+# then everything is scored on the GT frames -> KITTI_DEMO_OUT/REPORT.md.  File targets: a rerun resumes.
+# The default budget (KITTI_DEMO_SIZE, KITTI_DEMO_STEPS) is sized for 90 minutes on a 2-core CPU.
+KITTI_DEMO_OUT ?= kitti_out
+KITTI_DEMO_SIZE ?= 640x192
+KITTI_DEMO_STEPS ?= 300
+# Torch threads of each training / scoring process, and labelling worker processes.
+KITTI_DEMO_THREADS ?= 1
+KITTI_DEMO_WORKERS ?= 2
+KITTI_DEMO_VAL_FRAMES ?= 20
+KITTI_DEMO_ADAPT_STEPS ?= $(ADAPT_STEPS)
+# Training for real images (train/fit_config.py): horizontal flip 0.5 and photometric jitter 0.2 (the
+# defaults), a zoom of up to 10 % with a random crop (data.scale_jitter), and inverse-square-root class
+# weights from the training labels (optim.class_balance=0.5, so close is not ignored).  Fixed before
+# any run, not tuned on the GT frames; the validation split (the raw drive's last frames) checks them.
+KITTI_DEMO_TRAIN_ARGS ?= --set data.batch_size=2 --set data.num_workers=0 --set data.scale_jitter=0.1 \
+	--set optim.class_balance=0.5 --set run.checkpoint_every=50
+KITTI_DEMO_EVAL_ARGS ?=
+REAL_DATA ?= ../shared/realdata
+KD_RAW := $(REAL_DATA)/kitti-raw-2011_09_26_drive_0001-SOFT
+KD_ODOM := $(REAL_DATA)/kitti-odometry00-ChenJiahao-SLAM-Demo
+# The roots holding the six GT frames (benchmarks/real_frames.py KITTI_FRAMES), one shard dir each.
+KD_GT_ROOTS ?= kitti2015-000000-000001-PracticalDeepStereo kitti2015-000002-SegStereo \
+	kitti2015-huyaoyu-Tutorial2020_Stereo kitti2012-000000-PracticalDeepStereo kitti2012-000070-rob501
+K := $(KITTI_DEMO_OUT)
+KD_LABELS_ARGS = --resize $(KITTI_DEMO_SIZE) --workers $(KITTI_DEMO_WORKERS) --no-progress
+KD_ADAPT := $(K)/stereonet-adapt/stereonet.pt
+KD_TRAIN_SHARDS := $(K)/shards-raw $(K)/shards-odometry
+KD_TRAIN_SHARDS_TOML := "$(K)/shards-raw", "$(K)/shards-odometry"
+KD_ARCHS := sparse dense dense-lite
+# $(call kd_labels,ROOT_OR_MANIFEST,OUT,DEPTH): `make labels` with the adapted checkpoint (fused)
+kd_labels = $(MAKE) --no-print-directory labels KITTI_ROOT=$(1) NEED_ROOT=@true OUT=$(2) DEPTH=$(3) \
+	CHECKPOINT=$(if $(filter gt,$(3)),,$(KD_ADAPT)) LABELS_ARGS="$(KD_LABELS_ARGS)"
+
+.PHONY: kitti-demo kitti-labels clean-kitti-demo
+# Made by the pattern rules below only: without this make deletes them as intermediate files.
+.SECONDARY: $(foreach a,$(KD_ARCHS),$(K)/train-$(a)/summary.json)
+kitti-demo: $(K)/REPORT.md
+
+kitti-labels: $(K)/shards-raw/index.json $(K)/shards-odometry/index.json \
+	$(foreach r,$(KD_GT_ROOTS),$(K)/gt-frames/fused-$(r)/index.json $(K)/gt-frames/gt-$(r)/index.json)
+
+$(KD_ADAPT):
+	@test -d $(KD_RAW) || (echo "$(KD_RAW) does not exist (the real data beside the repository)" >&2; exit 2)
+	qseg-pipeline manifest $(KD_RAW) -o $(K)/stereonet-adapt/manifest.csv
+	qseg-pipeline stereonet train $(K)/stereonet-adapt/manifest.csv --out $(K)/stereonet-adapt --split all \
+		--steps $(KITTI_DEMO_ADAPT_STEPS) $(ADAPT_ARGS) \
+		$(if $(wildcard $(K)/stereonet-adapt/last.pt),--resume,--init $(SHIPPED_CKPT))
+
+# The raw drive's split: its last KITTI_DEMO_VAL_FRAMES frames are val (monodepth2 split files).
+$(K)/manifest-raw.csv:
+	@mkdir -p $(K)/splits
+	n=$$(ls $(KD_RAW)/2011_09_26/2011_09_26_drive_0001_sync/image_02/data | wc -l); \
+	for i in $$(seq 0 $$((n - 1))); do echo "2011_09_26/2011_09_26_drive_0001_sync $$i l"; done > $(K)/splits/all.txt; \
+	head -n $$((n - $(KITTI_DEMO_VAL_FRAMES))) $(K)/splits/all.txt > $(K)/splits/train_files.txt; \
+	tail -n $(KITTI_DEMO_VAL_FRAMES) $(K)/splits/all.txt > $(K)/splits/val_files.txt
+	qseg-pipeline manifest $(KD_RAW) -o $@ --split-file train=$(K)/splits/train_files.txt \
+		--split-file val=$(K)/splits/val_files.txt
+
+$(K)/shards-raw/index.json: $(KD_ADAPT) $(K)/manifest-raw.csv
+	$(call kd_labels,$(K)/manifest-raw.csv,$(K)/shards-raw,fused)
+
+$(K)/shards-odometry/index.json: $(KD_ADAPT)
+	$(call kd_labels,$(KD_ODOM),$(K)/shards-odometry,fused)
+
+$(K)/gt-frames/fused-%/index.json: $(KD_ADAPT)
+	$(call kd_labels,$(REAL_DATA)/$*,$(K)/gt-frames/fused-$*,fused)
+
+$(K)/gt-frames/gt-%/index.json:
+	$(call kd_labels,$(REAL_DATA)/$*,$(K)/gt-frames/gt-$*,gt)
+
+KD_GT_FUSED = $(foreach r,$(KD_GT_ROOTS),$(K)/gt-frames/fused-$(r))
+KD_GT_GT = $(foreach r,$(KD_GT_ROOTS),$(K)/gt-frames/gt-$(r))
+
+$(K)/train-%/summary.json: $(K)/shards-raw/index.json $(K)/shards-odometry/index.json
+	qseg-train fit --set 'data.shards=[$(KD_TRAIN_SHARDS_TOML)]' --set model.arch=$* \
+		--set model.encoder=resnet18 --set run.max_steps=$(KITTI_DEMO_STEPS) --set run.threads=$(KITTI_DEMO_THREADS) \
+		--no-progress $(KITTI_DEMO_TRAIN_ARGS) --out $(K)/train-$* $(if $(wildcard $(K)/train-$*/last.pt),--resume)
+
+# eval-<arch>-gt.json: against the --depth gt labels of the GT frames; -fused: against their own fused labels.
+$(K)/eval-%.json: $(K)/train-%/summary.json $(K)/gt-frames/.complete
+	qseg-train eval $(K)/train-$*/last.pt $(foreach s,$(KD_GT_GT),--shards $(s)) --split train --json \
+		$(KITTI_DEMO_EVAL_ARGS) > $(K)/eval-$*-gt.json.tmp && mv $(K)/eval-$*-gt.json.tmp $(K)/eval-$*-gt.json
+	qseg-train eval $(K)/train-$*/last.pt $(foreach s,$(KD_GT_FUSED),--shards $(s)) --split train --json \
+		$(KITTI_DEMO_EVAL_ARGS) > $(K)/eval-$*-fused.json.tmp && mv $(K)/eval-$*-fused.json.tmp $(K)/eval-$*-fused.json
+	touch $@
+
+$(K)/gt-frames/.complete: $(foreach d,$(KD_GT_FUSED) $(KD_GT_GT),$(d)/index.json)
+	touch $@
+
+$(K)/prior.npz: $(K)/shards-raw/index.json $(K)/shards-odometry/index.json
+	$(PYTHON) -m train.kitti_demo_cli prior $(K)
+
+$(K)/scores.json: $(K)/prior.npz $(foreach a,$(KD_ARCHS),$(K)/eval-$(a).json)
+	$(PYTHON) -m train.kitti_demo_cli score $(K) --real-data $(REAL_DATA)
+
+$(K)/REPORT.md: $(K)/scores.json
+	$(PYTHON) -m train.kitti_demo_cli report $(K)
+
+clean-kitti-demo:
+	rm -rf $(K)
 
 # make print-VAR: the value of a variable (for scripts)
 print-%:

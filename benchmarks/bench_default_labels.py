@@ -1,6 +1,6 @@
 """The default labelling path on each real KITTI frame with GT: what `make labels KITTI_ROOT=<root>` gives.
 
-Each of the five real GT frames in ../shared/realdata becomes a one-frame KITTI root (hard links),
+Each of the six real KITTI GT frames in ../shared/realdata becomes a one-frame KITTI root (hard links),
 and that root goes through the README's headline command exactly as a user's would:
 
     make labels KITTI_ROOT=<frame root> OUT=<work>/fused ADAPT_STEPS=N     # DEPTH=fused, the default
@@ -34,6 +34,7 @@ REAL = REPO.parent / "shared" / "realdata"
 FRAMES = {  # name -> (folder, frame id)
     "KITTI 2015 000000": ("kitti2015-000000-000001-PracticalDeepStereo", "000000"),
     "KITTI 2015 000001": ("kitti2015-000000-000001-PracticalDeepStereo", "000001"),
+    "KITTI 2015 000002": ("kitti2015-000002-SegStereo", "000002"),
     "KITTI 2015 000005": ("kitti2015-huyaoyu-Tutorial2020_Stereo", "000005"),
     "KITTI 2012 000000": ("kitti2012-000000-PracticalDeepStereo", "000000"),
     "KITTI 2012 000070": ("kitti2012-000070-rob501", "000070"),
@@ -110,7 +111,7 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--adapt-steps", type=int, default=None, help="ADAPT_STEPS (default: the Makefile's)")
-    parser.add_argument("--frames", default=",".join(FRAMES), help="comma-separated frame names (default: all five)")
+    parser.add_argument("--frames", default=",".join(FRAMES), help="comma-separated frame names (default: all six)")
     parser.add_argument("--work", default=None, help="keep roots, adaptations and shards here (default: a temp dir)")
     parser.add_argument("--make-arg", action="append", default=[], help="extra make VAR=VALUE (e.g. SHIPPED_CKPT=...)")
     parser.add_argument("--out", default=str(OUT))

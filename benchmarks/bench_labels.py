@@ -8,7 +8,7 @@ Encodings: `before`, the baseline, the code as it was before this benchmark look
 counts, all copied below), `gzip1` (`--image-gzip 1`: the image at 1, the map at 3) and `stored`,
 the default (the image without deflate, fletcher32 only; the map at 3).
 
-Steps per frame (median): read (decode the PNGs), depth (sgbm backend), segment (crop, road-plane
+Steps per frame (median): read (decode the PNGs), depth (sgbm backend), segment (crop, road-surface
 fit, class map), quadtree (compile), encode (the image, map and checksum chunks, done in the
 worker), write (the writing process: append the encoded chunks, quadtree and metadata to a shard,
 whole shard per frame).  The 30 ms target covers segment + quadtree + encode + write.
@@ -40,7 +40,6 @@ import h5py
 import numpy as np
 
 from labels.config import LabelConfig
-from labels.ground import frame_seed
 from labels.quadtree import IGNORE, CLASS_NAMES, compile_quadtree
 from labels.segment import segment_depth
 from pipeline import __version__
@@ -110,14 +109,14 @@ def label_frames(root: Path, frames: int) -> tuple[dict[str, float], list[Labell
         t2, c2 = time.perf_counter(), time.thread_time()
         geom = frame_geometry(frame.left.shape[1], frame.left.shape[0], target, config)
         depth, valid = geom.per_pixel(result.depth), geom.per_pixel(result.valid)
-        label, fit = segment_depth(depth, valid, geom.calib(frame.calib), config, frame_seed(frame.frame_id))
+        label, fit = segment_depth(depth, valid, geom.calib(frame.calib), config)
         t3, c3 = time.perf_counter(), time.thread_time()
         levels = compile_quadtree(label, config.num_levels)
         t4, c4 = time.perf_counter(), time.thread_time()
         out.append(LabelledFrame(frame.frame_id, frame.drive, "train", geom.image(frame.left), label, levels,
                                  geom.calib(frame.calib).as_array(), np.array(geom.crop, np.int32),
                                  np.array([frame.left.shape[1], frame.left.shape[0]], np.int32), fit.plane,
-                                 fit.source))
+                                 fit.coefficients(), fit.source))
         for k, dt in zip(steps, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, c3 - c2, c4 - c3)):
             steps[k].append(dt)
     return {k: ms(v) for k, v in steps.items()}, out

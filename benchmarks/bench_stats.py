@@ -54,7 +54,7 @@ def _frame(k: int, label: np.ndarray) -> LabelledFrame:
         frame_id=f"bench_{k:06d}", drive=f"drive_{k // 500:03d}", split=("train", "val", "test")[k % 3],
         image=np.zeros((h, w, 3), np.uint8), label=label, levels=compile_quadtree(label, 6),
         calib=np.array([700.0, 700.0, w / 2, h / 2, 0.54]), crop=np.array([0, 0, w, h], np.int32),
-        orig_size=np.array([w, h], np.int32), ground_plane=np.array([0.0, -1.0, 0.0, 1.65]), ground_source=0)
+        orig_size=np.array([w, h], np.int32), ground_plane=np.array([0.0, -1.0, 0.0, 1.65]), ground_surface=np.array([1.65] * 6 + [0.0, 0.0]), ground_source=0)
 
 
 def write_shards(out: Path, frames: int, size: tuple[int, int], per_shard: int, seed: int = 0) -> None:

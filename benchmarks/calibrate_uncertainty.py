@@ -19,9 +19,10 @@ SGBM stands in for the truth:
   `edge_jump`); the radius is the first distance whose share is within one point of the plateau
   (the median share from 10 to 20 px; further out the share rises again: those are the insides of
   large textureless regions, road centre, sky and walls, not the surroundings of an edge);
-- fits the road plane three ways (SGBM's pixels, all fused pixels, fused pixels with sigma within the
-  labels' disparity tolerance) and reports the spread of camera height and normal over the pairs: on
-  consecutive frames of one drive the rig barely moves, so a smaller spread is a more precise fit.
+- fits the labels' road surface (`labels.road_fit.fit_road`) three ways (SGBM's pixels, all fused pixels,
+  fused pixels with sigma within the labels' disparity tolerance) and reports the spread of its camera
+  height (to its least-squares plane) and that plane's normal over the pairs: on consecutive frames of
+  one drive the rig barely moves, so a smaller spread is a more precise fit.
 
 Prints a summary and writes benchmarks/out/uncertainty.json.  Usage:
 
@@ -41,7 +42,7 @@ import numpy as np
 import torch
 
 from labels.config import LabelConfig
-from labels.ground import fit_ground, frame_seed
+from labels.road_fit import fit_road
 from pipeline.inputs.manifest import manifest_or_root
 from pipeline.depth.backends import FusedBackend
 from stereonet.sgbm import SgbmConfig, lr_check, sgbm_both_views, sgbm_disparity
@@ -86,16 +87,15 @@ def edge_radius(err: np.ndarray, dist: np.ndarray, max_dist: int = 30) -> tuple[
 
 
 def plane_rows(backend: FusedBackend, frame, config: LabelConfig) -> dict[str, list[float]]:
-    """Camera height and normal of the road plane fitted three ways, for one frame."""
+    """Camera height and normal of the road surface's least-squares plane, fitted three ways, for one frame."""
     fused = backend(frame)
     sgbm = backend.sgbm(frame)
-    seed = frame_seed(frame.frame_id)
     ways = {"sgbm pixels": (sgbm.depth, sgbm.valid), "fused, all pixels": (fused.depth, fused.valid),
             "fused, sigma <= tolerance": (fused.depth, fused.valid & (fused.uncertainty <= config.disparity_tolerance))}
     rows = {}
     for name, (depth, valid) in ways.items():
-        fit = fit_ground(depth, valid, frame.calib, config, seed)
-        rows[name] = [fit.camera_height, *map(float, fit.plane[:3])]
+        plane = fit_road(depth, valid & np.isfinite(depth), frame.calib, config).plane
+        rows[name] = [float(-plane[3]), *map(float, plane[:3])]
     return rows
 
 

@@ -1,6 +1,6 @@
 """The real frames with GT disparity in ../shared/realdata, by name, for the benchmarks.
 
-The five KITTI frames (2015 000000, 000001, 000005; 2012 000000, 000070) are the frames to report
+The six KITTI frames (2015 000000, 000001, 000002, 000005; 2012 000000, 000070) are the frames to report
 real-frame depth and label numbers on, one row each (../shared/realdata/README.md); Middlebury 2003
 Cones and Teddy add two indoor pairs without metric calibration (disparity scores only).  These
 frames' GT only scores: no recipe of this repository trains or tunes on them.
@@ -30,6 +30,7 @@ ODOMETRY_ROOT = REALDATA / "kitti-odometry00-ChenJiahao-SLAM-Demo"
 KITTI_FRAMES = {
     "KITTI 2015 000000": ("kitti2015-000000-000001-PracticalDeepStereo", "stereo2015_training_000000"),
     "KITTI 2015 000001": ("kitti2015-000000-000001-PracticalDeepStereo", "stereo2015_training_000001"),
+    "KITTI 2015 000002": ("kitti2015-000002-SegStereo", "stereo2015_training_000002"),
     "KITTI 2015 000005": ("kitti2015-huyaoyu-Tutorial2020_Stereo", "stereo2015_training_000005"),
     "KITTI 2012 000000": ("kitti2012-000000-PracticalDeepStereo", "stereo2012_training_000000"),
     "KITTI 2012 000070": ("kitti2012-000070-rob501", "stereo2012_training_000070"),

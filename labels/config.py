@@ -55,6 +55,16 @@ class LabelConfig:
     min_inliers: int = 200
     max_tilt_deg: float = 10.0
     max_height_error: float = 0.5
+    road_knots: tuple[float, ...] = field(default=(5.0, 10.0, 15.0, 20.0, 30.0, 40.0), metadata={
+        "help": "Depths (m) of the road profile's knots (labels.road)."})
+    road_smoothness: float = field(default=1.0, metadata={
+        "help": "Weight of the road profile's slope changes in its fit (0: a free spline)."})
+    camber_width: float = field(default=5.0, metadata={"help": "Metres either side of the camera the camber spans."})
+    max_camber: float = field(default=0.02, metadata={"help": "Largest |camber| (1/m) a fit may keep."})
+    below_weight: float = field(default=2.0, metadata={
+        "help": "Cost of a point well below a candidate road plane, in inliers (the road is the lowest surface)."})
+    kerb_height: float = field(default=0.08, metadata={
+        "help": "Metres above the road that make a surface a kerb or sidewalk, not ground."})
     resize: tuple[int, int] | None = field(default=None, metadata={
         "help": "Resize frames to WIDTHxHEIGHT instead of cropping."})
 
@@ -85,6 +95,17 @@ class LabelConfig:
         if not 0 < self.max_tilt_deg < 90 or not self.max_height_error > 0:
             raise LabelConfigError(f"max_tilt_deg must be in (0, 90) and max_height_error > 0, got "
                               f"{self.max_tilt_deg}, {self.max_height_error}")
+        knots = tuple(float(k) for k in self.road_knots)
+        if len(knots) < 3 or any(not math.isfinite(k) for k in knots) or any(b <= a for a, b in zip(knots, knots[1:])) \
+                or knots[0] <= 0:
+            raise LabelConfigError(f"road_knots must be 3 or more increasing positive depths, got {self.road_knots}")
+        object.__setattr__(self, "road_knots", knots)  # tuples survive JSON as lists
+        for name in ("road_smoothness", "below_weight"):
+            if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
+                raise LabelConfigError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        for name in ("camber_width", "max_camber", "kerb_height"):
+            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
+                raise LabelConfigError(f"{name} must be a positive finite number, got {getattr(self, name)}")
         if self.resize is not None:
             cell = quadtree_cell(self.num_levels)
             w, h = self.resize
@@ -99,6 +120,7 @@ class LabelConfig:
         """JSON-able dict (resize as [W, H] or None): the provenance recorded in every shard."""
         d = asdict(self)
         d["resize"] = list(self.resize) if self.resize else None
+        d["road_knots"] = list(self.road_knots)
         return d
 
     @classmethod

@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("pipeline.commands.shards:inspect", "structure of a shard, and a picture of one frame"),
     "verify": ("pipeline.commands.shards:verify", "integrity of shards and their index"),
     "compare": ("pipeline.commands.compare:compare", "agreement of two labellings of the same frames (label noise)"),
+    "ground-score": ("pipeline.commands.ground_score:ground_score",
+                     "a run's ground class against KITTI's human road labels (semantic maps)"),
 }
 
 

@@ -21,7 +21,7 @@ def make_labelled_frame(seed: int, height: int = 64, width: int = 96, num_levels
         label=label, levels=compile_quadtree(label, num_levels),
         calib=np.array([700.0, 700.0, width / 2, height / 2, 0.54]),
         crop=np.array([13, 23, width, height], np.int32), orig_size=np.array([width + 26, height + 23], np.int32),
-        ground_plane=np.array([0.0, 1.0, 0.0, -1.65]), ground_source=seed % 2,
+        ground_plane=np.array([0.0, 1.0, 0.0, -1.65]), ground_surface=np.array([1.65] * 6 + [0.0, 0.0]), ground_source=seed % 2,
         depth=rng.uniform(0, 80, size=(height, width)).astype(np.float32) if depth else None,
     )
 
@@ -87,3 +87,53 @@ class FakeManifest:
         disparity = np.where(np.isfinite(depth), calib.fx * calib.baseline / depth, 0).astype(np.float32)
         fid = self.rows.frame_id[i]
         return StereoFrame(fid, "stereo2015", image, image.copy(), calib, disparity, drive=fid)
+
+
+def curved_road_scene(width: int = 320, height: int = 96, grade: float = 0.03, grade_start: float = 12.0,
+                      camber: float = 0.003, roll: float = 0.005, kerb_x: float | None = 3.5,
+                      kerb_height: float = 0.12, obstacles: bool = True, seed: int = 0,
+                      sidewalk_width: float = 3.0, left_wall: float = -7.0):
+    """Exact depth (H, W) float32 (inf: sky), the road mask (H, W) bool and calib of a road that is not
+    one plane: camera CAMERA_HEIGHT above it; it rises by `grade` (m/m) from grade_start metres on,
+    tilts by `roll` and curves across by `camber` (Y += camber X^2, |X| <= 5 m; y points down, so
+    camber > 0 is a crown); beyond X = kerb_x a sidewalk kerb_height above the road and
+    sidewalk_width wide, then a facade (kerb_x None: road up to a facade at X = 10); a facade at
+    X = left_wall on the left; a few upright boxes on the road.
+    Found by marching every pixel's ray to its first point at or below the surface (2 cm steps)."""
+    fx = FX * width / 1242
+    calib = Calibration(fx, fx, width / 2 - 0.5, height * 0.46, BASELINE, width, height)
+    u = ((np.arange(width) - calib.cx) / fx)[None, :]
+    v = ((np.arange(height) - calib.cy) / fx)[:, None]
+
+    def road_y(x, z):
+        rise = grade * np.maximum(z - grade_start, 0.0) ** 2 / (2 * 10.0)  # a 10 m vertical curve, then grade
+        rise = np.where(z > grade_start + 10, grade * (z - grade_start - 5.0), rise)
+        xc = np.clip(x, -5, 5)
+        return CAMERA_HEIGHT - rise + roll * x + camber * xc * xc
+
+    right_wall = 10.0 if kerb_x is None else kerb_x + sidewalk_width
+
+    def surface_y(x, z):
+        y = road_y(x, z)
+        if kerb_x is not None:
+            y = np.where(x > kerb_x, y - kerb_height, y)
+        return np.where((x > right_wall) | (x < left_wall), -1e3, y)  # a facade: every ray there stops
+
+    depth = np.full((height, width), np.inf)
+    for z in np.arange(1.0, 80.0, 0.02):
+        hit = ~np.isfinite(depth) & (z * v >= surface_y(z * u, z))
+        depth[hit] = z
+    x = depth * u
+    y = depth * v
+    road = np.isfinite(depth) & (x <= (right_wall if kerb_x is None else kerb_x)) & (x >= left_wall) \
+        & (np.abs(y - road_y(x, depth)) < 0.05)
+    if obstacles:
+        rng = np.random.default_rng(seed)
+        for _ in range(3):
+            z_box, x0 = rng.uniform(6, 35), rng.uniform(-6, 1)
+            w, top = rng.uniform(0.8, 2.5), rng.uniform(0.8, 2.0)
+            base = road_y(np.float64(x0), np.float64(z_box))
+            hit = (u * z_box >= x0) & (u * z_box <= x0 + w) & (v * z_box <= base) & (v * z_box >= base - top) \
+                & (z_box < depth)
+            depth[hit], road[hit] = z_box, False
+    return depth.astype(np.float32), road, calib

@@ -41,7 +41,7 @@ def labelled_frame(seed: int, label: np.ndarray, split: str, drive: str) -> Labe
         image=rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8), label=label,
         levels=compile_quadtree(label, LEVELS), calib=np.array([700.0, 700.0, w / 2, h / 2, 0.54]),
         crop=np.array([0, 0, w, h], np.int32), orig_size=np.array([w, h], np.int32),
-        ground_plane=np.array([0.0, -1.0, 0.0, 1.65]), ground_source=0,
+        ground_plane=np.array([0.0, -1.0, 0.0, 1.65]), ground_surface=np.array([1.65] * 6 + [0.0, 0.0]), ground_source=0,
     )
 
 

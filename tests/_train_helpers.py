@@ -35,7 +35,7 @@ def make_frame(seed: int, split: str, height: int, width: int, num_levels: int =
         image=np.clip(colours, 0, 255).astype(np.uint8), label=label, levels=compile_quadtree(label, num_levels),
         calib=np.array([100.0, 100.0, width / 2, height / 2, 0.54]),
         crop=np.array([0, 0, width, height], np.int32), orig_size=np.array([width, height], np.int32),
-        ground_plane=np.array([0.0, 1.0, 0.0, -1.65]), ground_source=0)
+        ground_plane=np.array([0.0, 1.0, 0.0, -1.65]), ground_surface=np.array([1.65] * 6 + [0.0, 0.0]), ground_source=0)
 
 
 def make_train_shards(out: Path, frames: int = 12, height: int = 64, width: int = 128, per_shard: int = 5,

@@ -141,9 +141,16 @@ def test_a_manifest_on_a_full_disk_names_the_csv(tmp_path, monkeypatch):
 
 def test_set_accepts_comma_lists():
     cfg = load_fit_config(None, ["model.decoder_channels=16,16,8,8,8,8", "optim.betas=0.9,0.99",
-                                 "model.level_weights=1,1,1,1,1,0.5", "data.shards=a,b"])
+                                 "model.level_weights=1,1,1,1,1,0.5", 'data.shards=["a", "b"]'])
     assert cfg.model.decoder_channels == (16, 16, 8, 8, 8, 8) and cfg.optim.betas == (0.9, 0.99)
     assert cfg.model.level_weights[-1] == 0.5 and cfg.data.shards == ("a", "b")
+
+
+def test_a_comma_in_a_shards_path_does_not_split_it(tmp_path):
+    # Issue 31: `--set data.shards=runs/a,b` became ("runs/a", "b").
+    folder = tmp_path / "shards,v2"
+    assert load_fit_config(None, [f"data.shards={folder}"]).data.shards == (str(folder),)
+    assert load_fit_config(None, [f'data.shards=["{folder}", "x"]']).data.shards == (str(folder), "x")
 
 
 @pytest.mark.parametrize("args, flag", [

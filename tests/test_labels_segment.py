@@ -1,4 +1,4 @@
-"""Segmenter, ground fit and frame geometry on hand-made depth, and the real KITTI 2015 frame."""
+"""Segmenter, road fit and frame geometry on hand-made depth, and the real KITTI 2015 frame."""
 
 from __future__ import annotations
 
@@ -12,13 +12,15 @@ from labels.calibration import Calibration
 from labels.config import LabelConfig
 from labels.errors import LabelConfigError
 from labels.geometry import plan_geometry
-from labels.ground import FITTED, PRIOR, fit_ground
+from labels.road import PRIOR, SURFACE, surface_from_plane
+from labels.road_fit import fit_road
 from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
 from labels.segment import SegmentError, segment, segment_depth
 from tests._labels_helpers import CAMERA_HEIGHT, road_scene
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "kitti2015-huyaoyu-Tutorial2020_Stereo"
 CONFIG = LabelConfig(disparity_tolerance=0.1)
+LEVEL = surface_from_plane(CONFIG, CAMERA_HEIGHT, 0.0, 0.0, PRIOR, 0)  # a level road under the camera
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -26,11 +28,11 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("pitch", [0.0, 2.0])
-def test_plane_fit_recovers_the_rig(pitch):
+def test_road_fit_recovers_the_rig(pitch):
     depth, road, calib = road_scene(3, 640, 192, pitch_deg=pitch)
     valid = np.isfinite(depth)
-    fit = fit_ground(np.where(valid, depth, 0), valid, calib, CONFIG, seed=1)
-    assert fit.source == FITTED
+    fit = fit_road(np.where(valid, depth, 0), valid, calib, CONFIG)
+    assert fit.source == SURFACE
     assert fit.camera_height == pytest.approx(CAMERA_HEIGHT, abs=0.01)
     assert fit.tilt_deg == pytest.approx(pitch, abs=0.1)
 
@@ -38,7 +40,7 @@ def test_plane_fit_recovers_the_rig(pitch):
 def test_segment_on_an_analytic_scene():
     depth, road, calib = road_scene(1, 640, 192)
     valid = np.isfinite(depth)
-    label, fit = segment_depth(np.where(valid, depth, 0), valid, calib, CONFIG, seed=0)
+    label, fit = segment_depth(np.where(valid, depth, 0), valid, calib, CONFIG)
     assert iou(label == GROUND, road) >= 0.97
     assert (label[~valid] == IGNORE).all()
     obstacle = valid & ~road
@@ -54,7 +56,7 @@ def test_distance_bins_z_and_range():
     depth[0, 0] = np.inf  # valid but too far to resolve: far
     valid = np.ones((16, 32), bool)
     valid[1, 1] = False
-    far_plane = np.array([0.0, 1.0, 0.0, -100.0])  # no pixel is near this plane: no ground
+    far_plane = surface_from_plane(CONFIG, 100.0, 0.0, 0.0, PRIOR, 0)  # no pixel is near this road: no ground
     label = segment(depth, valid, calib, far_plane, CONFIG)
     assert label[0, 0] == FAR and label[1, 1] == IGNORE
     assert (label[2:, :8] == MIDDLE).all() and (label[:, 8:16] == FAR).all() and (label[:, 16:] == CLOSE).all()
@@ -66,14 +68,7 @@ def test_distance_bins_z_and_range():
 def test_segment_refuses_mismatched_inputs():
     calib = Calibration(100.0, 100.0, 15.5, 7.5, 0.5, 32, 16)
     with pytest.raises(SegmentError, match="calibration is for 32x16"):
-        segment(np.ones((16, 16), np.float32), np.ones((16, 16), bool), calib, np.zeros(4), CONFIG)
-
-
-def test_no_road_falls_back_to_the_prior():
-    calib = Calibration(100.0, 100.0, 15.5, 7.5, 0.5, 32, 16)
-    depth = np.full((16, 32), 8.0, np.float32)  # a wall: no point agrees with a level road
-    fit = fit_ground(depth, np.ones_like(depth, bool), calib, LabelConfig(min_inliers=10), seed=0)
-    assert fit.source == PRIOR and fit.camera_height == 1.65
+        segment(np.ones((16, 16), np.float32), np.ones((16, 16), bool), calib, LEVEL, CONFIG)
 
 
 @pytest.mark.parametrize("bad, match", [(dict(close_max=30.0), "close_max"),
@@ -109,8 +104,8 @@ def test_real_kitti_frame_camera_height():
     valid = disparity > 0
     depth = np.where(valid, calib.fx * calib.baseline / np.maximum(disparity, 1e-6), 0).astype(np.float32)
     geom = plan_geometry(1242, 375, 6)
-    label, fit = segment_depth(geom.per_pixel(depth), geom.per_pixel(valid), geom.calib(calib), CONFIG, seed=5)
-    assert fit.source == FITTED
+    label, fit = segment_depth(geom.per_pixel(depth), geom.per_pixel(valid), geom.calib(calib), CONFIG)
+    assert fit.source == SURFACE
     assert abs(fit.camera_height - 1.64) <= 0.05, fit.camera_height
     assert fit.tilt_deg < 3
     assert (label == GROUND).sum() > 20000  # the road in front is labelled ground
@@ -131,7 +126,7 @@ def _wall_on_the_road(width: int = 64, height: int = 200, wall_z: float = 8.0):
 def test_the_bottom_of_a_wall_is_not_ground_with_exact_depth():
     depth, above, road, calib = _wall_on_the_road()
     valid = np.isfinite(depth)
-    plane = np.array([0.0, 1.0, 0.0, -CAMERA_HEIGHT])
+    plane = LEVEL
     bottom = ~road & valid & (above <= CONFIG.ground_tolerance)  # within the band, yet on the wall
     assert bottom.sum() >= 2 * depth.shape[1]  # the case exists: rows of wall inside the band
     label = segment(depth, valid, calib, plane, CONFIG)
@@ -140,9 +135,12 @@ def test_the_bottom_of_a_wall_is_not_ground_with_exact_depth():
     contact = road & np.roll(~road, 1, axis=0)
     assert (label[road & ~contact] == GROUND).all()
     # with a stereo-size disparity tolerance a pixel's height error exceeds a wall's step per row:
-    # the test is off and the band counts as ground, as before
+    # the wall test is off (only the raised blocks of labels.road_band see the wall's foot), and
+    # the road clear of the wall's blocks keeps its label
     stereo = segment(depth, valid, calib, plane, LabelConfig(disparity_tolerance=1.0))
-    assert (stereo[bottom] == GROUND).all()
+    rows = np.arange(depth.shape[0])[:, None]
+    contact_row = int(np.flatnonzero(road[:, 0])[0])
+    assert (stereo[road & (rows >= contact_row + 16)] == GROUND).all()
 
 
 def test_a_noisy_road_does_not_trip_the_wall_test():
@@ -150,8 +148,11 @@ def test_a_noisy_road_does_not_trip_the_wall_test():
     rng = np.random.default_rng(0)
     noisy = (depth * (1 + 0.012 * rng.standard_normal(depth.shape))).astype(np.float32)  # ~2 cm in height
     valid = np.isfinite(noisy)
-    plane = np.array([0.0, 1.0, 0.0, -CAMERA_HEIGHT])
+    plane = LEVEL
     label = segment(noisy, valid, calib, plane, CONFIG)
     v = (np.arange(depth.shape[0]) - calib.cy) / calib.fy
     in_band = road & (np.abs(CAMERA_HEIGHT - noisy * v[:, None]) <= CONFIG.ground_tolerance)
+    # clear of the 16-px blocks at the wall's foot, whose median height the wall lifts (labels.road_band)
+    rows = np.arange(depth.shape[0])[:, None]
+    in_band &= rows >= int(np.flatnonzero(road[:, 0])[0]) + 16
     assert in_band.sum() > 1000 and (label[in_band] == GROUND).all()

@@ -6,15 +6,18 @@ import numpy as np
 import pytest
 
 from labels.config import LabelConfig
-from labels.ground import fit_ground, ground_band, height_rate, height_slope
+from labels.road import PRIOR, surface_from_plane
+from labels.road_fit import fit_road
 from labels.quadtree import CLOSE, FAR, GROUND, IGNORE, MIDDLE
 from labels.segment import segment, segment_depth
 from labels.uncertain import ambiguous
+from labels.road import height_slope
+from labels.road_band import raised_blocks, road_classes
 from labels.calibration import Calibration
 from tests._labels_helpers import CAMERA_HEIGHT, road_scene
 
 STEREO = LabelConfig(disparity_tolerance=1.0)
-NO_GROUND = np.array([0.0, 1.0, 0.0, -100.0])  # a plane no pixel is near
+NO_GROUND = surface_from_plane(STEREO, 100.0, 0.0, 0.0, PRIOR, 0)  # a road no pixel is near
 
 
 def _flat(depths: list[float], sigma: float | list[float]):
@@ -30,10 +33,10 @@ def test_no_or_zero_uncertainty_changes_nothing():
     depth, road, calib = road_scene(2, 320, 96)
     valid = np.isfinite(depth)
     z = np.where(valid, depth, 0)
-    plain, fit = segment_depth(z, valid, calib, STEREO, seed=0)
-    zero, fit0 = segment_depth(z, valid, calib, STEREO, seed=0, uncertainty=np.zeros(z.shape, np.float32))
+    plain, fit = segment_depth(z, valid, calib, STEREO)
+    zero, fit0 = segment_depth(z, valid, calib, STEREO, uncertainty=np.zeros(z.shape, np.float32))
     np.testing.assert_array_equal(plain, zero)
-    np.testing.assert_array_equal(fit.plane, fit0.plane)
+    np.testing.assert_array_equal(fit.coefficients(), fit0.coefficients())
 
 
 def test_distance_class_that_changes_within_sigma_is_ignored():
@@ -55,7 +58,7 @@ def test_road_pixels_near_the_band_edge_are_ignored_and_clear_ones_kept():
     depth, road, calib = road_scene(4, 320, 96)
     valid = np.isfinite(depth)
     z = np.where(valid, depth, 0)
-    plane = fit_ground(z, valid, calib, STEREO, 0).plane
+    plane = fit_road(z, valid, calib, STEREO)
     exact = segment(z, valid, calib, plane, STEREO)
     fb = calib.fx * calib.baseline
     # Push the road's disparity 1.5 px too near: outside the 1 px band, an obstacle without sigma.
@@ -73,42 +76,41 @@ def test_road_pixels_near_the_band_edge_are_ignored_and_clear_ones_kept():
     assert (exact[road & (z < 15)] == GROUND).mean() > 0.95
 
 
-def test_ambiguous_is_exact_against_a_dense_sweep():
-    # Compare the three-point test with the label at 41 disparities across each pixel's interval.
+def test_ambiguous_matches_a_dense_sweep(monkeypatch):
+    # The SAMPLES-point test against the same test at 41 disparities across each pixel's interval
+    # (raised blocks held fixed in both, as `segment` holds them).
+    import labels.uncertain as uncertain
+
     depth, road, calib = road_scene(5, 160, 48)
     valid = np.isfinite(depth)
     z = np.where(valid, depth, 0).astype(np.float32)
-    plane = fit_ground(z, valid, calib, STEREO, 0).plane
+    surface = fit_road(z, valid, calib, STEREO)
     rng = np.random.default_rng(0)
     sig = rng.uniform(0.0, 3.0, z.shape).astype(np.float32)
-    fb = calib.fx * calib.baseline
-    d = np.where(valid, fb / np.where(valid, z, 1), 0)
-    labels = []
-    for t in np.linspace(-1, 1, 41):
-        dt = d + t * sig
-        zt = np.where(valid & (dt > 0), fb / np.where(dt > 0, dt, 1), np.inf).astype(np.float32)
-        labels.append(segment(zt, valid, calib, plane, STEREO))
-    swept = np.any(np.stack(labels) != labels[20], axis=0)
-    exact = ambiguous(z, valid & np.isfinite(z), sig, calib, plane, STEREO)
-    assert not (swept & ~exact).any()  # every pixel the sweep sees change is caught
-    # and the exact test flags only a thin extra margin the sweep's grid steps over
-    assert (exact & ~swept).sum() <= 0.01 * valid.sum()
+    finite = valid & np.isfinite(z)
+    sampled = ambiguous(z, finite, sig, calib, surface, STEREO)
+    monkeypatch.setattr(uncertain, "SAMPLES", 41)  # linspace(-1, 1, 9) is a subset of linspace(-1, 1, 41)
+    swept = ambiguous(z, finite, sig, calib, surface, STEREO)
+    assert sampled.sum() > 100 and not (sampled & ~swept).any()  # every pixel flagged changes class
+    assert (swept & ~sampled).sum() <= 0.01 * valid.sum()  # the 9 samples miss only thin margins
 
 
-def test_plane_is_fitted_on_precise_pixels_only():
+def test_road_is_fitted_on_precise_pixels_only():
     depth, road, calib = road_scene(3, 320, 96)
     valid = np.isfinite(depth)
     z = np.where(valid, depth, 0).astype(np.float32)
-    truth = fit_ground(z, valid, calib, STEREO, 0)
-    # Corrupt the lower-left quarter badly and mark it uncertain: the fit must ignore it.
+    truth = fit_road(z, valid, calib, STEREO)
+    # Corrupt the lower-left quarter badly and mark it uncertain: the fit must not see it.
     bad = np.zeros(z.shape, bool)
     bad[60:, :160] = True
     noisy = np.where(bad & valid, z * 0.8, z).astype(np.float32)
     sig = np.where(bad, np.float32(5.0), np.float32(0.0))
-    _, fit = segment_depth(noisy, valid, calib, STEREO, seed=0, uncertainty=sig)
+    _, fit = segment_depth(noisy, valid, calib, STEREO, uncertainty=sig)
     assert fit.camera_height == pytest.approx(truth.camera_height, abs=0.02)
-    _, pulled = segment_depth(noisy, valid, calib, STEREO, seed=0)
-    assert abs(pulled.camera_height - truth.camera_height) > abs(fit.camera_height - truth.camera_height)
+    precise = fit_road(noisy, valid & (sig <= STEREO.disparity_tolerance), calib, STEREO)
+    everything = fit_road(noisy, valid, calib, STEREO)
+    assert np.array_equal(fit.coefficients(), precise.coefficients())
+    assert not np.array_equal(fit.coefficients(), everything.coefficients())
 
 
 def test_shape_mismatch_is_refused():
@@ -119,12 +121,13 @@ def test_shape_mismatch_is_refused():
 
 
 def test_segment_ground_is_the_shared_band():
-    """labels.ground.ground_band is the band segment and ambiguous both test: with stereo
-    precision (no wall test) segment's ground is exactly that band on the valid pixels."""
+    """labels.road_band.road_classes is the rule segment and ambiguous both apply: with stereo
+    precision (no wall test) and no raised block, segment's ground is exactly its ground."""
     depth, road, calib = road_scene(4, 320, 96)
     valid = np.isfinite(depth)
     z = np.where(valid, depth, 0).astype(np.float32)
-    plane = np.array([0.0, 1.0, 0.0, -CAMERA_HEIGHT])
-    rate, offset = height_rate(calib, plane)
-    band = ground_band(z, rate, offset, height_slope(calib, STEREO), STEREO) & valid
-    assert band.any() and np.array_equal(segment(z, valid, calib, plane, STEREO) == GROUND, band)
+    level = surface_from_plane(STEREO, CAMERA_HEIGHT, 0.0, 0.0, PRIOR, 0)
+    s = level.signed_height(z, calib)
+    assert not raised_blocks(s, valid, STEREO).any()
+    ground, _ = road_classes(s, z, height_slope(calib, STEREO), STEREO)
+    assert ground.any() and np.array_equal(segment(z, valid, calib, level, STEREO) == GROUND, ground & valid)

@@ -83,7 +83,7 @@ def _stereonet_train():
 
 MANIFEST_FLAGS = ("val_ratio", "test_ratio", "seed", "strict", "decode")
 FLAGGED = ([("manifest", "manifest", ManifestConfig, n) for n in MANIFEST_FLAGS]
-           + [("synth", "synth", SynthConfig, n) for n in ("frames", "layout", "seed", "drives")]
+           + [("synth", "synth", SynthConfig, n) for n in ("frames", "layout", "seed", "drives", "road")]
            + [("labels", "labels", LabelConfig, n) for n in LABEL_FLAGS]
            + [("labels", "run", LabelRunConfig, n) for n in RUN_FLAGS]
            + [("stereonet train", "train", TrainConfig, n) for n in TRAIN_FLAGS]

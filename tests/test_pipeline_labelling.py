@@ -71,7 +71,7 @@ def test_two_workers_give_identical_files(reference, tmp_path):
 def test_two_way_split_gives_identical_files(reference, tmp_path):
     run(tmp_path, num_shards=2, shard_index=1)
     assert sorted(file_hashes(tmp_path)) == ["shard-00001.h5"]
-    with pytest.raises(LabellingError, match="missing index parts"):
+    with pytest.raises(LabellingError, match="1 index part missing: index-0-of-2.json"):
         merge_index(tmp_path)
     run(tmp_path, num_shards=2, shard_index=0, workers=2)
     merge_index(tmp_path)
@@ -80,13 +80,18 @@ def test_two_way_split_gives_identical_files(reference, tmp_path):
     assert merged["shards"] == ref["shards"] and merged["config_hash"] == ref["config_hash"]
 
 
-def test_verify_passes_a_split_runs_folder_before_the_merge(tmp_path):
+def test_verify_checks_a_split_runs_folder_before_the_merge(tmp_path):
     from pipeline.shard_tools.verify import verify_paths
 
     run(tmp_path, num_shards=2, shard_index=0)
     report = verify_paths([tmp_path])
-    assert report.shards == 2 and report.problems == [], [str(p) for p in report.problems]
+    # the shards are intact; the part the merge would wait for is named (issue 31: verify said OK)
+    assert report.shards == 2 and [p.message for p in report.problems] == [
+        "index part missing: the task `labels ... --num-shards 2 --shard-index 1` has not finished (or not run)"]
+    assert report.problems[0].shard == str(tmp_path / "index-1-of-2.json")
     assert "checked against the 1 part(s) of a split run" in report.notes[0]
+    run(tmp_path, num_shards=2, shard_index=1)
+    assert verify_paths([tmp_path]).problems == []
 
 
 def test_resume_keeps_complete_shards_and_redoes_the_rest(reference, tmp_path):
@@ -174,7 +179,8 @@ def test_store_depth_and_resize(tmp_path):
     meta = reader.read_meta(0)
     assert meta["crop"].tolist() == [0, 0, 330, 100] and meta["orig_size"].tolist() == [330, 100]
     depth, label = reader.read_depth(0), reader.read_label(0)
-    assert ((depth > 0) == (label != 255)).all()
+    # depth is stored where it is valid; ignore also covers valid pixels the road cannot decide (labels.segment)
+    assert (label[depth == 0] == 255).all() and (depth[label != 255] > 0).all() and (depth > 0).mean() > 0.5
     assert reader.attrs["config"]["labels"]["resize"] == [160, 64]
 
 

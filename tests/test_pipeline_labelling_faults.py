@@ -117,7 +117,7 @@ CLI_SCRIPT = """
 import sys
 import pipeline.inputs.manifest
 from tests._labels_helpers import FakeManifest
-pipeline.inputs.manifest.manifest_or_root = lambda source: FakeManifest(40, delay=0.2)
+pipeline.inputs.manifest.manifest_or_root = lambda source, progress=False: FakeManifest(40, delay=0.2)
 from pipeline.cli import main
 main(["labels", sys.argv[1], "--out", sys.argv[2], "--depth", "gt", "--workers", "2", "--no-progress",
       "--frames-per-shard", "3"])

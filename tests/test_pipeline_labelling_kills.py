@@ -23,7 +23,7 @@ CLI_SCRIPT = """
 import sys
 import pipeline.inputs.manifest
 from tests._labels_helpers import FakeManifest
-pipeline.inputs.manifest.manifest_or_root = lambda source: FakeManifest(int(sys.argv[3]), delay=float(sys.argv[4]))
+pipeline.inputs.manifest.manifest_or_root = lambda source, progress=False: FakeManifest(int(sys.argv[3]), delay=float(sys.argv[4]))
 from pipeline.cli import main
 main(["labels", sys.argv[1], "--out", sys.argv[2], "--depth", "gt", "--workers", "2", "--no-progress",
       "--frames-per-shard", "3"])

@@ -33,15 +33,16 @@ def test_depth_gate_passes_a_working_network_and_fails_a_broken_one():
     assert broken.status == "fail" and "97.9 %" in broken.message and "14.1 %" in broken.message
     assert depth_gate({"d1_all": 0.2, "frames": 20}, SGBM).status == "fail"
     assert depth_gate({"d1_all": 0.2, "frames": 20}, SGBM, th=QualityThresholds(d1_margin=0.1)).status == "pass"
-    assert depth_gate(None, SGBM).status == "skipped" and depth_gate(None, SGBM).passed
-    assert depth_gate({"d1_all": float("nan"), "frames": 3}, SGBM).status == "skipped"
-    assert depth_gate({"d1_all": 0.5, "frames": 0}, SGBM).status == "skipped"
+    # nothing to judge fails (issue 31: these were "skipped", so passed)
+    assert depth_gate(None, SGBM).status == "fail" and not depth_gate(None, SGBM).passed
+    assert depth_gate({"d1_all": float("nan"), "frames": 3}, SGBM).status == "fail"
+    assert depth_gate({"d1_all": 0.5, "frames": 0}, SGBM).status == "fail"
 
 
 def test_label_noise_gate():
     assert label_noise_gate(0.751).status == "pass"
     assert label_noise_gate(0.087).status == "fail"
-    assert label_noise_gate(None).status == "skipped"
+    assert label_noise_gate(None).status == "fail"  # no comparison: nothing to judge
 
 
 def test_budget_gate_reads_old_and_new_checkpoints():
@@ -163,3 +164,44 @@ def test_a_missing_checkpoint_fails_the_budget_gate_as_a_note(tmp_path):
     (out / "stereonet" / "stereonet.pt").unlink()
     budget = demo_gate_results(out)[2]
     assert (budget.severity, budget.status) == ("warn", "fail") and "stereonet.pt: missing" in budget.message
+
+
+# --- issue 31 defect 8: a gate without a finite number fails, naming the file and the key ----------
+
+@pytest.mark.parametrize("name, text, key", [
+    ("label-noise.json", '{"miou": "NaN"}', "miou"),
+    ("label-noise.json", "{}", "miou"),
+    ("label-noise.json", '{"miou": NaN}', "miou"),
+    ("label-noise.json", '{"miou": null}', "miou"),
+    ("label-noise.json", '{"miou": true}', "miou"),
+    ("label-noise.json", '{"miou": 75.1}', "miou"),  # a percentage where a fraction belongs
+    ("stereonet-eval.json", '{"summary": {}}', "d1_all"),
+    ("stereonet-eval.json", '{"summary": {"d1_all": NaN, "frames": 4}}', "d1_all"),
+    ("stereonet-eval.json", '{"summary": {"d1_all": 0.08, "frames": 0}}', "frames"),
+    ("sgbm-eval.json", '{"summary": {"d1_all": "0.14", "frames": 4}}', "d1_all"),
+    ("sgbm-eval.json", '{"summary": {"d1_all": Infinity, "frames": 4}}', "d1_all"),
+])
+def test_a_gate_without_a_finite_number_fails_naming_file_and_key(tmp_path, capsys, name, text, key):
+    out = _demo_dir(tmp_path, d1=0.08, miou=0.75, stopped_early=False)
+    (out / name).write_text(text)
+    bad = [r for r in demo_gate_results(out) if r.status == "fail"]
+    assert len(bad) == 1, bad  # main: "skipped", so passed
+    assert str(out / name) in bad[0].message and f'"{key}"' in bad[0].message, bad[0].message
+    assert gates_main([str(out)]) == 1 and not (out / GATES_FILE).exists()
+    err = capsys.readouterr().err
+    assert f"FAILED quality gate {bad[0].name}" in err and str(out / name) in err
+    assert gates_main([str(out), "--on-failure", "warn"]) == 0
+    assert json.loads((out / GATES_FILE).read_text())["passed"] is False
+
+
+def test_the_pure_gates_fail_without_a_finite_number():
+    for value in (None, float("nan"), float("inf"), "0.7", True, 1.5, -0.1):
+        result = label_noise_gate(value)
+        assert (result.status, result.passed) == ("fail", False), value
+        assert '"miou"' in result.message
+    for backend in (None, {}, {"d1_all": float("nan"), "frames": 3}, {"d1_all": "0.1", "frames": 3},
+                    {"d1_all": 0.5, "frames": 0}, {"d1_all": 0.5}):
+        result = depth_gate(backend, SGBM)
+        assert (result.status, result.passed) == ("fail", False), backend
+    assert not depth_gate({"d1_all": 0.08, "frames": 20}, {"d1_all": float("nan"), "frames": 20}).passed
+    assert '"d1_all"' in depth_gate({"d1_all": float("nan"), "frames": 3}, SGBM).message

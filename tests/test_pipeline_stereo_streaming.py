@@ -240,7 +240,9 @@ def test_a_failed_checkpoint_write_is_one_line_and_keeps_the_previous_file(tmp_p
         raise RuntimeError("[enforce fail at inline_container.cc:664] . unexpected pos 64 vs 0")
 
     monkeypatch.setattr(torch, "save", full_disk)
-    with pytest.raises(StereoCheckpointError, match=r"last.pt: could not write the checkpoint .*unexpected pos.*kept"):
+    # Issue 31: torch's "[enforce fail at inline_container.cc:664] . unexpected pos" is not the user's to read.
+    with pytest.raises(StereoCheckpointError, match=r"last.pt: could not write the checkpoint \(write failed: disk full, "
+                                                    r"a file-size limit or a file system error\); the previous file"):
         save_checkpoint(path, build_model(small_config()), step=2)
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["last.pt"]
 

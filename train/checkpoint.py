@@ -11,7 +11,8 @@ A checkpoint is a plain dict of tensors and JSON-able values (so the safe loader
     rng            {"torch": ByteTensor, "cuda": [ByteTensor, ...]}
     metrics        last logged values (floats), e.g. {"loss": ..., "val_miou": ...}
     tensor_sha256  pipeline.base.tensor_checksum over every tensor above, verified by load_checkpoint
-No checkpoint holding a nan/inf weight or optimizer moment is ever written (NonFiniteCheckpoint).
+No checkpoint holding a nan/inf weight or optimizer moment is ever written (NonFiniteCheckpoint), and
+one holding a nan/inf weight is refused on load (an edited file whose checksum was recomputed).
 The header (format, format_version, qseg_version, state_dict, tensor_sha256) is the one both trainers
 share (pipeline.base.checkpoint_header); checkpoints written before it was shared (keys `version`, `model`)
 still load.  Checkpoints written before tensor_sha256 existed load too, unverified, with a warning.
@@ -33,7 +34,9 @@ from pipeline.base.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read
 from pipeline.base.errors import CheckpointError
 from pipeline.base.distributed import unwrap
 from pipeline.base.io_utils import atomic_path, canonical_json, config_hash, first_sentence
-from pipeline.base.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
+from pipeline.base.tensor_checksum import (
+    CHECKSUM_KEY, check_checkpoint_tensors, check_finite_weights, non_finite_tensors, tensor_checksum,
+)
 from train.errors import TrainError
 
 __all__ = ["CheckpointError", "NonFiniteCheckpoint", "Checkpoint", "save_checkpoint", "load_checkpoint",
@@ -132,6 +135,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     missing = [k for k in _REQUIRED if k not in raw]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {missing}")
+    check_finite_weights(raw[WEIGHTS_KEY], path, CheckpointError)  # fit --resume, eval and predict alike
     return Checkpoint(path, raw)
 
 

@@ -51,13 +51,21 @@ def fit(config_file, overrides, out, resume, no_progress, as_json) -> None:
       qseg-train fit --config run.toml --out runs/sparse --resume
       torchrun --nproc_per_node 4 -m train.cli fit --config run.toml --out runs/ddp
     """
+    from pipeline.base.run_interrupt import TERMINATED_EXIT, Terminated, interrupt_guard
     from train.fit_config import load_fit_config
     from train.trainer import fit as run_fit
 
-    with user_errors(TrainError):
-        config = load_fit_config(config_file, overrides)
-        with writing(out):
-            summary = run_fit(config, out, resume=resume, progress=not no_progress)
+    try:
+        with user_errors(TrainError):
+            config = load_fit_config(config_file, overrides)
+            with writing(out), interrupt_guard():  # SIGTERM unwinds like Ctrl-C: .lock and temp files go
+                summary = run_fit(config, out, resume=resume, progress=not no_progress)
+    except KeyboardInterrupt as stop:
+        how = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+        kept = f"{out / 'last.pt'} is kept, --resume continues from it" if (out / "last.pt").exists() else (
+            "no checkpoint was written yet")
+        click.echo(f"fit: {how}; {kept}", err=True)
+        raise SystemExit(TERMINATED_EXIT if isinstance(stop, Terminated) else 130) from None
     if summary["rank"] != 0:  # under torchrun only rank 0 reports
         return
     if as_json:
@@ -112,15 +120,19 @@ def eval_command(checkpoint, shards, split, structure, batch_size, max_frames, d
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for <name>.png (map + quadtree) and <name>.npz (nodes).")
 @device_option()
+@click.option("--max-megapixels", type=click.FloatRange(min=0), default=None,
+              help="Skip images whose crop is larger (0: no limit)  [default: what the memory left holds for "
+                   "this model, train/predict_budget.py]")
 @json_option("the written files")
-def predict(checkpoint, images, out, device, as_json) -> None:
+def predict(checkpoint, images, out, device, max_megapixels, as_json) -> None:
     """Predict IMAGES (one image file or a folder of .png/.jpg) with CHECKPOINT.
 
     Each image is cropped as in labelling (bottom rows kept, centred horizontally, to multiples
     of 32), then written as OUT/<name>.png (colourised map, quadtree cells outlined, beside the
     input) and OUT/<name>.npz (per level q5..q0: yx (N, 2) int16, value (N,) uint8, 4 = mixed).
     Images sharing a name (x.png, x.jpg) are written as x_png.*, x_jpg.*.  A bad image
-    (unreadable, smaller than one 32x32 cell) is named and skipped; the exit status is then 1.
+    (unreadable, smaller than one 32x32 cell, larger than the memory left lets this model predict:
+    --max-megapixels) is named and skipped; the exit status is then 1.
 
     \b
     Example:
@@ -129,7 +141,7 @@ def predict(checkpoint, images, out, device, as_json) -> None:
     from train.predict import predict_paths
 
     with user_errors(TrainError), writing(out):
-        written, failed = predict_paths(checkpoint, images, out, device)
+        written, failed = predict_paths(checkpoint, images, out, device, max_megapixels)
     if as_json:
         click.echo(json.dumps([{k: str(v) for k, v in w.items()} for w in written], indent=1))
     else:

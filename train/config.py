@@ -34,6 +34,10 @@ class ModelConfig:
     blocks_per_level: submanifold residual blocks per level.
     stem_channels: channels of the light image stem that feeds the skips of Q1 (1/2) and Q0 (1/1).
     level_weights: lambda_l of the paper's Eq. 4, coarse to fine.
+    encoder_weights: a local torchvision ResNet state-dict file (resnet18-*.pth / resnet50-*.pth, as
+        torchvision saves it) the encoder starts from when training ("" = random initialisation;
+        nothing is ever downloaded).  Read by `qseg-train fit` only (train.resnet.load_encoder_weights);
+        a checkpoint carries the trained weights, so evaluating one never opens this file.
     """
 
     arch: str = "sparse"
@@ -44,6 +48,7 @@ class ModelConfig:
     blocks_per_level: int = 1
     stem_channels: int = 32
     level_weights: tuple[float, ...] = field(default=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0))
+    encoder_weights: str = ""
 
     def __post_init__(self) -> None:
         # Lists arrive from JSON; store tuples so the config stays hashable and immutable.
@@ -69,6 +74,8 @@ class ModelConfig:
         if not 0 <= self.blocks_per_level <= MAX_BLOCKS_PER_LEVEL:
             raise TrainConfigError(f"model.blocks_per_level={self.blocks_per_level}: must be within "
                                    f"0..{MAX_BLOCKS_PER_LEVEL}")
+        if not isinstance(self.encoder_weights, str):
+            raise TrainConfigError(f"model.encoder_weights={self.encoder_weights!r}: must be a file path (text)")
         if not 1 <= self.stem_channels <= MAX_CHANNELS:
             raise TrainConfigError(f"model.stem_channels={self.stem_channels}: must be within 1..{MAX_CHANNELS}")
 

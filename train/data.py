@@ -26,6 +26,7 @@ from torch.utils.data import Dataset
 
 from pipeline.base.io_utils import first_sentence
 from pipeline.shards.store import ShardError, ShardReader, read_index
+from train.augment_geometry import apply_scale_crop, draw_scale_crop, levels_from_label
 from train.errors import TrainError
 
 __all__ = ["ShardDataError", "Augment", "LevelTarget", "Batch", "ShardDataset", "collate",
@@ -55,16 +56,20 @@ class Batch(NamedTuple):
 class Augment:
     """Training augmentation; the draws come from the per-sample seed, so runs are reproducible.
 
-    hflip: flip probability; jitter: brightness/contrast/saturation factors in [1-j, 1+j].
+    hflip: flip probability; jitter: brightness/contrast/saturation factors in [1-j, 1+j];
+    scale: zoom by a factor in [1, 1 + scale] and crop the original size back out at a random offset
+    (train.augment_geometry; the quadtree is compiled again from the zoomed label; 0 disables it, and
+    then no draw is made, so runs without it repeat exactly as before it existed).
     """
 
     hflip: float = 0.5
     jitter: float = 0.2
+    scale: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.hflip <= 1.0 and 0.0 <= self.jitter < 1.0):
-            raise ValueError(f"Augment(hflip={self.hflip}, jitter={self.jitter}): need hflip in [0, 1], "
-                             "jitter in [0, 1)")
+        if not (0.0 <= self.hflip <= 1.0 and 0.0 <= self.jitter < 1.0 and 0.0 <= self.scale <= 1.0):
+            raise ValueError(f"Augment(hflip={self.hflip}, jitter={self.jitter}, scale={self.scale}): need "
+                             "hflip in [0, 1], jitter in [0, 1), scale in [0, 1]")
 
 
 def image_to_tensor(image: np.ndarray) -> torch.Tensor:
@@ -181,6 +186,10 @@ class ShardDataset(Dataset):
                 levels = flip_levels(levels, self.width)
             if self.augment.jitter > 0:
                 image = _jitter(image, rng, self.augment.jitter)
+            if self.augment.scale > 0:
+                plan = draw_scale_crop(rng, self.height, self.width, self.augment.scale)
+                image, label = apply_scale_crop(image, label, plan)
+                levels = levels_from_label(label, len(levels))
         return {
             "image": image_to_tensor(image),
             "label": torch.from_numpy(np.ascontiguousarray(label)),

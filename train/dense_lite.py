@@ -97,8 +97,11 @@ class DenseLiteNet(nn.Module):
         return DenseOutput(logits, int(images.shape[0]), size)
 
 
-def dense_lite_loss(output: DenseOutput, labels: Tensor) -> tuple[Tensor, Tensor]:
+def dense_lite_loss(output: DenseOutput, labels: Tensor, class_weights=None) -> tuple[Tensor, Tensor]:
     """(total scalar, per_level (0,)) : mean cross-entropy over valid pixels of labels (B, H, W), 255 ignored.
+
+    class_weights: None, or one weight per class (then the weighted mean; extra entries, such as the
+    quadtree's "mixed" weight, are dropped).
 
     per_level is empty (no quadtree levels) so the trainer's per-level log columns stay absent.
     A batch with no valid pixel gives 0 with the graph kept connected.
@@ -108,5 +111,7 @@ def dense_lite_loss(output: DenseOutput, labels: Tensor) -> tuple[Tensor, Tensor
     if not bool((labels != IGNORE).any()):
         total = logits.sum() * 0.0
     else:
-        total = F.cross_entropy(logits, labels, ignore_index=IGNORE)
+        weight = None if class_weights is None else torch.as_tensor(
+            [float(x) for x in class_weights][:logits.shape[1]], dtype=torch.float32, device=logits.device)
+        total = F.cross_entropy(logits, labels, weight=weight, ignore_index=IGNORE)
     return total, logits.new_zeros(0)

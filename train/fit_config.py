@@ -57,6 +57,8 @@ class DataConfig:
     hflip: probability of a horizontal flip per training sample (0 disables it).
     jitter: strength of photometric jitter in [0, 1): brightness, contrast and saturation factors
         are drawn from [1 - jitter, 1 + jitter] (0 disables it).
+    scale_jitter: zoom each training sample by a factor in [1, 1 + scale_jitter] and crop its size back
+        out at a random offset (train.augment_geometry; 0 disables it; a fixed-rig camera wants it small).
     max_frames: use at most this many frames per split (0 = all); handy for quick runs.
     """
 
@@ -67,6 +69,7 @@ class DataConfig:
     num_workers: int = 2
     hflip: float = 0.5
     jitter: float = 0.2
+    scale_jitter: float = 0.0
     max_frames: int = 0
 
     def __post_init__(self) -> None:
@@ -80,6 +83,7 @@ class DataConfig:
                f"must be within 0..{MAX_NUM_WORKERS}")
         _check(0.0 <= self.hflip <= 1.0, "data.hflip", self.hflip, "must be a probability in [0, 1]")
         _check(0.0 <= self.jitter < 1.0, "data.jitter", self.jitter, "must be in [0, 1)")
+        _check(0.0 <= self.scale_jitter <= 1.0, "data.scale_jitter", self.scale_jitter, "must be in [0, 1]")
         _check(self.max_frames >= 0, "data.max_frames", self.max_frames, "must be >= 0")
 
 
@@ -90,6 +94,11 @@ class OptimConfig:
     lr: peak learning rate; warmup_steps: linear ramp from 0; grad_clip: max global grad norm
     (0 disables clipping); step_every / step_gamma: the `step` schedule's period (steps) and factor.
     The loss's per-level weights are part of the model config (model.level_weights).
+    class_weights: per-class weights of the cross-entropy, one per leaf class (ground, close, middle,
+        far; the quadtree's "mixed" output keeps weight 1); () = unweighted.
+    class_balance: 0 = off; p > 0 = weights (frequency / mean frequency) ** -p from the training
+        labels' pixel counts (train.class_weights; 0.5 = inverse square root), capped at
+        class_weight_max.  Keeps a rare class (close) from being ignored.  Not with class_weights.
     """
 
     lr: float = 1e-3
@@ -101,9 +110,15 @@ class OptimConfig:
     step_every: int = 1000
     step_gamma: float = 0.1
     grad_clip: float = 1.0
+    class_weights: tuple[float, ...] = ()
+    class_balance: float = 0.0
+    class_weight_max: float = 10.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        if isinstance(self.class_weights, (int, float)):
+            object.__setattr__(self, "class_weights", (self.class_weights,))
+        object.__setattr__(self, "class_weights", tuple(float(w) for w in self.class_weights))
         _check_finite(self, "optim")
         _check(self.lr > 0, "optim.lr", self.lr, "must be > 0")
         _check(self.weight_decay >= 0, "optim.weight_decay", self.weight_decay, "must be >= 0")
@@ -115,6 +130,12 @@ class OptimConfig:
         _check(self.step_every >= 1, "optim.step_every", self.step_every, "must be >= 1")
         _check(0 < self.step_gamma <= 1, "optim.step_gamma", self.step_gamma, "must be in (0, 1]")
         _check(self.grad_clip >= 0, "optim.grad_clip", self.grad_clip, "must be >= 0 (0 = off)")
+        _check(all(w >= 0 for w in self.class_weights) and (not self.class_weights or max(self.class_weights) > 0),
+               "optim.class_weights", list(self.class_weights), "must be non-negative, not all 0")
+        _check(0 <= self.class_balance <= 4, "optim.class_balance", self.class_balance, "must be within 0..4")
+        _check(self.class_weight_max >= 1, "optim.class_weight_max", self.class_weight_max, "must be >= 1")
+        _check(not (self.class_weights and self.class_balance), "optim.class_balance", self.class_balance,
+               "cannot be combined with optim.class_weights (set one of them)")
 
 
 @dataclass(frozen=True)

@@ -20,13 +20,15 @@ class LossInputError(TrainError, ValueError):
     """Outputs and targets that do not describe the same nodes."""
 
 
-def quadtree_loss(output, targets: Sequence, weights: Sequence[float]) -> tuple[Tensor, Tensor]:
+def quadtree_loss(output, targets: Sequence, weights: Sequence[float],
+                  class_weights: Sequence[float] | None = None) -> tuple[Tensor, Tensor]:
     """total (scalar) and per_level (L,) losses, coarse to fine.
 
     output: QuadtreeOutput of a teacher-forced forward (`model(images, targets)`), so its nodes are
     the targets' nodes in the same order; targets: LevelTarget per level (coords (N, 3), value (N,)
     int64 in 0..num_classes, 255 ignore); weights: lambda_l per level.  A level without a valid node
-    contributes 0.
+    contributes 0.  class_weights: None (every node weighs 1), or one weight per output (the classes,
+    then "mixed": train.class_weights.loss_weights); a level is then the weighted mean over its nodes.
     """
     levels = list(output)
     if not (len(levels) == len(targets) == len(weights)):
@@ -41,8 +43,16 @@ def quadtree_loss(output, targets: Sequence, weights: Sequence[float]) -> tuple[
         if valid == 0:
             per_level.append(out.logits.sum() * 0.0)  # keeps the graph connected; value 0
             continue
-        ce = F.cross_entropy(out.logits.float(), value, ignore_index=IGNORE, reduction="sum")
-        per_level.append(ce / valid)
+        if class_weights is None:
+            ce = F.cross_entropy(out.logits.float(), value, ignore_index=IGNORE, reduction="sum")
+            per_level.append(ce / valid)
+            continue
+        w = torch.as_tensor([float(x) for x in class_weights], dtype=torch.float32, device=out.logits.device)
+        if w.numel() != out.logits.shape[1]:
+            raise LossInputError(f"{w.numel()} class weights for {out.logits.shape[1]} outputs per node")
+        ce = F.cross_entropy(out.logits.float(), value, weight=w, ignore_index=IGNORE, reduction="sum")
+        norm = w[value[value != IGNORE]].sum()
+        per_level.append(ce / norm.clamp_min(1e-12))
     stacked = torch.stack(per_level)
     w = torch.tensor([float(x) for x in weights], dtype=stacked.dtype, device=stacked.device)
     return (stacked * w).sum(), stacked

@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 from pipeline.base.errors import CheckpointError, TrainingDiverged
 from pipeline.base.io_utils import TMP_SUFFIX, atomic_path, atomic_write_text, canonical_json, json_safe
+from pipeline.base.run_kind import refuse_other_runs
 from pipeline.base.run_lock import RunLocked, hold_run_lock
 from pipeline.base.tensor_checksum import non_finite_tensors
 from train.checkpoint import load_checkpoint, load_model_weights, restore_rng, save_checkpoint
@@ -46,7 +47,8 @@ from train.dense_lite import DenseOutput, dense_lite_loss
 from train.distributed import (DistContext, ResumableSampler, all_reduce_sum, cleanup_distributed,
                                gather_floats, setup_distributed, wrap_model)
 from labels.metrics import CLASS_NAMES, confusion_matrix, iou_per_class, mean_iou
-from train.errors import TrainError
+from train.class_weights import balance_weights, label_class_counts, loss_weights
+from train.errors import TrainConfigError, TrainError
 from train.evaluate import predict_maps
 from train.fit_config import FitConfig, OptimConfig
 from train.logs import RunLogger
@@ -63,7 +65,7 @@ ARTIFACTS = ("last.pt", "best.pt", "config.json", "summary.json")
 # Keys that may differ between a run and its resumption without changing what is computed.
 RESUMABLE_KEYS = {("run", "max_steps"), ("run", "log_every"), ("run", "checkpoint_every"),
                   ("run", "val_max_batches"), ("run", "threads"), ("run", "encoder_weights"),
-                  ("data", "num_workers")}
+                  ("model", "encoder_weights"), ("data", "num_workers")}
 
 
 def _diverged(step: int, what: str, checkpoint: Path | None) -> TrainingDiverged:
@@ -114,7 +116,8 @@ def _seed_everything(config: FitConfig) -> None:
 def _datasets(config: FitConfig) -> tuple[ShardDataset, ShardDataset | None]:
     d = config.data
     check_shards_against_index(d.shards)  # before any frame is used: a replaced shard is refused
-    train = ShardDataset(d.shards, d.train_split, Augment(d.hflip, d.jitter), config.run.seed, d.max_frames)
+    train = ShardDataset(d.shards, d.train_split, Augment(d.hflip, d.jitter, d.scale_jitter), config.run.seed,
+                         d.max_frames)
     try:
         val = ShardDataset(d.shards, d.val_split, None, config.run.seed, d.max_frames)
     except ShardDataError:
@@ -122,8 +125,34 @@ def _datasets(config: FitConfig) -> tuple[ShardDataset, ShardDataset | None]:
     return train, val
 
 
+def _encoder_weights_file(config: FitConfig) -> str:
+    """The torchvision ResNet file to start the encoder from: model.encoder_weights or (the older
+    name) run.encoder_weights; "" for none.  Both set to different files is refused."""
+    a, b = config.model.encoder_weights, config.run.encoder_weights
+    if a and b and a != b:
+        raise TrainConfigError(f"model.encoder_weights={a!r} and run.encoder_weights={b!r}: set one of them")
+    return a or b
+
+
+def _class_weights(config: FitConfig, train: ShardDataset) -> list[float] | None:
+    """The loss's per-output weights (classes, then "mixed" at 1), or None for an unweighted loss:
+    optim.class_weights as given, or optim.class_balance from the training labels' pixel counts."""
+    o, classes = config.optim, config.model.num_classes
+    if o.class_weights:
+        if len(o.class_weights) != classes:
+            raise TrainConfigError(f"optim.class_weights={list(o.class_weights)}: need {classes} values "
+                                   f"(one per class of model.num_classes={classes})")
+        return loss_weights(o.class_weights)
+    if not o.class_balance:
+        return None
+    counts = label_class_counts((train.read_raw(i)[1] for i in range(len(train))), classes)
+    return loss_weights(balance_weights(counts, o.class_balance, o.class_weight_max))
+
+
 def _check_resumable(stored: dict, config: FitConfig, path: Path) -> None:
-    now = config.to_dict()
+    now, default = config.to_dict(), FitConfig().to_dict()
+    # A key the stored config lacks was added after it was written: it ran with that key's default.
+    stored = {s: {**default.get(s, {}), **(sec if isinstance(sec, dict) else {})} for s, sec in stored.items()}
     diffs = [f"{s}.{k}: {stored.get(s, {}).get(k)!r} -> {v!r}" for s, sec in now.items() for k, v in sec.items()
              if (s, k) not in RESUMABLE_KEYS and _jsonish(stored.get(s, {}).get(k)) != _jsonish(v)]
     if diffs:
@@ -188,8 +217,9 @@ class _Run:
         self.horizon = config.run.epochs * self.steps_per_epoch
         self.stop_at = min(self.horizon, config.run.max_steps or self.horizon)
         self.model = build_model(config.model)
-        if config.run.encoder_weights:  # a resumed run then overwrites them with its own weights
-            load_encoder_weights(self.model, config.run.encoder_weights)
+        weights_file = _encoder_weights_file(config)
+        if weights_file:  # a resumed run then overwrites them with its own weights
+            load_encoder_weights(self.model, weights_file)
         self.model = self.model.to(ctx.device)
         self.net = wrap_model(self.model, ctx, find_unused=getattr(config.model, "arch", "") == "sparse")
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.optim.lr,
@@ -197,6 +227,10 @@ class _Run:
         self.amp = config.run.amp and ctx.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.weights = list(config.model.level_weights)
+        self.class_weights = _class_weights(config, self.train_ds)  # None: unweighted
+        if self.class_weights is not None and ctx.is_main:
+            print("class weights (ground, close, middle, far): "
+                  + ", ".join(f"{w:.3f}" for w in self.class_weights[:-1]), file=sys.stderr)
         self.logger = RunLogger(out, False)  # the real one once OUT is locked (fit)
         self.state = _State()
         self.last_ckpt: Path | None = None
@@ -212,9 +246,11 @@ class _Run:
         with torch.autocast(self.ctx.device.type, dtype=torch.float16, enabled=self.amp):
             output = self.net(batch.images, batch.targets)
             if isinstance(output, DenseOutput):  # dense-lite: plain pixel cross-entropy, no levels
-                total, per_level = dense_lite_loss(output, batch.labels)
+                weighted = () if self.class_weights is None else (self.class_weights,)
+                total, per_level = dense_lite_loss(output, batch.labels, *weighted)
             else:
-                total, per_level = quadtree_loss(output, batch.targets, self.weights)
+                weighted = () if self.class_weights is None else (self.class_weights,)
+                total, per_level = quadtree_loss(output, batch.targets, self.weights, *weighted)
         return total, per_level
 
     def train_step(self, batch: Batch) -> dict:
@@ -402,6 +438,7 @@ def _out_lock(out: Path, ctx: DistContext) -> Iterator[None]:
 
 def _fit_locked(run: "_Run", config: FitConfig, out: Path, ctx: DistContext, resume: bool) -> dict:
     """fit() once OUT is locked."""
+    refuse_other_runs(out, "qseg-train fit run", CheckpointError)  # e.g. a stereonet run's last.pt
     if resume:
         run.state = _resume(out, config, run.model, run.optimizer, run.scaler)
     elif (out / "last.pt").exists():  # every rank checks, so that all of them stop

@@ -8,7 +8,8 @@ part, shared by both:
     optim = build_section("optim", OptimConfig, raw.get("optim", {}))    # typed, validated, frozen
 
 Values are TOML (`3e-4`, `true`, `[1, 2]`, `"x"`); a bare word is a string (`data/shards`), and
-`none` sets an optional field (annotated `X | None`) to None.  Values are converted to the field's
+`none` sets an optional field (annotated `X | None`) to None.  A tuple of numbers may also be given
+as `16,16,8`; a tuple of strings (paths) only as a TOML list, since a path may hold a comma.  Values are converted to the field's
 annotated type (TOML lists -> tuples, an int where a float is wanted -> float); anything that does
 not fit is a ConfigFileError naming `section.key` and the cause.  The dataclass itself then checks
 ranges and raises its own package's config error.
@@ -114,12 +115,14 @@ def coerce(key: str, value: Any, hint: Any) -> Any:
         return coerce(key, value, inner)
     origin = typing.get_origin(hint)
     if origin is tuple:
-        if isinstance(value, str):  # `--set model.decoder_channels=16,16,8`: each item is a TOML value
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        item = args[0] if len(set(args)) == 1 else Any
+        # `--set model.decoder_channels=16,16,8`: each item is a TOML value.  Not for strings: a path
+        # may hold a comma (`--set data.shards=runs/a,b` is one folder; several: ["a", "b"]).
+        if isinstance(value, str) and item is not str:
             value = [parse_value(v.strip()) for v in value.split(",") if v.strip()]
         if not isinstance(value, (list, tuple)):
             value = [value]
-        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
-        item = args[0] if len(set(args)) == 1 else Any
         return tuple(coerce(key, v, item) for v in value)
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)

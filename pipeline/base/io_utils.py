@@ -7,10 +7,12 @@ directory and renamed into place with `os.replace`, which is atomic on POSIX fil
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
@@ -19,6 +21,9 @@ __all__ = ["atomic_path", "atomic_write_text", "sha256_file", "canonical_json", 
            "write_error", "real_name", "json_safe", "TMP_SUFFIX"]
 
 TMP_SUFFIX = ".tmp"
+NAME_MAX = 255  # bytes of one file name (Linux, macOS)
+_MKSTEMP_CHARS = 8  # tempfile's random part
+_FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)  # a write that found no room (the error names no file)
 
 
 @contextlib.contextmanager
@@ -32,7 +37,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp: Path | None = None
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+        fd, tmp_name = tempfile.mkstemp(prefix=tmp_prefix(path.name), suffix=TMP_SUFFIX, dir=path.parent)
         os.close(fd)
         tmp = Path(tmp_name)
         yield tmp
@@ -56,9 +61,11 @@ def _name_real_path(err: OSError, tmp: Path | None, path: Path) -> None:
     """
     def hidden(name: object) -> bool:
         base = Path(str(name)).name
-        return str(name) == str(tmp) or (base.startswith(f".{path.name}.") and base.endswith(TMP_SUFFIX))
+        return str(name) == str(tmp) or (base.startswith(tmp_prefix(path.name)) and base.endswith(TMP_SUFFIX))
 
     if err.filename is not None and hidden(err.filename):
+        err.filename = str(path)
+    if err.filename is None and tmp is not None and err.errno in _FULL:  # a write into the temp file
         err.filename = str(path)
     if err.filename2 is not None and hidden(err.filename2):  # os.replace(tmp, path) names both
         err.filename2 = None
@@ -66,6 +73,21 @@ def _name_real_path(err: OSError, tmp: Path | None, path: Path) -> None:
         err.strerror = err.strerror.replace(str(tmp), str(path))
     if tmp is not None and err.strerror is None and len(err.args) == 1 and str(tmp) in str(err.args[0]):
         err.args = (str(err.args[0]).replace(str(tmp), str(path)),)  # h5py puts the name in its message
+
+
+def tmp_prefix(name: str) -> str:
+    """The start of atomic_path's temporary names for file `name`: `.NAME.`, with NAME cut so that the
+    whole temporary name (prefix, mkstemp's 8 characters, `.tmp`) fits NAME_MAX (255 bytes): any name
+    that fits can be written.  (A cut name no longer gives the file's name back: `real_name`.)"""
+    room = NAME_MAX - 2 - _MKSTEMP_CHARS - len(TMP_SUFFIX)
+    raw = os.fsencode(name)
+    if len(raw) > room:
+        name = raw[:room].decode("utf-8", "ignore") if _utf8() else os.fsdecode(raw[:room])
+    return f".{name}."
+
+
+def _utf8() -> bool:
+    return sys.getfilesystemencoding().lower().replace("-", "") == "utf8"
 
 
 def _current_umask() -> int:

@@ -4,7 +4,8 @@
 over tens of thousands of frames can refuse truncated files cheaply; the readers also refuse a
 header over the pixel budget (`labels.geometry.MAX_IMAGE_PIXELS`) before decoding.  RGB frames may
 also be JPEG (KITTI raw converted as monodepth2 does): `image_size` and `read_rgb` take both, by file
-suffix; uint16 maps (GT) are PNG only.  Writes are deterministic (fixed
+suffix (a JPEG whose compressed data libjpeg warns about fails: `pipeline.base.jpeg_decode`);
+uint16 maps (GT) are PNG only.  Writes are deterministic (fixed
 compression level) and atomic (temporary name, then rename).
 """
 
@@ -20,6 +21,8 @@ import numpy as np
 from labels.errors import FrameError
 from labels.geometry import image_size_problem
 from pipeline.base.io_utils import atomic_path
+from pipeline.base.jpeg_decode import decode_jpeg
+from pipeline.base.png_decode import read_png
 from pipeline.base.jpeg_header import JPEG_SUFFIXES, jpeg_size
 
 __all__ = [
@@ -71,12 +74,15 @@ def _imread(path: Path, flags: int) -> np.ndarray:
     problem = image_size_problem(*(jpeg_size if jpeg else png_size)(path))
     if problem:  # the pixel budget, before cv2 allocates what the header claims
         raise FrameError(f"{path}: its header says {problem}; not decoded")
-    # A JPEG's EXIF orientation is ignored: KITTI frames are stored as captured, and the pixels must
-    # keep the size its header gave the scan.
-    image = cv2.imread(str(path), flags | (cv2.IMREAD_IGNORE_ORIENTATION if jpeg else 0))
-    if image is None:
-        raise FrameError(f"{path}: cannot decode {'JPEG' if jpeg else 'PNG'}")
-    return image
+    if jpeg:
+        # A JPEG's EXIF orientation is ignored: KITTI frames are stored as captured, and the pixels must
+        # keep the size its header gave the scan.  libjpeg's warnings (damaged data) fail the read.
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise FrameError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        return decode_jpeg(data, flags | cv2.IMREAD_IGNORE_ORIENTATION, path)
+    return read_png(path, flags)  # libpng's complaint in the error, not a bare line on stderr
 
 
 def read_rgb(path: str | os.PathLike) -> np.ndarray:

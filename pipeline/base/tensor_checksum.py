@@ -24,7 +24,7 @@ import torch
 from pipeline.base.errors import PipelineError
 
 __all__ = ["CHECKSUM_KEY", "ChecksumError", "iter_tensors", "tensor_checksum", "verify_tensor_checksum",
-           "check_checkpoint_tensors", "non_finite_tensors"]
+           "check_checkpoint_tensors", "non_finite_tensors", "check_finite_weights"]
 
 CHECKSUM_KEY = "tensor_sha256"
 
@@ -98,3 +98,13 @@ def non_finite_tensors(obj: Any, limit: int = 3) -> list[str]:
                 if len(bad) >= limit:
                     break
     return bad
+
+
+def check_finite_weights(weights: Any, path: object, error: type[Exception]) -> None:
+    """Raise `error` (one line naming `path` and up to three tensors) when the state dict `weights`
+    holds a NaN or inf: what both checkpoint loaders do after the checksum, which proves the bytes
+    are as written, not that the weights were ever usable."""
+    bad = non_finite_tensors(weights)
+    if bad:
+        raise error(f"{path}: non-finite weights (NaN or inf) in {', '.join(b.lstrip('/') for b in bad)}; "
+                    "this network cannot predict (use an earlier checkpoint)")

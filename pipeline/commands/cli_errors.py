@@ -42,14 +42,23 @@ def writing(path: object) -> Iterator[None]:
         raise OutputError(write_error(exc, path)) from exc
 
 
+# The first line of an exception in a traceback: `module.path.ClassName: message` (any class name,
+# not only ...Error: `pipeline.depth.training_data.BadFrames: ...`).
+_EXCEPTION_LINE = re.compile(r"^(?:[A-Za-z_]\w*\.)*[A-Za-z_]\w*: (.*)$")
+
+
 def one_line(exc: BaseException) -> str:
     """The error's message; for one re-raised from a DataLoader worker (torch puts the worker's
-    whole traceback in it) only the worker's own message, its traceback's last line."""
+    whole traceback in it) only the worker's own message, without its class path, on one line."""
     text = str(exc)
     if "Original Traceback" not in text:
         return text
-    last = text.strip().splitlines()[-1]
-    return re.sub(r"^[\w.]+(Error|Exception): ", "", last)
+    lines = text.strip().splitlines()
+    # The frames of a traceback are indented; the exception (its message maybe several lines) follows.
+    start = 1 + max((i for i, line in enumerate(lines) if line[:1].isspace()), default=len(lines) - 2)
+    head, *rest = lines[start:] or lines[-1:]
+    found = _EXCEPTION_LINE.match(head)
+    return " ".join([found.group(1) if found else head, *(line.strip() for line in rest)]).strip()
 
 
 @contextlib.contextmanager

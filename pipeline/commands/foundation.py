@@ -13,7 +13,7 @@ from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import json_option
 from pipeline.inputs.manifest import ManifestConfig, build_manifest, sidecar_path, split_name_for, write_manifest
 from pipeline.base.sizes import parse_size
-from pipeline.synth import SYNTH_LAYOUTS, SynthConfig, write_synth
+from pipeline.synth import ROAD_MODELS, SYNTH_LAYOUTS, SynthConfig, write_synth
 
 __all__ = ["manifest", "synth"]
 
@@ -45,7 +45,7 @@ def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> 
     with user_errors():
         named = tuple(split_name_for(a) for a in split_files)
         settings: ManifestConfig = config.build("manifest", {"split_files": ("--split-file", named)} if named else {})
-        result = build_manifest(kitti_root, settings)
+        result = build_manifest(kitti_root, settings, progress=True)  # a 'scanning ROOT' line on a terminal only
         with writing(output):
             write_manifest(result, output)
     meta = result.meta
@@ -70,8 +70,9 @@ def manifest(kitti_root, output, split_files, as_json, config: ConfigValues) -> 
               help="WIDTHxHEIGHT; intrinsics scale with it.")
 @click.option("--overwrite", is_flag=True, help="Replace OUT if it exists and is not empty.")
 @json_option()
-@config_options({"synth": SynthConfig}, {"synth": ("frames", "layout", "seed", "drives")},
-                example="synth.pitch_std_deg=0", types={"synth.layout": click.Choice(SYNTH_LAYOUTS)})
+@config_options({"synth": SynthConfig}, {"synth": ("frames", "layout", "seed", "drives", "road")},
+                example="synth.pitch_std_deg=0", types={"synth.layout": click.Choice(SYNTH_LAYOUTS),
+                                                        "synth.road": click.Choice(ROAD_MODELS)})
 def synth(out, size, overwrite, as_json, config: ConfigValues) -> None:
     """Render synthetic road scenes from a KITTI-like stereo rig into OUT, a KITTI root (raw or
     stereo 2015 layout) with exact GT disparity, plus gt/depth/<id>.npy and gt/semantic/<id>.png.
@@ -80,6 +81,11 @@ def synth(out, size, overwrite, as_json, config: ConfigValues) -> None:
     Example:
       qseg-pipeline synth /tmp/k --frames 8 --layout raw --size 1242x375 --seed 0
       qseg-pipeline manifest /tmp/k -o /tmp/m.csv
+      qseg-pipeline synth /tmp/c --road curved --frames 12 --seed 3
+
+    --road curved draws per scene a cambered road with a grade change and kerbs up to sidewalks
+    (ground truth: the road only; sidewalks and kerb faces are obstacles), recorded per frame in
+    gt/synth.json, with gt/surface/<id>.png naming each terrain pixel's part.
     """
     with user_errors():
         width, height = parse_size(size, "--size")

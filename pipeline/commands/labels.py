@@ -9,7 +9,7 @@ import click
 
 from labels.config import LabelConfig
 from pipeline.depth.registry import BACKEND_SPECS, backend_names, disparity_tolerance_help
-from pipeline.commands.cli_errors import user_errors
+from pipeline.commands.cli_errors import user_errors, writing
 from pipeline.commands.config_flags import ConfigValues, config_options
 from pipeline.commands.options import device_option, json_option, progress_option
 from pipeline.labelling.run import LabelRunConfig
@@ -21,7 +21,7 @@ from stereonet.uncertainty import UncertaintyConfig
 LABEL_FLAGS = ("num_levels", "close_max", "middle_max", "distance", "ground_tolerance", "disparity_tolerance",
                "camera_height", "resize")
 RUN_FLAGS = ("frames_per_shard", "workers", "num_shards", "shard_index", "store_depth", "image_gzip", "overwrite",
-             "score_per_shard", "score_sgbm", "min_confidence")
+             "retry_failed", "score_per_shard", "score_sgbm", "min_confidence")
 
 
 def _report_depth(index: dict, as_json: bool) -> None:
@@ -51,6 +51,8 @@ def _report_depth(index: dict, as_json: bool) -> None:
               + ")  [default: the shipped network, pipeline/weights/stereonet-kitti.pt]")
 @device_option("torch device of the stereonet backend")
 @click.option("--allow-failures", default=0, show_default=True, help="Exit 0 despite up to N failed frames.")
+@click.option("--check-only", is_flag=True, help="Check the options and that --out is writable, then exit "
+              "without scanning SOURCE or labelling (`make labels` does this before it adapts the network).")
 @json_option()
 @progress_option()
 @config_options({"labels": LabelConfig, "run": LabelRunConfig, "uncertainty": UncertaintyConfig,
@@ -59,7 +61,8 @@ def _report_depth(index: dict, as_json: bool) -> None:
                 example="labels.fit_iterations=200",
                 rename={"run.score_per_shard": "--score-frames", "run.score_sgbm": "--no-sgbm-score"},
                 shown={"labels.disparity_tolerance": f"per --depth: {disparity_tolerance_help()}"})
-def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_progress, config: ConfigValues) -> None:
+def labels(source, out, depth, checkpoint, device, allow_failures, check_only, as_json, no_progress,
+           config: ConfigValues) -> None:
     """Label SOURCE (a manifest CSV or a KITTI root) into per-level HDF5 shards in --out.
 
     Every frame gets depth from the backend, a crop to multiples of 2^(L-1) (1242x375 -> 1216x352;
@@ -100,11 +103,16 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
     if fusion is not None and depth != "fused":
         raise click.ClickException(f"[fusion] is set, but --depth {depth} fuses nothing (only fused does)")
     confidence: ConfidenceConfig | None = config.build("confidence") if "confidence" in config.raw else None
+    if check_only:
+        with user_errors():
+            check_writable(Path(out))
+        click.echo(f"labels: options and --out {out} OK (--check-only: nothing scanned or labelled)", err=True)
+        return
     try:
         with user_errors():
             check_writable(Path(out))  # before scanning a large root, not after
             with interrupt_guard():  # from here on a SIGINT always ends the command (exit 130)
-                manifest = manifest_or_root(source)
+                manifest = manifest_or_root(source, progress=run.progress)  # on a terminal: 'scanning ROOT'
                 backend = make_backend(depth, checkpoint=checkpoint, device=device, uncertainty=uncertainty,
                                        fusion=fusion, confidence=confidence)
                 summary = run_labelling(manifest, out, backend, label_config, run,
@@ -115,16 +123,29 @@ def labels(source, out, depth, checkpoint, device, allow_failures, as_json, no_p
         click.echo(f"labels: {how}; the complete shards in {out} are kept, rerun to resume", err=True)
         raise SystemExit(TERMINATED_EXIT if isinstance(stop, Terminated) else 130) from None
     _report_run(summary, out, as_json)
+    listed = _failures_file(summary, out)
     low = summary.low_confidence
     if low:
         click.echo(f"{len(low)} frames left out: depth confidence below --min-confidence {run.min_confidence:g} "
-                   f"(see {out}/failures.csv); first: {low[0][0]}: {low[0][1]}", err=True)
+                   f"(listed in {listed}); first: {low[0][0]}: {low[0][1]}", err=True)
     failed = [f for f in summary.failures if f not in low]
     if failed:
-        click.echo(f"{len(failed)} frames failed (see {out}/failures.csv or the index parts); "
+        click.echo(f"{len(failed)} frames failed (listed in {listed}); "
                    f"first: {failed[0][0]}: {failed[0][1]}", err=True)
         if len(failed) > allow_failures:
             raise SystemExit(1)
+
+
+def _failures_file(summary, out: str) -> str:
+    """Where this run listed its failed frames: OUT/failures.csv for a whole run; a share of a split
+    run writes none (`qseg-pipeline index` does, from every part), so its part index, which holds them."""
+    from pipeline.shards.store import INDEX_NAME
+
+    part = summary.index_path
+    if part is None or part.name == INDEX_NAME:
+        return f"{Path(out) / 'failures.csv'}"
+    return (f"{part}, under \"failures\" and \"skipped\"; `qseg-pipeline index {out}` writes "
+            f"{Path(out) / 'failures.csv'} once every part is done")
 
 
 def _report_run(summary, out: str, as_json: bool) -> None:
@@ -164,7 +185,7 @@ def index(directory, as_json) -> None:
     from pipeline.labelling.run import merge_index
     from pipeline.shards.store import read_index
 
-    with user_errors():
+    with user_errors(), writing(directory):  # failures.csv, index.json: a read-only or full folder is one line
         path = merge_index(directory)
         merged = read_index(directory)
     if as_json:

@@ -100,10 +100,11 @@ def train_cmd(manifest, out, init, split, resume, proxy_cache, device, no_progre
       qseg-pipeline stereonet train runs/kitti/manifest.csv --out runs/adapt --init model.pt \\
           --supervision sgbm --steps 300 --crop 512x160 --batch-size 2
     """
+    from pipeline.base.run_interrupt import TERMINATED_EXIT, Terminated, interrupt_guard
     from pipeline.inputs.manifest import manifest_or_root
     from pipeline.depth.proxy_cache import ProxyCache
     from pipeline.depth.training_data import ManifestSource
-    from pipeline.depth.training import train
+    from pipeline.depth.training import LAST, train
     from stereonet.sgbm import SgbmConfig
 
     _threads(threads)
@@ -123,10 +124,17 @@ def train_cmd(manifest, out, init, split, resume, proxy_cache, device, no_progre
         proxies = ProxyCache(Path(proxy_cache) if proxy_cache else Path(out) / "proxy-cache", SgbmConfig())
         if cfg.supervision == "sgbm":
             provenance["proxy_sgbm_config"] = proxies.cfg.to_dict()
-        with writing(out):
-            final = train(source, Path(out), cfg, model_cfg, loss_cfg, provenance,
-                          resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
-                          warn=lambda m: click.echo(f"warning: {m}", err=True), proxies=proxies)
+        try:
+            with writing(out), interrupt_guard():  # SIGTERM unwinds like Ctrl-C: .lock and temp files go
+                final = train(source, Path(out), cfg, model_cfg, loss_cfg, provenance,
+                              resume=resume, device=device, show_progress=not no_progress, log=click.echo, init=init,
+                              warn=lambda m: click.echo(f"warning: {m}", err=True), proxies=proxies)
+        except KeyboardInterrupt as stop:
+            how = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+            kept = (f"{Path(out) / LAST} is kept, --resume continues from it" if (Path(out) / LAST).exists()
+                    else "no checkpoint was written yet")
+            click.echo(f"stereonet train: {how}; {kept}", err=True)
+            raise SystemExit(TERMINATED_EXIT if isinstance(stop, Terminated) else 130) from None
     if final is not None:
         click.echo(f"checkpoint: {final}")
 

@@ -19,7 +19,7 @@ import torch
 from pipeline.base.checkpoint_header import WEIGHTS_KEY, checkpoint_header, read_header, upgrade_keys
 from pipeline.base.errors import StereoCheckpointError
 from pipeline.base.io_utils import atomic_path, first_sentence
-from pipeline.base.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, non_finite_tensors, tensor_checksum
+from pipeline.base.tensor_checksum import CHECKSUM_KEY, check_checkpoint_tensors, check_finite_weights, tensor_checksum
 from stereonet.config import StereoNetConfig
 from stereonet.errors import StereoConfigError
 from stereonet.model import StereoNet, build_model
@@ -54,9 +54,20 @@ def _write(path: str | os.PathLike, payload: dict[str, Any]) -> None:
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             torch.save(payload, f)  # a file object: the archive's inner name is fixed, not the temp name
     except (OSError, RuntimeError) as exc:
-        cause = " ".join(str(exc).split())[:200]  # torch's messages span lines; keep one
+        cause = _write_cause(exc)
         raise StereoCheckpointError(f"{path}: could not write the checkpoint ({cause}); "
                                     f"the previous file, if any, is kept") from None
+
+
+def _write_cause(exc: BaseException) -> str:
+    """A failed torch.save's cause in a few words: an OSError's own text, else a plain reading of
+    torch's "[enforce fail at inline_container.cc:...] unexpected pos" / "file write failed"."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    text = " ".join(str(exc).split())
+    if "unexpected pos" in text or "write failed" in text:
+        return "write failed: disk full, a file-size limit or a file system error"
+    return text[:200]
 
 
 def export_checkpoint(src: str | os.PathLike, dest: str | os.PathLike) -> None:
@@ -92,10 +103,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
     holding a NaN or inf weight, is an error; the model is never left partly random.
     """
     payload = read_checkpoint(path)
-    bad = non_finite_tensors(payload.get(WEIGHTS_KEY, {}))
-    if bad:  # a checksum proves the bytes are as written, not that the weights were ever usable
-        raise StereoCheckpointError(f"{path}: non-finite weights (NaN or inf) in {', '.join(b.lstrip('/') for b in bad)}; "
-                                    "this network cannot predict (use an earlier checkpoint)")
+    check_finite_weights(payload.get(WEIGHTS_KEY, {}), path, StereoCheckpointError)
     try:
         cfg = StereoNetConfig.from_dict(payload["model_config"])
     except (KeyError, TypeError, StereoConfigError) as exc:

@@ -6,7 +6,9 @@ drives are stereonet's compute on tensors).
 Writes into `out/`: `last.pt` (atomic, every `checkpoint_every` steps: resumable), `stereonet.pt`
 (only when the run ends: the finished model), `loss.csv` (one row per `log_every` steps).  The
 folder is locked for the run (`.lock`); a folder that already holds a run is refused unless the
-run is resumed.
+run is resumed (another program's run is named as such), and a run that refuses to start leaves no
+--out it made.  A data worker's error reaches the user as the line it gives without workers
+(`training_data.raise_carried`); a worker that dies (killed, out of memory) stops the run in one line.
 
 Reproducible: every schedule (the lr drop, the cost-volume decay) is a function of the step, and
 the batch of step s is drawn from a generator seeded by (seed, s, rank), so the same command with
@@ -25,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
+import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -38,10 +41,13 @@ from tqdm import tqdm
 from pipeline.base.distributed import DistContext, all_reduce_sum, cleanup_distributed, setup_distributed, wrap_model
 from pipeline.base.errors import PipelineError, TrainingDiverged
 from pipeline.base.fork_threads import one_opencv_thread
+from pipeline.base.loader_faults import HAND_OVER_ERRORS, quiet_hand_over_thread, stop_loader, worker_death
 from pipeline.depth.proxy_cache import ProxyCache
+from pipeline.base.run_kind import refuse_other_runs
 from pipeline.base.run_lock import hold_run_lock
 from pipeline.depth.checkpoint import load_init, read_checkpoint, save_checkpoint
-from pipeline.depth.training_data import FrameSource, StereoBatches
+from pipeline.depth.proxy_cache_errors import check_cache_folder
+from pipeline.depth.training_data import FrameSource, StereoBatches, raise_carried
 from stereonet.config import StereoNetConfig
 from stereonet.errors import StereoConfigError
 from stereonet.model import StereoNet, build_model
@@ -187,6 +193,7 @@ def check_out(out: Path, resume: bool, init: Path | None) -> None:
     if resume and init is not None:
         raise StereoRunError(f"--init {init} with --resume: a resumed run continues from {out / LAST} "
                              f"(which records its own start); drop --init, or start a fresh run in another --out")
+    refuse_other_runs(out, "stereonet training run", StereoRunError)  # e.g. a qseg-train fit's last.pt
     held = [name for name in (LAST, FINAL) if (out / name).exists()]
     if resume and LAST not in held:
         raise StereoRunError(f"{out}: nothing to resume (no {LAST})")
@@ -227,12 +234,17 @@ def _worker_init(_worker_id: int) -> None:
     # Each data worker computes on one core: the training process keeps its own threads.  OpenCV's
     # one thread comes from the parent, set around the fork (`_batches`): setting it here can hang.
     torch.set_num_threads(1)
+    # SIGTERM ends a worker at once, as it would any process: not the parent's handler it inherited
+    # (pipeline.base.run_interrupt), which unwinds a run; the parent reports the death in one line.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    quiet_hand_over_thread()
 
 
 def _batches(source: FrameSource, cfg: TrainConfig, crop: tuple[int, int], start: int, rank: int,
              proxies: ProxyCache | None) -> Iterator[dict[str, Any]]:
     """The batches of steps start .. cfg.steps - 1, in order, read ahead by cfg.workers processes."""
-    data = StereoBatches(source, cfg.batch_size, crop, cfg.flip_prob, cfg.seed, rank, proxies)
+    # In workers, errors travel as items (training_data.raise_carried), not as torch's re-raised text.
+    data = StereoBatches(source, cfg.batch_size, crop, cfg.flip_prob, cfg.seed, rank, proxies, carry_errors=cfg.workers > 0)
     if cfg.workers == 0:
         return (data[s] for s in range(start, cfg.steps))
     loader = DataLoader(data, batch_size=None, sampler=range(start, cfg.steps), num_workers=cfg.workers,
@@ -283,6 +295,8 @@ def train(source: FrameSource, out: Path, cfg: TrainConfig, model_cfg: StereoNet
         raise StereoRunError(f"--supervision gt, but none of the {len(source)} training frames has GT disparity")
     sizes = source.sizes()
     check_disparity_range(model_cfg, sizes)
+    if cfg.supervision == "sgbm" and proxies is not None and proxies.directory is not None:
+        check_cache_folder(proxies.directory)  # read-only, a dangling link, a full disk: now, not in a worker
     ctx = setup_distributed(device or "auto")
     try:
         return _run(source, out, cfg, model_cfg, loss_cfg, provenance, resume, init, proxies, ctx, sizes,
@@ -299,20 +313,26 @@ def _run(source: FrameSource, out: Path, cfg: TrainConfig, model_cfg: StereoNetC
     writer = ctx.is_main
     if not writer:
         log = lambda s: None  # noqa: E731  (only rank 0 reports)
+    created = [p for p in (out, *out.parents) if not p.exists()] if writer else []
     if writer:
         out.mkdir(parents=True, exist_ok=True)
     lock = hold_run_lock(out, LOCK, what="stereonet training run") if writer else contextlib.nullcontext()
-    with lock:
-        if writer and not resume:
-            (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
-        model, opt, state = _setup(out, cfg, model_cfg, resume, init, ctx.device, log)
-        if writer and resume:
-            _trim_log(out / LOG, state.step)
-        crop, note = plan_crop(cfg.crop, sizes, model.cfg.factor)
-        if note and writer and state.step == 0:
-            warn(note)
-        return _loop(source, out, cfg, loss_cfg, provenance, model, opt, state, ctx, crop, init, proxies,
-                     show_progress and writer, log, warn, sizes)
+    try:
+        with lock:
+            if writer and not resume:
+                (out / LOG).unlink(missing_ok=True)  # a fresh run starts a fresh log
+            model, opt, state = _setup(out, cfg, model_cfg, resume, init, ctx.device, log)
+            if writer and resume:
+                _trim_log(out / LOG, state.step)
+            crop, note = plan_crop(cfg.crop, sizes, model.cfg.factor)
+            if note and writer and state.step == 0:
+                warn(note)
+            return _loop(source, out, cfg, loss_cfg, provenance, model, opt, state, ctx, crop, init, proxies,
+                         show_progress and writer, log, warn, sizes)
+    finally:
+        for path in created:  # a run that refused or failed before writing leaves no empty --out
+            with contextlib.suppress(OSError):
+                path.rmdir()
 
 
 def _loop(source: FrameSource, out: Path, cfg: TrainConfig, loss_cfg: LossConfig, provenance: dict[str, Any],
@@ -338,10 +358,45 @@ def _loop(source: FrameSource, out: Path, cfg: TrainConfig, loss_cfg: LossConfig
     bar = tqdm(total=cfg.steps, initial=state.step, desc="stereonet train", unit="step", disable=not show_progress)
     net.train()
     batches = _batches(source, cfg, crop, state.step, ctx.rank, proxies if cfg.supervision == "sgbm" else None)
+    try:
+        stopped_early = _steps(batches, cfg, loss_cfg, net, opt, scaler, state, ctx, out, bar, bad, t0, save)
+    except (RuntimeError, *HAND_OVER_ERRORS) as exc:
+        lost = worker_lost(exc, out, state.step, stop_loader(batches))
+        if lost is None:
+            raise
+        bar.close()
+        raise lost from None
+    del batches  # stops the data workers
+    bar.close()
+    save(out / LAST)
+    save(out / FINAL)
+    if stopped_early:
+        warn(f"the {cfg.minutes:g}-minute cap stopped training after {state.step} of {cfg.steps} steps; "
+             f"{out / FINAL} is under-trained (recorded as budget.stopped_early; rerun with --resume to finish)")
+    log(f"trained {state.step} steps in {state.elapsed + time.monotonic() - t0:.0f} s -> {out / FINAL}")
+    return out / FINAL if ctx.is_main else None
+
+
+def worker_lost(exc: BaseException, out: Path, step: int, workers: bool) -> StereoRunError | None:
+    """The one line for a data worker that died (`pipeline.base.loader_faults`), else None."""
+    died = worker_death(exc, workers)
+    if died is None:
+        return None
+    kept = f"{out / LAST} is kept; --resume continues from it" if (out / LAST).exists() else "no checkpoint written yet"
+    return StereoRunError(f"{out}: a data worker process died at step {step + 1} ({died}); killed, or out of "
+                          f"memory? (lower --workers or --batch-size); {kept}")
+
+
+def _steps(batches: Iterator[dict[str, Any]], cfg: TrainConfig, loss_cfg: LossConfig, net: torch.nn.Module,
+           opt: torch.optim.Optimizer, scaler: torch.amp.GradScaler, state: _State, ctx: DistContext, out: Path,
+           bar: tqdm, bad: _BadFrameLog, t0: float, save: Callable[[Path], None]) -> bool:
+    """Train on `batches` to the step budget; True when the wall-clock cap stopped it first."""
+    dev = ctx.device
+    amp = dev.type == "cuda"
     for batch in batches:
         if cfg.minutes is not None and time.monotonic() - t0 >= cfg.minutes * 60:
-            stopped_early = True
-            break
+            return True
+        raise_carried(batch)
         bad.add(batch.pop("skipped"))
         progress = _progress(cfg, state.step)
         lr = cfg.lr * (0.1 if progress >= cfg.lr_drop_at else 1.0)
@@ -371,12 +426,4 @@ def _loop(source: FrameSource, out: Path, cfg: TrainConfig, loss_cfg: LossConfig
                                     "lr": lr, "total": value, **parts})
         if state.step % cfg.checkpoint_every == 0:
             save(out / LAST)
-    del batches  # stops the data workers
-    bar.close()
-    save(out / LAST)
-    save(out / FINAL)
-    if stopped_early:
-        warn(f"the {cfg.minutes:g}-minute cap stopped training after {state.step} of {cfg.steps} steps; "
-             f"{out / FINAL} is under-trained (recorded as budget.stopped_early; rerun with --resume to finish)")
-    log(f"trained {state.step} steps in {state.elapsed + time.monotonic() - t0:.0f} s -> {out / FINAL}")
-    return out / FINAL if ctx.is_main else None
+    return False

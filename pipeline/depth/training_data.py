@@ -16,26 +16,34 @@ disparity px of the left view (0 = unknown; all zero for frames without GT and f
 `proxy` `(B, 1, h, w)` px, the trusted SGBM disparity of the sample's left view (0 = untrusted; all
 zero without a proxy cache), mirrored samples included; and `skipped`, a list of
 `(frame, reason)` for frames that could not be read and were replaced by another draw.
+
+In a DataLoader worker (`carry_errors`) a package error (a proxy cache that cannot be written, a
+batch that cannot be filled) is not raised there, where torch would fold the worker's traceback into
+the message and lose its type: the item is `{"error": exception}` instead, and `raise_carried`
+raises it in the training process, so the user reads the line --workers 0 gives.
 """
 
 from __future__ import annotations
 
+import pickle
 from typing import Any, Protocol, Sequence
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from labels.errors import FrameError
+from labels.errors import FrameError, LabelsError
 from pipeline.base.errors import PipelineError
 from pipeline.base.frames import StereoFrame
 from pipeline.depth.proxy_cache import ProxyCache
+from stereonet.errors import StereonetError
 from stereonet.warp import mirror_swap
 
 __all__ = ["FrameSource", "ManifestSource", "FrameListSource", "StereoBatches", "draw_batch", "step_generator",
-           "select_rows", "BadFrames", "MAX_REDRAWS"]
+           "select_rows", "BadFrames", "MAX_REDRAWS", "raise_carried"]
 
 MAX_REDRAWS = 32  # unreadable frames one batch slot may skip before the batch gives up
+CARRIED = (PipelineError, LabelsError, StereonetError)  # a user's or the environment's fault: one line
 
 
 class BadFrames(PipelineError, RuntimeError):
@@ -162,16 +170,37 @@ class StereoBatches(Dataset):
     """Item s = the batch of step s (on `rank`), drawn by `draw_batch` with `step_generator(seed, s, rank)`."""
 
     def __init__(self, source: FrameSource, batch_size: int, crop: tuple[int, int], flip_prob: float,
-                 seed: int, rank: int = 0, proxies: ProxyCache | None = None) -> None:
+                 seed: int, rank: int = 0, proxies: ProxyCache | None = None, carry_errors: bool = False) -> None:
         self.source, self.batch_size, self.crop, self.flip_prob = source, batch_size, crop, flip_prob
-        self.seed, self.rank, self.proxies = seed, rank, proxies
+        self.seed, self.rank, self.proxies, self.carry_errors = seed, rank, proxies, carry_errors
 
     def __len__(self) -> int:
         return 2**62  # indexed by the step; the sampler decides which steps are drawn
 
     def __getitem__(self, step: int) -> dict[str, Any]:
         gen = step_generator(self.seed, step, self.rank)
-        return draw_batch(self.source, self.batch_size, self.crop, self.flip_prob, gen, self.proxies)
+        if not self.carry_errors:
+            return draw_batch(self.source, self.batch_size, self.crop, self.flip_prob, gen, self.proxies)
+        try:
+            return draw_batch(self.source, self.batch_size, self.crop, self.flip_prob, gen, self.proxies)
+        except CARRIED as exc:
+            return {"error": _picklable(exc)}
+
+
+def _picklable(exc: BaseException) -> BaseException:
+    """`exc` if it survives the trip to the training process, else a BadFrames with its message."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001  (any pickling failure: the message still goes)
+        return BadFrames(str(exc))
+
+
+def raise_carried(batch: dict[str, Any]) -> None:
+    """Raise the error a data worker carried in `batch` (see StereoBatches), if any."""
+    error = batch.pop("error", None)
+    if error is not None:
+        raise error
 
 
 def select_rows(split_column: Any, split: str) -> list[int]:

@@ -17,7 +17,8 @@ Layouts (paths relative to the root; `<sub>` is `training` or `testing`):
 
 Images may be `.png` or `.jpg`/`.jpeg` (KITTI raw converted to JPEG as monodepth2 does; the PNG is
 read where a frame has both); GT maps are PNG.  Image files the scan does not take (another format,
-a name outside the layout's pattern) are counted with the reason (`ScanResult.ignored`).
+a name outside the layout's pattern, a raw date or drive folder outside its pattern, a raw drive
+under a date folder its name does not carry) are counted with the reason (`ScanResult.ignored`).
 
 Only this module (with pipeline.inputs.odometry and pipeline.inputs.frame_files) knows these paths;
 everything else receives `FrameRecord`s and `StereoFrame`s.
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+from tqdm import tqdm
 
 from labels.calibration import Calibration
 from labels.errors import FrameError
@@ -187,34 +189,40 @@ def scan(root: str | os.PathLike, decode: bool = False) -> tuple[list[FrameRecor
     return result.records, result.skipped
 
 
-def scan_root(root: str | os.PathLike, decode: bool = False) -> ScanResult:
+def scan_root(root: str | os.PathLike, decode: bool = False, progress: bool = False) -> ScanResult:
     """Every stereo frame of a root, the frames skipped and the image files not taken.
 
     Files are checked without decoding (PNG or JPEG header and end, sizes, calibration), or with
     `decode` also fully decoded (slow; catches corrupt data inside an intact file).  A bad frame is
     skipped with its reason, never dropped silently.  Raises LayoutError for a bad root.
+    `progress`: show "scanning ROOT: n/N frames" on stderr while checking, when stderr is a terminal
+    (the checks take about 50 s on the raw release; a log or a pipe gets nothing).
     """
     root = Path(root)
     layout = detect_layout(root)
     skipped: list[tuple[str, str]] = []
     ignored = IgnoredFiles()
-    if layout == "raw":
-        candidates = _raw_candidates(root, ignored)
-    elif layout == "odometry":
-        # whole sequences skipped for a bad calib.txt
-        candidates, skipped = odometry_candidates(root, ignored)
-    else:
-        candidates = _benchmark_candidates(root, layout, ignored)
-    records = []
-    calib_cache: dict[str, dict[str, str] | FrameError] = {}
-    for cand in candidates:
-        try:
-            record = _check_candidate(root, cand, calib_cache)
-            if decode:
-                load_frame(root, record)
-            records.append(record)
-        except FrameError as exc:
-            skipped.append((cand["left"], str(exc)))
+    # disable=None: tqdm shows the line only on a terminal
+    with tqdm(desc=f"scanning {root}", unit=" frames", disable=None if progress else True, leave=False) as bar:
+        if layout == "raw":
+            candidates = _raw_candidates(root, ignored)
+        elif layout == "odometry":
+            # whole sequences skipped for a bad calib.txt
+            candidates, skipped = odometry_candidates(root, ignored)
+        else:
+            candidates = _benchmark_candidates(root, layout, ignored)
+        bar.reset(total=len(candidates))
+        records = []
+        calib_cache: dict[str, dict[str, str] | FrameError] = {}
+        for cand in candidates:
+            try:
+                record = _check_candidate(root, cand, calib_cache)
+                if decode:
+                    load_frame(root, record)
+                records.append(record)
+            except FrameError as exc:
+                skipped.append((cand["left"], str(exc)))
+            bar.update(1)
     records.sort(key=lambda r: r.frame_id)
     return ScanResult(records, skipped, ignored.rows())
 
@@ -282,13 +290,37 @@ def _calibration(path: Path, layout: str, width: int, height: int) -> Calibratio
     return stereo_calibration(path, keys[0], keys[1], width, height)
 
 
+_RAW_NOT_DATE = "date folder name is not <YYYY>_<MM>_<DD>"
+_RAW_NOT_DRIVE = "drive folder name is not <date>_drive_<4 digits>_sync"
+_RAW_OTHER_DATE = ("drive folder under a date folder its name does not carry (a copied drive, or a date folder "
+                   "reached twice through a link: its frame ids would repeat)")
+
+
+def _count_unread_frames(root: Path, drive_dir: Path, reason: str, ignored: IgnoredFiles) -> None:
+    """Count the image files of a raw drive folder the scan does not read (under `reason`)."""
+    for camera in ("image_02", "image_03"):
+        folder = drive_dir / camera / "data"
+        rel = folder.relative_to(root).as_posix()
+        for name in list_names(folder):
+            if os.path.splitext(name)[1].lower() in READ_SUFFIXES:
+                ignored.add(reason, f"{rel}/{name}")
+
+
 def _raw_candidates(root: Path, ignored: IgnoredFiles) -> list[dict[str, str]]:
+    """Candidate frames of every `<date>/<date>_drive_NNNN_sync` folder.  A frame id is the drive
+    folder's name and the frame's, so a drive is read only under the date folder its name carries:
+    a copy under another date, or a date folder that links to another, would repeat every id.  The
+    frames of such folders, and of folders outside the patterns, are counted in `ignored`."""
     out = []
     for date_dir in _children(root):
         if not RAW_DATE.match(date_dir.name):
+            for drive_dir in _children(date_dir):
+                _count_unread_frames(root, drive_dir, _RAW_NOT_DATE, ignored)
             continue
         for drive_dir in _children(date_dir):
-            if not RAW_DRIVE.match(drive_dir.name):
+            match = RAW_DRIVE.match(drive_dir.name)
+            if not match or match.group(1) != date_dir.name:
+                _count_unread_frames(root, drive_dir, _RAW_OTHER_DATE if match else _RAW_NOT_DRIVE, ignored)
                 continue
             drive_rel = f"{date_dir.name}/{drive_dir.name}"
             pairs = stereo_pairs(root, f"{drive_rel}/image_02/data", f"{drive_rel}/image_03/data",

@@ -36,7 +36,7 @@ from labels.errors import FrameError
 from pipeline import __version__
 from pipeline.base.errors import PipelineError
 from pipeline.base.frames import StereoFrame
-from pipeline.base.io_utils import atomic_write_text, canonical_json
+from pipeline.base.io_utils import NAME_MAX, atomic_write_text, canonical_json
 from pipeline.inputs.frame_files import ignored_lines
 from pipeline.inputs.kitti import LAYOUTS, FrameRecord, LayoutError, load_frame, resolve_inside, scan_root
 from pipeline.inputs.rig_checks import BASELINE_M, FOCAL_PX, IMAGE_PX
@@ -127,13 +127,14 @@ class Manifest:
         return load_frame(self.root, self.rows.iloc[i].to_dict())
 
 
-def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestConfig()) -> Manifest:
+def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestConfig(),
+                   progress: bool = False) -> Manifest:
     """Scan `root` (any KITTI layout) into a Manifest; ManifestError with --strict semantics.
 
     Raises LayoutError for a missing or unknown root, ManifestError for bad split files or (strict)
-    any skipped frame."""
+    any skipped frame.  `progress`: a scan progress line on a terminal (`scan_root`)."""
     root = Path(root)
-    found = scan_root(root, decode=config.decode)
+    found = scan_root(root, decode=config.decode, progress=progress)
     records, skipped = found.records, found.skipped
     layout = records[0].layout if records else None
     if config.split_files:
@@ -155,6 +156,7 @@ def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestCon
         first = f"; first: {skipped[0][0]}: {skipped[0][1]}" if skipped else ""
         files = "".join(f"; {line}" for line in ignored_lines(found.ignored))
         raise ManifestError(f"{root}: no usable stereo frames ({len(skipped)} skipped{first}{files})")
+    _refuse_repeated_ids(root, records)
     rows = pd.DataFrame([{**rec.as_row(), "split": split_of[rec.frame_id]} for rec in records])[COLUMNS]
     body = _csv_body(rows)
     # "ignored_files" only where there are some: a root of frames alone gives the sidecar as before
@@ -165,6 +167,16 @@ def build_manifest(root: str | os.PathLike, config: ManifestConfig = ManifestCon
         config=_config_dict(config), skipped=[list(s) for s in skipped], qseg_version=__version__, **ignored,
     ), body)
     return Manifest(root.resolve(), _parse_body(body, "<memory>"), meta["content_hash"], meta, skipped)
+
+
+def _refuse_repeated_ids(root: Path, records: list[FrameRecord]) -> None:
+    """A manifest never holds one frame id twice (every stage after it refuses such a file)."""
+    first: dict[str, FrameRecord] = {}
+    for rec in records:
+        if rec.frame_id in first:
+            raise ManifestError(f"{root}: frame id {rec.frame_id} appears twice ({first[rec.frame_id].left} and "
+                                f"{rec.left}); give each frame one place in the root")
+        first[rec.frame_id] = rec
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:
@@ -192,6 +204,10 @@ def write_manifest(manifest: Manifest, path: str | os.PathLike) -> None:
     path, side = Path(path), sidecar_path(path)
     if path.name.endswith(SIDECAR_SUFFIX):
         raise ManifestError(f"{path}: a manifest CSV must not end in {SIDECAR_SUFFIX} (the name of its sidecar)")
+    if len(os.fsencode(side.name)) > NAME_MAX:  # before the CSV: never a CSV without its sidecar
+        raise ManifestError(f"{path}: file name too long for its sidecar {side.name[:12]}...{SIDECAR_SUFFIX} "
+                            f"({len(os.fsencode(side.name))} bytes, at most {NAME_MAX}); use a name of at most "
+                            f"{NAME_MAX - len(SIDECAR_SUFFIX)} bytes")
     body = _csv_body(manifest.rows[COLUMNS])
     meta = _seal(manifest.meta, body)
     atomic_write_text(path, body)
@@ -214,11 +230,12 @@ def read_manifest(path: str | os.PathLike, root: str | os.PathLike | None = None
     return Manifest(base, rows, content_hash, meta, [tuple(s) for s in meta.get("skipped", [])])
 
 
-def manifest_or_root(path: str | os.PathLike) -> Manifest:
-    """A manifest file, or a KITTI root scanned on the fly (default splits; skips are logged)."""
+def manifest_or_root(path: str | os.PathLike, progress: bool = False) -> Manifest:
+    """A manifest file, or a KITTI root scanned on the fly (default splits; skips are logged;
+    `progress`: the scan's progress line on a terminal)."""
     path = Path(path)
     if path.is_dir():
-        manifest = build_manifest(path)
+        manifest = build_manifest(path, progress=progress)
         for skipped_path, reason in manifest.skipped:
             log.warning("skipped %s: %s", skipped_path, reason)
         for line in manifest.ignored_files:

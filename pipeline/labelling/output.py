@@ -16,7 +16,10 @@ from typing import Iterator
 from pipeline.base.errors import PipelineError
 from pipeline.base.io_utils import TMP_SUFFIX, real_name, sha256_file
 from pipeline.shards.store import INDEX_NAME, ShardError, read_index, shard_name, shard_status
+from pipeline.shards.parts import part_index_name  # re-exported: the labelling run's name for it
 from pipeline.shard_tools.verify import verify_shard
+from pipeline.labelling.fingerprints import GroupInputs, changed_frames, changed_note
+from pipeline.labelling.retry import retryable
 
 __all__ = ["LabellingError", "check_writable", "missing_dirs", "remove_if_empty", "prepare_output",
            "verified_kept", "user_path", "write_cause", "part_index_name"]
@@ -28,10 +31,6 @@ class LabellingError(PipelineError, RuntimeError):
     """A run that cannot start or finish (unwritable or locked output, differing config, missing
     index parts, a dead worker); the message names the file or frames and the cause.  Defined
     here, the lowest module that raises it; `pipeline.labelling.run` re-exports it."""
-
-
-def part_index_name(shard_index: int, num_shards: int) -> str:
-    return f"index-{shard_index}-of-{num_shards}.json"
 
 
 def missing_dirs(out: Path) -> list[Path]:
@@ -65,39 +64,51 @@ def user_path(filename: object, default: Path) -> Path:
 
 
 def write_cause(err: OSError) -> str:
-    """The cause of a write error in a few words (h5py folds errno's text into a long message)."""
-    if err.strerror:
-        return err.strerror
+    """The cause of a write error in a few words (h5py folds errno's text into a long message, its
+    strerror too: "Can't write unprocessed chunk data (file write failed: time = ...)")."""
     text = str(err)
     found = re.search(r"error message = '([^']+)'", text)
-    return found.group(1) if found else (text.splitlines()[0] if text else type(err).__name__)
+    if found:
+        return found.group(1)
+    if err.strerror:
+        return err.strerror
+    return text.splitlines()[0] if text else type(err).__name__
 
 
-def _hashes(out: Path) -> Iterator[tuple[str, str | None, str | None]]:
-    """(file, config_hash, manifest_hash) of every index and shard in `out` (None, None: unreadable)."""
+def _hashes(out: Path) -> Iterator[tuple[str, str | None, str | None, str | None]]:
+    """(file, config_hash, manifest_hash, frames_hash) of every index and shard in `out` (None...:
+    unreadable; frames_hash None in output written before it existed)."""
     for path in sorted(out.glob("index*.json")):
         try:
             index = read_index(out, path.name)
         except ShardError:
             continue
-        yield path.name, index.get("config_hash"), index.get("manifest_hash")
+        yield path.name, index.get("config_hash"), index.get("manifest_hash"), index.get("frames_hash")
     for path in sorted(out.glob("shard-*.h5")):
         attrs = shard_status(path) or {}
-        yield path.name, attrs.get("config_hash"), attrs.get("manifest_hash")
+        yield path.name, attrs.get("config_hash"), attrs.get("manifest_hash"), attrs.get("frames_hash")
 
 
 def prepare_output(out: Path, chash: str, mhash: str, overwrite: bool, groups: list[int],
-                   num_groups: int, shard_index: int, num_shards: int) -> None:
+                   num_groups: int, shard_index: int, num_shards: int, frames_hash: str | None = None) -> None:
     """Refuse output of another config or manifest; with overwrite, remove all of it.
 
     With overwrite every shard and index of another run goes, and so do this process's own files
     and any shard beyond the new run's groups, so old shards never stay beside new ones.  Shards
     of this config that other machines of a split run wrote are kept.  Stale temporaries of this
     process's groups are removed (another machine's may be in progress).
+
+    Output of this config whose manifest differs only in which frames failed the scan (the same
+    `frames_hash`: a missing image put back) is not refused: the run goes on under the new manifest.
+    Its index (and this share's part) no longer describe the output and go, and so do its shards
+    beyond the new run's groups; `verified_kept` keeps the shards whose frames did not move.
     """
     mine = {shard_name(g) for g in groups}
-    for name, c, m in _hashes(out):
-        if c is None or (c, m) == (chash, mhash):  # unreadable shards: ours are redone, see below
+    files = list(_hashes(out))
+    same_frames = {name for name, c, m, fh in files
+                   if not overwrite and c == chash and m != mhash and frames_hash is not None and fh == frames_hash}
+    for name, c, m, _fh in files:
+        if c is None or (c, m) == (chash, mhash) or name in same_frames:  # unreadable shards: ours are redone
             continue
         if not overwrite:
             what = "config" if c != chash else "manifest"
@@ -106,6 +117,12 @@ def prepare_output(out: Path, chash: str, mhash: str, overwrite: bool, groups: l
         (out / name).unlink(missing_ok=True)
         if name == INDEX_NAME:
             (out / "failures.csv").unlink(missing_ok=True)
+    for name in same_frames:
+        group = _group(name)
+        if name in (INDEX_NAME, part_index_name(shard_index, num_shards)) or (group is not None and group >= num_groups):
+            (out / name).unlink(missing_ok=True)
+            if name == INDEX_NAME:
+                (out / "failures.csv").unlink(missing_ok=True)
     if overwrite:
         stale = {p.name for p in out.glob("shard-*.h5") if (g := _group(p.name)) is not None and g >= num_groups}
         for name in [*mine, *stale, INDEX_NAME, part_index_name(shard_index, num_shards)]:
@@ -133,7 +150,8 @@ def _indexed_sha256(out: Path, chash: str, mhash: str, part_name: str) -> dict[s
     return found
 
 
-def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_name: str) -> tuple[list[int], list[str]]:
+def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_name: str,
+                  inputs: GroupInputs | None = None) -> tuple[list[int], list[str]]:
     """The groups whose complete shard a resume keeps, and a note per shard it relabels instead.
 
     A shard is kept when it is complete and carries this config and manifest hash, and, where an
@@ -141,9 +159,15 @@ def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_nam
     it was indexed is relabelled and said so, never re-hashed into the index.  A shard no index
     lists (the run was killed before its index, or the index was deleted) is read back in full
     (`pipeline.shard_tools.verify.verify_shard`: every checksum) before it is trusted.
+
+    With `inputs` (pipeline.labelling.fingerprints), the frames a shard recorded (`input_files`)
+    must also be the group's frames now, with the same fingerprints: a shard whose frames' files
+    changed is relabelled and said so; one whose frames moved (a manifest of the same frames hash
+    that lists frames the earlier scan skipped) is relabelled too, one note for all of them; and
+    with `inputs.retry_failed` a shard holding frames that failed is relabelled.
     """
     expected = _indexed_sha256(out, chash, mhash, part_name)
-    kept, notes = [], []
+    kept, notes, moved = [], [], []
     for g in groups:
         path = out / shard_name(g)
         attrs = shard_status(path)
@@ -152,8 +176,23 @@ def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_nam
             if want is not None:
                 notes.append(f"{path}: listed in the index but unreadable or incomplete; relabelling it")
             continue
-        if (attrs.get("config_hash"), attrs.get("manifest_hash")) != (chash, mhash):
+        recorded = attrs.get("input_files")
+        same_frames = (inputs is not None and inputs.frames_hash is not None and recorded is not None
+                       and attrs.get("frames_hash") == inputs.frames_hash)
+        if attrs.get("config_hash") != chash or (attrs.get("manifest_hash") != mhash and not same_frames):
             continue
+        if inputs is not None:
+            if inputs.retry_failed and retryable(attrs.get("failures", [])):
+                continue  # retry_notes says which came back
+            if recorded is not None and inputs.fingerprint is not None:
+                current = inputs.current(g)
+                if [fid for fid, _ in recorded] != [fid for fid, _ in current]:
+                    moved.append(path.name)
+                    continue
+                changed = changed_frames(recorded, current)
+                if changed:
+                    notes.append(changed_note(path.name, changed, len(current)))
+                    continue
         if want is not None and sha256_file(path) != want:
             notes.append(f"{path}: bytes differ from the index (sha256 {want[:12]} expected); relabelling it")
             continue
@@ -166,4 +205,8 @@ def verified_kept(out: Path, groups: list[int], chash: str, mhash: str, part_nam
                              f"{first.message}); relabelling it")
                 continue
         kept.append(g)
+    if moved:
+        shown = ", ".join(moved[:3]) + (f" and {len(moved) - 3} more" if len(moved) > 3 else "")
+        notes.append(f"relabelling {len(moved)} shard{'s' if len(moved) > 1 else ''} whose frames moved: the "
+                     f"scan lists frames it skipped before, or skips frames it listed ({shown})")
     return kept, notes

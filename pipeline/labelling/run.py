@@ -8,10 +8,12 @@ Shard group g holds manifest frames [g*K, (g+1)*K) in manifest order and is writ
 
 Resume: a complete shard whose config and manifest hashes match, and whose bytes match the sha256
 an index of this run lists for it (or, listed by none, that reads back intact), is kept; any other
-file of a group is redone.  Frames that fail
+file of a group is redone; so is a group whose frames' input files changed since its shard was
+written (`pipeline.labelling.fingerprints`), and with --retry-failed one holding frames that failed
+(`pipeline.labelling.retry`, which also says which came back).  Frames that fail
 go to the shard's `failures` attribute and `failures.csv`.
 
-Faults: one run per --out at a time (`run_lock`); a dead worker, a full disk or Ctrl-C stop the run
+Faults: one run per --out at a time, or the shares of one split run (`run_lock`); a dead worker, a full disk or Ctrl-C stop the run
 with one message and leave only complete shards (`pipeline.labelling.pool`, `pipeline.base.run_interrupt`); a run in
 which no frame could be labelled leaves only failures.csv (`pipeline.labelling.output`).
 """
@@ -38,10 +40,13 @@ from pipeline.labelling.output import (
     LabellingError, check_writable, missing_dirs, part_index_name, prepare_output, remove_if_empty, user_path,
     verified_kept, write_cause,
 )
+from pipeline.labelling.fingerprints import FingerprintInputs, GroupInputs, frames_hash
 from pipeline.labelling.pool import WorkerLost, outcomes
+from pipeline.labelling.retry import earlier_failures, retry_notes
 from pipeline.labelling.work import LOW_CONFIDENCE, STEPS, FrameOutcome, FrameWork, target_size
 from pipeline.base.run_interrupt import interrupt_guard
-from pipeline.base.run_lock import RunLocked, hold_run_lock, lock_name
+from pipeline.base.run_lock import RunLocked, hold_share_locks
+from pipeline.shards.parts import idle_tasks_note, missing_parts, missing_text
 from pipeline.shards.store import (
     IMAGE_GZIP_LEVEL, INDEX_NAME, SCHEMA_VERSION, ShardError, ShardWriter, check_image_gzip, index_entry,
     read_index, shard_name, shard_status, write_index,
@@ -93,6 +98,9 @@ class LabelRunConfig:
         "help": "Deflate /image at this gzip level 1..9 (smaller files, ~35 ms more per real frame) "
                 "[default: stored without deflate]."})
     overwrite: bool = field(default=False, metadata={"help": "Replace output written with a different config."})
+    retry_failed: bool = field(default=False, metadata={
+        "help": "Relabel the shards holding frames that failed in an earlier run into --out (not those left "
+                "out for a low confidence), and say which came back."})
     progress: bool = True
     depth_in_main: bool = False  # also chosen automatically for a CUDA backend
     score_per_shard: int = field(default=8, metadata={
@@ -165,7 +173,9 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     manifest: `.rows` (frame_id, drive, split, width, height), `.content_hash`, `.load_frame(i)`;
     backend: `backend(frame) -> DepthResult` with `.name` and `.config()`; frame_errors: exception
     types that fail one frame (recorded) rather than the run.  The run holds the lock of `out`
-    (`pipeline.base.run_lock`) throughout; a run that fails leaves no directory it created empty behind.
+    (`pipeline.base.run_lock`) throughout: a whole run or an --overwrite excludes every other run of
+    `out`, the shares of a split run exclude only themselves.  A run that fails leaves no directory it
+    created empty behind.
     KeyboardInterrupt (Ctrl-C) propagates; complete shards stay for the rerun.
     """
     start = time.perf_counter()
@@ -176,7 +186,7 @@ def run_labelling(manifest: Any, out: str | Path, backend: Any, config: LabelCon
     created = missing_dirs(out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        with hold_run_lock(out, lock_name(run.shard_index, run.num_shards)), interrupt_guard():
+        with hold_share_locks(out, run.shard_index, run.num_shards, exclusive=run.overwrite), interrupt_guard():
             summary = _run_locked(manifest, out, backend, config, run, frame_errors)
     except RunLocked as err:
         raise LabellingError(str(err)) from None
@@ -199,11 +209,17 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     chash, mhash = config_hash(hashed_config(stage_config)), manifest.content_hash
     num_groups = math.ceil(len(rows) / k)
     groups = [g for g in range(num_groups) if g % run.num_shards == run.shard_index]
+    idle = idle_tasks_note(run.num_shards, num_groups, len(rows), k)
     part_name = part_index_name(run.shard_index, run.num_shards)
-    prepare_output(out, chash, mhash, run.overwrite, groups, num_groups, run.shard_index, run.num_shards)
+    fingerprint, fhash, frame_ids = FingerprintInputs.of(manifest), frames_hash(manifest), list(map(str, rows["frame_id"]))
+    earlier = earlier_failures(out, groups, chash, part_name, _left_to_id(rows))  # before prepare_output drops any
+    prepare_output(out, chash, mhash, run.overwrite, groups, num_groups, run.shard_index, run.num_shards, fhash)
     target = target_size([(int(w), int(h)) for w, h in zip(rows["width"], rows["height"])], config)
     summary = RunSummary(out, groups)
-    summary.kept, summary.notes = verified_kept(out, groups, chash, mhash, part_name)
+    summary.kept, summary.notes = verified_kept(out, groups, chash, mhash, part_name,
+                                                GroupInputs(frame_ids, k, fingerprint, fhash, run.retry_failed))
+    if idle:
+        summary.notes[:0] = [idle] + ([f"task {run.shard_index} has nothing to label"] if not groups else [])
     todo = [g for g in groups if g not in summary.kept]
     columns = [c for c in ("frame_id", "drive", "split", "left") if c in rows.columns]
     records = [{c: str(v) for c, v in zip(columns, r)} for r in rows[columns].itertuples(index=False)]
@@ -211,8 +227,9 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
         records[i]["score"] = True
     work = FrameWork(manifest.load_frame, backend, records, config, target, run.store_depth, frame_errors,
                      scorer=DepthScorer(backend.name, run.score_sgbm), image_gzip=run.image_gzip,
-                     min_confidence=run.min_confidence)
-    attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name}
+                     min_confidence=run.min_confidence, fingerprint=fingerprint)
+    attrs = {"config": stage_config, "config_hash": chash, "manifest_hash": mhash, "depth_backend": backend.name,
+             **({"frames_hash": fhash} if fhash else {})}
     indices = [i for g in todo for i in range(g * k, min((g + 1) * k, len(rows)))]
     with tqdm(total=len(indices), unit="frame", disable=not run.progress, desc="labels") as bar:
         with outcomes(work, indices, run.workers, run.depth_in_main or _depth_in_main(backend)) as stream:
@@ -224,11 +241,18 @@ def _run_locked(manifest: Any, out: Path, backend: Any, config: LabelConfig, run
     try:
         if run.num_shards == 1:
             _refuse_empty_run(out, groups, summary.failures)
-        summary.index_path = _finish(out, groups, stage_config, chash, mhash, target, config, run, num_groups, skipped)
+        summary.index_path = _finish(out, groups, stage_config, chash, mhash, target, config, run, num_groups, skipped,
+                                     fhash)
     except OSError as err:
         path = user_path(err.filename, out / INDEX_NAME)
         raise LabellingError(f"{path}: cannot write ({write_cause(err)}); rerun to resume") from None
+    summary.notes += retry_notes(earlier, summary.written, summary.failures, frame_ids, k, run.retry_failed)
     return summary
+
+
+def _left_to_id(rows: Any) -> dict[str, str]:
+    """Left image path -> frame id of the manifest's rows (empty without a `left` column)."""
+    return dict(zip(map(str, rows["left"]), map(str, rows["frame_id"]))) if "left" in rows.columns else {}
 
 
 def hashed_config(stage_config: Any) -> Any:
@@ -296,12 +320,14 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
     failures: list[list[str]] = []
     scores: list[list] = []  # [frame_id, score row] of the group's frames with GT
     confidences: list[list] = []  # [frame_id, {"confidence", "terms"}] of the group's frames that have one
+    inputs: list[list] = []  # [frame_id, input fingerprint] of every frame of the group (labelled or failed)
     width, height = target
     writer = ShardWriter(path, height=height, width=width, num_levels=config.num_levels,
                          attrs=attrs, store_depth=run.store_depth, image_gzip=run.image_gzip)
     with writer:
         for _ in range(g * k, min((g + 1) * k, n)):
             outcome = next(stream)
+            inputs.append([outcome.frame_id, outcome.inputs])
             for step, sec in outcome.seconds.items():
                 summary.seconds[step] = summary.seconds.get(step, 0.0) + sec
             tick = time.perf_counter()
@@ -319,6 +345,8 @@ def _fill_shard(path: Path, g: int, k: int, n: int, stream: Iterator[FrameOutcom
         writer.attrs["failures"] = failures
         writer.attrs["depth_scores"] = scores
         writer.attrs["depth_confidence"] = confidences
+        if inputs and all(fp is not None for _fid, fp in inputs):
+            writer.attrs["input_files"] = inputs  # what a resume compares (pipeline.labelling.fingerprints)
         tick = time.perf_counter()
     summary.seconds["write"] = summary.seconds.get("write", 0.0) + time.perf_counter() - tick
 
@@ -342,7 +370,7 @@ def _failures_csv(failures: list[tuple[str, str]]) -> str:
 
 def _finish(out: Path, groups: list[int], stage_config: dict, chash: str, mhash: str,
             target: tuple[int, int], config: LabelConfig, run: LabelRunConfig, num_groups: int,
-            skipped: list[list[str]]) -> Path:
+            skipped: list[list[str]], fhash: str | None = None) -> Path:
     """Write this process's part index (and, for an unsplit run, failures.csv and index.json).  A part
     lists its own shards and their frame count, as index.json does for the run, so that `verify`
     checks a folder of parts the way it checks a merged one."""
@@ -354,6 +382,7 @@ def _finish(out: Path, groups: list[int], stage_config: dict, chash: str, mhash:
         "num_shards": run.num_shards, "shard_index": run.shard_index, "groups": groups,
         "shards": entries, "num_frames": sum(e["frames"] for e in entries),
         "failures": [list(f) for f in _failures_of(out, groups)], "skipped": skipped,
+        **({"frames_hash": fhash} if fhash else {}),
     }
     path = write_index(out, part, part_index_name(run.shard_index, run.num_shards))
     if run.num_shards == 1:
@@ -387,11 +416,11 @@ def merge_index(directory: str | Path) -> Path:
             if p.get(key) != first.get(key):
                 raise LabellingError(f"{out}: index part {p.get('shard_index')} of {p.get('num_shards')} has a "
                                      f"different {key} ({p.get(key)} vs {first.get(key)})")
-    m = first["num_shards"]
-    have = {p["shard_index"] for p in parts}
-    missing = sorted(set(range(m)) - have)
+    # only the parts of tasks that got a shard group (with M > groups, tasks groups..M-1 got none)
+    missing = missing_parts({p["shard_index"] for p in parts}, first["num_shards"], first["num_groups"])
     if missing:
-        raise LabellingError(f"{out}: missing index parts {[part_index_name(i, m) for i in missing]}")
+        raise LabellingError(f"{out}: {missing_text(missing)}; each is written by its task "
+                             f"(`labels ... --num-shards {first['num_shards']} --shard-index I`) when it finishes")
     shards = sorted((s for p in parts for s in p["shards"]), key=lambda s: s["file"])
     if len(shards) != first["num_groups"]:
         raise LabellingError(f"{out}: the parts list {len(shards)} shards, the run has {first['num_groups']}")
@@ -409,7 +438,8 @@ def merge_index(directory: str | Path) -> Path:
     depth_scores = summarize_scores(scores, first["config"]["depth"]["backend"])
     confidences = [row for s in shards for row in (shard_status(out / s["file"]) or {}).get("depth_confidence", [])]
     min_confidence = first["config"].get("filter", {}).get("min_confidence", 0.0)
-    index = {**{k: first[k] for k in keep}, "num_frames": sum(s["frames"] for s in shards),
+    index = {**{k: first[k] for k in keep}, **({"frames_hash": first["frames_hash"]} if "frames_hash" in first else {}),
+             "num_frames": sum(s["frames"] for s in shards),
              "num_failures": len(failures), "shards": shards, "depth_scores": depth_scores,
              "depth_confidence": summarize_confidence(confidences, min_confidence),
              "quality_gates": [g.to_dict() for g in labels_gates(depth_scores)]}

@@ -16,7 +16,6 @@ import numpy as np
 from labels.config import LabelConfig
 from labels.errors import FrameError
 from labels.geometry import Geometry, crop_to, floor_to_cell, plan_geometry
-from labels.ground import frame_seed
 from labels.quadtree import compile_quadtree, quadtree_cell
 from labels.segment import segment_depth
 from pipeline.base.frames import StereoFrame
@@ -93,6 +92,7 @@ class FrameOutcome:
     seconds: dict[str, float]
     scores: dict | None = None
     confidence: dict | None = None  # the depth's frame confidence {"confidence", "terms"}, if it has one
+    inputs: str | None = None  # the frame's input fingerprint (pipeline.labelling.fingerprints), taken before the read
 
 
 class FrameWork:
@@ -104,16 +104,19 @@ class FrameWork:
     row or None (pipeline.depth.scores.DepthScorer), called for the rows marked `"score": True`;
     image_gzip: the image chunk's gzip level (None: no deflate), as the shard writer's;
     min_confidence: a frame whose depth confidence is below this is not labelled but fails with a
-    reason starting LOW_CONFIDENCE (0: none is dropped).
+    reason starting LOW_CONFIDENCE (0: none is dropped); fingerprint: row index -> the fingerprint
+    of the frame's input files, taken before they are read (None: none recorded).
     """
 
     def __init__(self, load: Callable[[int], StereoFrame], backend: Callable, rows: list[dict[str, str]],
                  config: LabelConfig, target: tuple[int, int], store_depth: bool,
                  errors: tuple[type[BaseException], ...], scorer: Callable | None = None,
-                 image_gzip: int | None = IMAGE_GZIP_LEVEL, min_confidence: float = 0.0) -> None:
+                 image_gzip: int | None = IMAGE_GZIP_LEVEL, min_confidence: float = 0.0,
+                 fingerprint: Callable[[int], str] | None = None) -> None:
         self.load, self.backend, self.rows = load, backend, rows
         self.config, self.target, self.store_depth, self.errors = config, target, store_depth, errors
         self.scorer, self.image_gzip, self.min_confidence = scorer, image_gzip, min_confidence
+        self.fingerprint = fingerprint
 
     def __call__(self, index: int) -> FrameOutcome:
         """All three steps in this process (CPU backends: each worker runs its own depth)."""
@@ -124,14 +127,17 @@ class FrameWork:
     def read(self, index: int) -> FrameOutcome:
         """Load row `index`; the outcome's `frame` slot carries the StereoFrame for now."""
         seconds: dict[str, float] = {}
-        return self._guard(index, seconds, lambda: self._timed(seconds, "read", self.load, index))
+        inputs = self.fingerprint(index) if self.fingerprint is not None else None  # before: a change after is seen
+        part = self._guard(index, seconds, lambda: self._timed(seconds, "read", self.load, index))
+        return replace(part, inputs=inputs)
 
     def depth(self, part: FrameOutcome) -> FrameOutcome:
         """Add the depth backend's result: `frame` becomes (StereoFrame, DepthResult)."""
         if part.error is not None:
             return part
-        return self._guard(part.index, part.seconds,
+        done = self._guard(part.index, part.seconds,
                            lambda: (part.frame, self._timed(part.seconds, "depth", self.backend, part.frame)))
+        return replace(done, inputs=part.inputs)
 
     def finish(self, part: FrameOutcome) -> FrameOutcome:
         """Crop, segment and compile: `frame` becomes the LabelledFrame."""
@@ -141,13 +147,14 @@ class FrameWork:
         confidence = getattr(result, "confidence", None)
         low = low_confidence_reason(confidence, self.min_confidence)
         if low is not None:
-            return FrameOutcome(part.index, part.frame_id, None, low, part.seconds, confidence=confidence)
+            return FrameOutcome(part.index, part.frame_id, None, low, part.seconds, confidence=confidence,
+                                inputs=part.inputs)
         done = self._guard(part.index, part.seconds,
                            lambda: self._label(frame, result, self.rows[part.index], part.seconds))
         if done.error is not None:
-            return replace(done, confidence=confidence)
+            return replace(done, confidence=confidence, inputs=part.inputs)
         encoded, scores = done.frame
-        return replace(done, frame=encoded, scores=scores, confidence=confidence)
+        return replace(done, frame=encoded, scores=scores, confidence=confidence, inputs=part.inputs)
 
     def _guard(self, index: int, seconds: dict[str, float], step: Callable[[], Any]) -> FrameOutcome:
         """Run one step; an expected per-frame error becomes a failed outcome naming its cause."""
@@ -186,14 +193,14 @@ class FrameWork:
         calib = geom.calib(frame.calib)
         sigma = getattr(result, "uncertainty", None)  # per-pixel disparity sigma, px, if the backend has one
         sigma = None if sigma is None else geom.per_pixel(np.asarray(sigma, dtype=np.float32))
-        label, fit = segment_depth(depth, valid, calib, self.config, frame_seed(frame.frame_id), sigma)
+        label, road = segment_depth(depth, valid, calib, self.config, sigma)
         seconds["segment"] = time.perf_counter() - start
         levels = self._timed(seconds, "quadtree", compile_quadtree, label, self.config.num_levels)
         labelled = LabelledFrame(
             frame_id=frame.frame_id, drive=row["drive"] or frame.drive, split=row["split"],
             image=geom.image(frame.left), label=label, levels=levels, calib=calib.as_array(),
             crop=np.array(geom.crop, dtype=np.int32), orig_size=np.array([w0, h0], dtype=np.int32),
-            ground_plane=fit.plane, ground_source=fit.source,
+            ground_plane=road.plane, ground_surface=road.coefficients(), ground_source=road.source,
             depth=np.where(valid, depth, 0) if self.store_depth else None,
         )
         scores = None

@@ -8,7 +8,8 @@ Reads `stereonet-eval.json` and `sgbm-eval.json` (the held-out test frames), `la
 (`demo_report` calls `demo_gate_results`).  This step writes DEMO_OUT/quality-gates.json and exits
 0 when every failing-severity gate passed (or with --on-failure warn); otherwise it prints one line
 per failed gate and exits 1 without writing the file, so the next `make demo` checks again.  A
-gate whose input is missing or unreadable fails (it is not skipped), and a DEMO_OUT that is not a
+gate whose input is missing, unreadable or without a finite number (`{"miou": "NaN"}`, `{}`, an
+empty eval summary) fails naming the file and key (it is not skipped), and a DEMO_OUT that is not a
 folder is an error (exit 1, nothing written).
 """
 
@@ -21,7 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.base.io_utils import atomic_write_text
-from pipeline.report.quality_gates import GateResult, budget_gate, depth_gate, failed, label_noise_gate
+from pipeline.report.quality_gates import (
+    GateResult, budget_gate, depth_gate, failed, frames_problem, label_noise_gate, number_problem,
+)
 
 __all__ = ["demo_gate_results", "checkpoint_budget", "main", "GATES_FILE"]
 
@@ -70,9 +73,10 @@ def _checkpoint_budget(path: Path) -> tuple[dict[str, Any] | None, str | None]:
 def demo_gate_results(out: Path) -> list[GateResult]:
     """Verdicts of the depth, label-noise and budget gates for the demo run in `out`.
 
-    A gate whose input file is missing or unreadable (or holds no summary) fails, naming the file:
-    it is never 'skipped' into a pass.  A readable input with too little in it (no frame with GT, a
-    checkpoint older than its budget entry) still gives 'skipped', as the gate itself decides.
+    A gate whose input file is missing or unreadable, holds no summary, or holds no finite number
+    to judge (`"miou"`, `"d1_all"` missing, null, NaN, a string, outside [0, 1]; no `"frames"`
+    scored) fails, naming the file and the key: it is never 'skipped' into a pass.  Only the budget
+    gate (a note) skips, for a checkpoint older than its budget entry.
     """
     out = Path(out)
     summaries, problems = [], []
@@ -81,11 +85,14 @@ def demo_gate_results(out: Path) -> list[GateResult]:
         summary = data.get("summary") if data is not None else None
         if data is not None and not isinstance(summary, dict):
             problem = 'no "summary" object'
+        elif isinstance(summary, dict) and (why := number_problem(summary, "d1_all") or frames_problem(summary)):
+            problem = f'in "summary", {why}'
         if problem:
             problems.append(f"{out / name}: {problem}")
         summaries.append(summary if isinstance(summary, dict) else None)
     depth = depth_gate(*summaries)
     noise, problem = _read_json(out / "label-noise.json")
+    problem = problem or (number_problem(noise, "miou") if noise is not None else None)
     label = label_noise_gate(noise.get("miou") if noise is not None else None)
     budget, budget_problem = _checkpoint_budget(out / "stereonet" / "stereonet.pt")
     return [

@@ -17,6 +17,10 @@ Thresholds (`THRESHOLDS`):
 - `min_label_miou` = 0.55.  Label noise, the mIoU of the stereo labels against the labels made from
   exact depth (`qseg-pipeline compare`, /label pixels), must be at least 55 %.  Why: the README's
   demo run reports 75.1 %; 20 points below that is "far below", while the broken run gave 8.7 %.
+- A gate without a finite number to judge fails: a missing, null, NaN, infinite or non-numeric
+  `d1_all` or `miou` (or one outside [0, 1]: a percentage where a fraction belongs), and a summary
+  with no frame, fail with a message naming the key (`number_problem`); `demo_gates` adds the file.
+  A gate that cannot look never passes.
 - The training budget is a warning, not a failure: a checkpoint whose `"budget"` entry says a
   wall-clock cap stopped it early (`stopped_early`) is flagged in the report; whether it is broken
   is what the two gates above measure.
@@ -29,12 +33,13 @@ shards it wrote are intact (the gate is about their quality, not their validity)
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
 from typing import Any, Mapping
 
 __all__ = ["QualityThresholds", "THRESHOLDS", "GateResult", "depth_gate", "label_noise_gate", "budget_gate",
-           "failed", "warning_block"]
+           "failed", "warning_block", "number_problem", "frames_problem"]
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,8 @@ THRESHOLDS = QualityThresholds()
 class GateResult:
     """One verdict.  severity 'fail' gates fail `make demo`; 'warn' ones are reported only.
 
-    status: 'pass', 'fail' or 'skipped' (not enough data to judge); message: one line for people.
+    status: 'pass', 'fail' or 'skipped' (nothing to judge; only a 'warn' gate skips: a 'fail' gate
+    without a finite number to judge fails); message: one line for people.
     """
 
     name: str
@@ -75,7 +81,46 @@ class GateResult:
 
 
 def _finite(value: Any) -> bool:
-    return isinstance(value, (int, float)) and math.isfinite(value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+_MISSING = object()
+
+
+def _shown(value: Any) -> str:
+    """A value as the JSON file has it: "NaN" (a string), NaN, null, true."""
+    return json.dumps(value) if isinstance(value, (str, int, float, type(None))) else type(value).__name__
+
+
+def number_problem(summary: Mapping[str, Any] | None, key: str) -> str | None:
+    """Why `summary[key]` is not a fraction the gates can judge (None when it is one).
+
+    The value must be a finite number (not a bool, not a string) within [0, 1]: the gates' inputs are
+    fractions (D1-all, mIoU), so 75.1 is a percentage written where a fraction belongs."""
+    value = summary.get(key, _MISSING) if isinstance(summary, Mapping) else _MISSING
+    if value is _MISSING:
+        return f'"{key}" is missing'
+    if not _finite(value):
+        return f'"{key}" is {_shown(value)}, not a finite number'
+    if not 0 <= value <= 1:
+        return f'"{key}" is {_shown(value)}, not a fraction in [0, 1]'
+    return None
+
+
+def frames_problem(summary: Mapping[str, Any] | None, th: QualityThresholds = THRESHOLDS) -> str | None:
+    """Why `summary["frames"]` (frames with GT scored) is too few to judge (None when it is enough)."""
+    frames = summary.get("frames", _MISSING) if isinstance(summary, Mapping) else _MISSING
+    if frames is _MISSING:
+        return '"frames" is missing'
+    if not _finite(frames) or frames != int(frames):
+        return f'"frames" is {_shown(frames)}, not a count'
+    if frames < th.min_depth_frames:
+        return f'"frames" is {int(frames)}: no frame with GT scored, the gate needs {th.min_depth_frames}'
+    return None
+
+
+def _cannot_judge(gate: str, problems: list[str]) -> GateResult:
+    return GateResult(gate, "fail", "fail", "; ".join(problems) + ": the gate has nothing to judge")
 
 
 def depth_gate(backend: Mapping[str, Any] | None, sgbm: Mapping[str, Any] | None, name: str = "stereonet",
@@ -83,26 +128,37 @@ def depth_gate(backend: Mapping[str, Any] | None, sgbm: Mapping[str, Any] | None
     """Fail when `backend`'s mean D1-all exceeds `sgbm`'s by more than th.d1_margin.
 
     backend, sgbm: summaries with `d1_all` (fraction) and `frames`, scored on the same frames
-    (e.g. `stereonet eval --json`'s "summary"); None or too few frames -> 'skipped'.
+    (e.g. `stereonet eval --json`'s "summary").  No summary, a `d1_all` that is not a finite
+    fraction, or too few frames (`backend["frames"]`) also fail: a gate that cannot judge never passes.
     """
     gate = "depth: D1-all against SGBM"
-    if not backend or not sgbm or not _finite(backend.get("d1_all")) or not _finite(sgbm.get("d1_all")):
-        return GateResult(gate, "fail", "skipped", "no D1-all of both the backend and SGBM on frames with GT")
-    frames = int(backend.get("frames", 0))
-    if frames < th.min_depth_frames:
-        return GateResult(gate, "fail", "skipped",
-                          f"{frames} frames with GT scored, the gate needs {th.min_depth_frames}")
+    problems = []
+    for who, summary in ((name, backend), ("SGBM", sgbm)):
+        if not isinstance(summary, Mapping):
+            problems.append(f"no {who} summary")
+            continue
+        problem = number_problem(summary, "d1_all")
+        if problem:
+            problems.append(f"{who} {problem}")
+    problem = frames_problem(backend, th) if isinstance(backend, Mapping) else None
+    if problem:
+        problems.append(f"{name} {problem}")
+    if problems:
+        return _cannot_judge(gate, problems)
+    frames = int(backend["frames"])
     d1, ref = float(backend["d1_all"]), float(sgbm["d1_all"])
     text = (f"{name} D1-all {100 * d1:.1f} % vs SGBM {100 * ref:.1f} % on {frames} frames with GT "
             f"(limit: SGBM + {100 * th.d1_margin:.0f} points)")
     return GateResult(gate, "fail", "fail" if d1 > ref + th.d1_margin else "pass", text)
 
 
-def label_noise_gate(miou: float | None, th: QualityThresholds = THRESHOLDS) -> GateResult:
-    """Fail when the labels' mIoU against exact-depth labels is below th.min_label_miou."""
+def label_noise_gate(miou: Any, th: QualityThresholds = THRESHOLDS) -> GateResult:
+    """Fail when the labels' mIoU against exact-depth labels is below th.min_label_miou, or when
+    `miou` is not a finite fraction (None included: no comparison, nothing to judge)."""
     gate = "labels: mIoU against exact-depth labels"
-    if not _finite(miou):
-        return GateResult(gate, "fail", "skipped", "no label-noise comparison")
+    problem = number_problem({} if miou is None else {"miou": miou}, "miou")
+    if problem:
+        return _cannot_judge(gate, [problem])
     text = f"label mIoU {100 * miou:.1f} % against exact-depth labels (limit: at least {100 * th.min_label_miou:.0f} %)"
     return GateResult(gate, "fail", "fail" if miou < th.min_label_miou else "pass", text)
 

@@ -21,6 +21,7 @@ import numpy as np
 from labels.quadtree import MIXED
 from pipeline.base.draw import TITLE_HEIGHT, colourise, draw_quadtree_borders, enlarge, level_panel, tile, titled
 from pipeline.base.errors import PipelineError
+from labels.road import SOURCE_NAMES
 from pipeline.shards.layout import META_DATASETS
 from pipeline.shards.store import ShardReader
 
@@ -107,13 +108,16 @@ def find_frame(reader: ShardReader, frame: str | int) -> int:
 
 def describe_frame(path: str | os.PathLike, frame: str | int) -> dict[str, Any]:
     """One frame's metadata (frame_id, drive, split, calib, crop, orig_size, ground_plane,
-    ground_source) and its per-level `levels` [{level, nodes, leaves, area_fraction}]."""
+    ground_surface, ground_source and its name `ground_model`: surface, prior or plane) and its
+    per-level `levels` [{level, nodes, leaves, area_fraction}]."""
     with ShardReader(path) as reader:
         i = find_frame(reader, frame)
         meta, levels = reader.read_meta(i), reader.read_levels(i)
         h, w = int(reader.attrs["image_height"]), int(reader.attrs["image_width"])
     out = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in meta.items()}
     out["index"] = i
+    if "ground_source" in out:
+        out["ground_model"] = SOURCE_NAMES.get(out["ground_source"], "unknown")
     out["levels"] = [{"level": f"Q{lv.level}", "nodes": len(lv),
                       "leaves": int(np.count_nonzero(lv.value != MIXED)),
                       "area_fraction": int(np.count_nonzero(lv.value != MIXED) << (2 * lv.level)) / (h * w)}
@@ -124,7 +128,8 @@ def describe_frame(path: str | os.PathLike, frame: str | int) -> dict[str, Any]:
 def format_frame(info: dict[str, Any]) -> str:
     """The readable form of `describe_frame`'s result."""
     lines = [f"frame {info['index']}: {info['frame_id']}"]
-    lines += [f"  {k}: {info[k]}" for k in META_DATASETS if k != "frame_id" and k in info]
+    lines += [f"  {k}: {info[k]}" + (f" ({info['ground_model']})" if k == "ground_source" and "ground_model" in info else "")
+              for k in META_DATASETS if k != "frame_id" and k in info]
     lines.append("  level  nodes  leaves  area %")
     lines += [f"  {lv['level']:<5} {lv['nodes']:>6} {lv['leaves']:>7} {100 * lv['area_fraction']:>7.2f}"
               for lv in info["levels"]]

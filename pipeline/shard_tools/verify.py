@@ -13,13 +13,15 @@ decrease and end at the node count; then per frame (`pipeline.shard_tools.verify
 values in range, the tree structure, leaves tiling the image once, the decode equal to /label on
 valid pixels, and the count rows that `stats` reads equal to what the map and tree give.
 Per directory: `index.json` lists exactly the shard files, with their frame counts, splits,
-sha256 and the run's config hash and size.
+sha256 and the run's config hash and size; before a split run is merged, its index parts do, and
+every part a task with a shard group writes is there, all of one run (`pipeline.shards.parts`).
 
 Every problem is a `Problem(shard, frame, dataset, message)`; nothing stops at the first one.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -32,8 +34,9 @@ import numpy as np
 from labels.quadtree import QuadtreeLevel
 from pipeline.base.io_utils import sha256_file
 from pipeline.shards.layout import (DEPTH_DATASET, FILTERS, FRAME_DATASETS, LEVEL_DATASETS, REQUIRED_ATTRS,
-                                   SCHEMA_VERSION, frame_shape, level_group)
+                                   SCHEMA_VERSION, frame_shape, level_group, surface_size)
 from pipeline.shards.store import INDEX_NAME, ShardError, read_index
+from pipeline.shards.parts import PART_PATTERN, missing_parts, missing_text, parse_part_name
 from pipeline.inputs.splits import SPLITS
 from pipeline.shard_tools.verify_tree import check_counts, check_decode, check_node_values, check_structure, check_tiling
 
@@ -123,9 +126,20 @@ class _ShardCheck:
         self.H, self.W = int(a.get("image_height", -1)), int(a.get("image_width", -1))
         return min(self.n, self.L, self.H, self.W) >= 0
 
+    def surface_size(self) -> int:
+        """S of /ground_surface: from the shard's labels config (its road knots), else as stored."""
+        try:
+            config = json.loads(self.f.attrs["config"])
+            if "road_knots" in config["labels"]:
+                return surface_size(config["labels"])
+        except (KeyError, TypeError, ValueError):
+            pass
+        ds = self.f.get("ground_surface")
+        return int(ds.shape[1]) if isinstance(ds, h5py.Dataset) and ds.ndim == 2 else 0
+
     def layout(self) -> None:
         """The datasets of the layout exist with their dtype and shape."""
-        expected = {k: (d, (self.n, *frame_shape(tail, self.H, self.W, self.L)))
+        expected = {k: (d, (self.n, *frame_shape(tail, self.H, self.W, self.L, self.surface_size())))
                     for k, (d, tail) in FRAME_DATASETS.items()}
         for level in range(self.L):
             for name, (dtype, _row) in LEVEL_DATASETS.items():  # node counts are checked by offsets()
@@ -296,7 +310,7 @@ def _text(value) -> str | None:
     return value.decode() if isinstance(value, bytes) else (None if value is None else str(value))
 
 
-PART_PATTERN = "index-*-of-*.json"  # a split run's parts (`labels --num-shards M --shard-index I`)
+# PART_PATTERN: a split run's parts (`labels --num-shards M --shard-index I`), pipeline.shards.parts
 
 
 def index_files(directory: Path) -> tuple[list[str], str]:
@@ -347,14 +361,46 @@ def _check_entries(directory: Path, where: str, index: dict, facts: dict[str, di
     return problems
 
 
+_SAME_RUN = ("config_hash", "manifest_hash", "num_shards", "num_groups")  # what `qseg-pipeline index` compares
+
+
+def _parts_problems(directory: Path, parts: dict[str, dict]) -> list[Problem]:
+    """What keeps `qseg-pipeline index` from merging the readable parts `parts` (file name -> part):
+    parts of two runs (a key of _SAME_RUN differs), and the parts of tasks that got a shard group but
+    have not written theirs (one line each, or a count and the first few names)."""
+    if not parts:
+        return []
+    problems: list[Problem] = []
+    (first_name, first), *others = sorted(parts.items(), key=lambda kv: parse_part_name(kv[0]) or (0, 0))
+    for name, part in others:
+        for key in _SAME_RUN:
+            if part.get(key) != first.get(key):
+                problems.append(Problem(str(directory / name), "", key,
+                                        f"{part.get(key)!r}, {first_name} has {first.get(key)!r}: parts of two "
+                                        "runs, which `qseg-pipeline index` refuses to merge"))
+    m, groups = first.get("num_shards"), first.get("num_groups")
+    if problems or not isinstance(m, int) or not isinstance(groups, int):
+        return problems  # which parts are due is not known (older parts lack num_groups)
+    have = {part.get("shard_index") for part in parts.values()}
+    missing = missing_parts(have, m, groups)
+    rerun = "the task `labels ... --num-shards {m} --shard-index {i}` has not finished (or not run)"
+    if len(missing) <= 3:
+        return [Problem(str(directory / name), "", "", "index part missing: "
+                        + rerun.format(m=m, i=parse_part_name(name)[0])) for name in missing]
+    return [Problem(str(directory), "", "", f"{missing_text(missing)}: their tasks have not finished (or not run)")]
+
+
 def verify_index(directory: Path, facts: dict[str, dict], names: list[str] | None = None) -> list[Problem]:
     """Compare DIR/index.json (or, before `qseg-pipeline index`, a split run's index parts) with the
     shard files found there (`facts`: file name -> verify_shard facts); `names`: the index files to
-    read, as `index_files` lists them (looked up when not given)."""
+    read, as `index_files` lists them (looked up when not given).  Parts are also checked the way
+    the merge checks them: a part of another run, or a missing part of a task that got a group, is a
+    problem (verify never says OK where `qseg-pipeline index` refuses)."""
     names = index_files(directory)[0] if names is None else names
     problems: list[Problem] = []
     listed: set[str] = set()
     unreadable = False
+    parts: dict[str, dict] = {}
     for name in names:
         where = str(directory / name)
         try:
@@ -365,6 +411,10 @@ def verify_index(directory: Path, facts: dict[str, dict], names: list[str] | Non
             continue
         listed |= {e.get("file") for e in index.get("shards", []) if isinstance(e, dict)}
         problems += _check_entries(directory, where, index, facts)
+        if parse_part_name(name):
+            parts[name] = index
+    if not unreadable:
+        problems += _parts_problems(directory, parts)
     if unreadable and len(names) == 1:
         return problems  # the one index is unreadable: listing every file as unlisted says nothing more
     where = str(directory / names[0]) if len(names) == 1 else f"{directory}/{PART_PATTERN}"

@@ -27,8 +27,9 @@ from pipeline import __version__
 from pipeline.base.errors import PipelineError
 from pipeline.base.io_utils import atomic_path, canonical_json, sha256_file
 from pipeline.shards.codec import encode_chunk
+from pipeline.shards.guarded_file import GuardedFile
 from pipeline.shards.layout import (DEPTH_DATASET, IMAGE_DATASETS, JSON_ATTRS, META_DATASETS, ROW_DATASETS,
-                                   SCHEMA_VERSION, STRING_DTYPE, frame_shape, level_group)
+                                   SCHEMA_VERSION, STRING_DTYPE, frame_shape, level_group, surface_size)
 
 __all__ = [
     "SCHEMA_VERSION", "INDEX_NAME", "IMAGE_GZIP_LEVEL", "ShardError", "LabelledFrame", "ShardWriter", "ShardReader",
@@ -66,7 +67,9 @@ class LabelledFrame:
     image (H, W, 3) uint8 RGB (cropped left view); label (H, W) uint8 (0..3, 255 ignore);
     levels: compile_quadtree(label), coarse to fine; calib (5,) fx, fy, cx, cy [px], baseline [m];
     crop (4,) x0, y0, w, h [px]; orig_size (2,) W, H; ground_plane (4,) n_x, n_y, n_z, d (n.X + d = 0,
-    metres, camera frame y down); ground_source 0 fitted / 1 prior; depth (H, W) metres or None.
+    metres, camera frame y down); ground_surface (S,) the road surface's coefficients (labels.road:
+    profile heights at the config's road_knots, roll, camber); ground_source 0 surface / 1 prior /
+    2 plane; depth (H, W) metres or None.
     """
 
     frame_id: str
@@ -79,6 +82,7 @@ class LabelledFrame:
     crop: np.ndarray
     orig_size: np.ndarray
     ground_plane: np.ndarray
+    ground_surface: np.ndarray
     ground_source: int
     depth: np.ndarray | None = None
     chunks: dict[str, bytes] | None = None  # encode_frame: the big arrays' stored chunk bytes
@@ -159,7 +163,8 @@ class ShardWriter:
     def __enter__(self) -> "ShardWriter":
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
-        self._file = h5py.File(tmp, "w", track_order=False)
+        self._raw = GuardedFile(tmp)  # a full disk is kept from HDF5 (pipeline.shards.guarded_file)
+        self._file = h5py.File(self._raw, "w", track_order=False)
         big = dict(IMAGE_DATASETS)
         if self.store_depth:
             big[DEPTH_DATASET[0]] = DEPTH_DATASET[1]
@@ -195,12 +200,13 @@ class ShardWriter:
             ds = self._file[name]
             ds.resize(self._count + 1, axis=0)
             ds.id.write_direct_chunk((self._count,) + (0,) * (ds.ndim - 1), chunks[name])
+        self._check_written()
         self._count += 1
         cols = self._columns
         cols.add("frame_id", _ascii(frame.frame_id, "frame_id"))
         cols.add("drive", _ascii(frame.drive, "drive"))
         cols.add("split", _ascii(frame.split, "split"))
-        for name in ("calib", "crop", "orig_size", "ground_plane"):
+        for name in ("calib", "crop", "orig_size", "ground_plane", "ground_surface"):
             cols.add(name, np.asarray(getattr(frame, name)))
         cols.add("ground_source", int(frame.ground_source))
         cols.add("class_count", class_counts(frame.label))
@@ -211,10 +217,17 @@ class ShardWriter:
         for lv in frame.levels:
             cols.nodes.setdefault(lv.level, []).append(lv)
 
+    def _labels_config(self) -> dict:
+        config = self.attrs.get("config")
+        config = json.loads(config) if isinstance(config, str) else config
+        return config.get("labels", {}) if isinstance(config, dict) else {}
+
     def _write_small(self) -> None:
         n, L = self._count, self.num_levels
+        rows = self._columns.rows.get("ground_surface")
+        surface = len(rows[0]) if rows else surface_size(self._labels_config())
         for name, (dtype, shape) in ROW_DATASETS.items():
-            tail = frame_shape(shape, self.height, self.width, L)
+            tail = frame_shape(shape, self.height, self.width, L, surface)
             rows = self._columns.rows.get(name, [])
             data = np.array(rows, dtype=dtype).reshape(n, *tail)
             self._file.create_dataset(name, data=data, maxshape=(None, *tail),
@@ -265,12 +278,26 @@ class ShardWriter:
             except BaseException as err:  # the shard must not be renamed into place
                 failed = err
         self._file.close()
+        self._raw.close()
+        if self._raw.error is not None and exc_type is None and failed is None:  # else the error raised says it
+            failed = self._write_error()
         if failed is not None:
             self._atomic.__exit__(type(failed), failed, failed.__traceback__)  # deletes the temp file
             raise failed
         # Renames on success; after an error in the `with` body deletes the temp file (which then
         # propagates from the body as usual).
         self._atomic.__exit__(exc_type, exc, tb)
+
+    def _write_error(self) -> OSError:
+        """The write error the file recorded, as an OSError naming the shard."""
+        err = self._raw.error
+        assert err is not None
+        return OSError(err.errno, err.strerror or str(err), str(self.path))
+
+    def _check_written(self) -> None:
+        """Stop at the first frame whose bytes could not be written (a full disk, a file-size limit)."""
+        if self._raw.error is not None:
+            raise self._write_error()
 
     @property
     def num_frames(self) -> int:
@@ -385,7 +412,7 @@ class ShardReader:
 
     def read_meta(self, i: int) -> dict[str, Any]:
         """Frame i's metadata: frame_id, drive, split (str), calib (5,), crop (4,), orig_size (2,),
-        ground_plane (4,) arrays, ground_source (int)."""
+        ground_plane (4,), ground_surface (S,) arrays, ground_source (int)."""
         i, f = self._index(i), self._h5()
         meta: dict[str, Any] = {}
         for k in META_DATASETS:

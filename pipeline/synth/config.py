@@ -8,8 +8,9 @@ from typing import Any
 
 from labels.calibration import Calibration
 from pipeline.base.errors import PipelineError
+from pipeline.synth.road import ROAD_MODELS
 
-__all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG"]
+__all__ = ["SynthConfig", "SynthError", "SYNTH_LAYOUTS", "KITTI_RIG", "ROAD_MODELS"]
 
 SYNTH_LAYOUTS = ("raw", "stereo2015")
 # KITTI's rectified colour cameras (2011_09_26): intrinsics at the native 1242x375 size.
@@ -29,6 +30,8 @@ class SynthConfig:
     seed, same bytes.  drives: 0 picks max(3, ceil(frames / 10)) capped at `frames`, so that a
     drive-disjoint train/val/test split exists.  pitch_std_deg / roll_std_deg: per-frame camera
     attitude jitter (degrees, clipped at 3 sigma); camera_height (m) above the road; baseline (m).
+    road: 'flat' (the plane Y = 0, the scenes written before this option existed, byte for byte)
+    or 'curved' (per scene a random camber, grade change and kerbs up to sidewalks: `road.Road`).
     """
 
     frames: int = field(default=8, metadata={"help": "Number of stereo frames."})
@@ -43,6 +46,8 @@ class SynthConfig:
     yaw_std_deg: float = 1.0
     camera_height: float = 1.65
     baseline: float = KITTI_RIG.baseline
+    road: str = field(default="flat", metadata={
+        "help": "Road surface: flat (one plane) or curved (per scene camber, grade change, kerbs and sidewalks)."})
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -64,6 +69,8 @@ class SynthConfig:
             raise SynthError(f"baseline must be within 0.05..2 m, got {self.baseline}")
         if self.seed < 0:
             raise SynthError(f"seed must be >= 0, got {self.seed}")
+        if self.road not in ROAD_MODELS:
+            raise SynthError(f"road {self.road!r}: synth draws one of {', '.join(ROAD_MODELS)}")
 
     @property
     def num_drives(self) -> int:
@@ -79,4 +86,9 @@ class SynthConfig:
         return Calibration(scaled.fx, scaled.fy, scaled.cx, scaled.cy, self.baseline, self.width, self.height)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields as a dict; a flat road is left out, so that the default writes the same
+        gt/synth.json (and config hash) as before the road option existed."""
+        out = asdict(self)
+        if out["road"] == "flat":
+            del out["road"]
+        return out

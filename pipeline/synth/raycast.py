@@ -1,4 +1,7 @@
-"""Vectorised ray casting: per pixel, the nearest hit among the ground plane, boxes and poles.
+"""Vectorised ray casting: per pixel, the nearest hit among the ground, boxes and poles.
+
+The ground is the plane Y = 0, or a scene's curved `road.Road` (solved in closed form there): its
+road is GROUND, a raised sidewalk SIDEWALK and a kerb face KERB (both obstacles in the truth).
 
 A view is a camera centre and a rotation (camera -> world, camera axes x right, y down, z forward).
 The ray of pixel (u, v) is d = R @ ((u - cx) / fx, (v - cy) / fy, 1), so the ray parameter t of a
@@ -16,9 +19,11 @@ import numpy as np
 from labels.calibration import Calibration
 from pipeline.synth.scene import Box, Pole, Scene
 
-__all__ = ["View", "Hits", "make_views", "cast", "SKY", "GROUND"]
+__all__ = ["View", "Hits", "make_views", "cast", "SKY", "GROUND", "SIDEWALK", "KERB", "TERRAIN"]
 
 SKY, GROUND = -1, 0  # values of Hits.prim; object k has prim k + 1 (boxes first, then poles)
+SIDEWALK, KERB = -2, -3  # a curved road's raised surface beyond a kerb, and the kerb's face
+TERRAIN = (GROUND, SIDEWALK, KERB)
 
 
 @dataclass(frozen=True)
@@ -69,27 +74,41 @@ def cast(scene: Scene, view: View) -> Hits:
     prim = np.full((c.height, c.width), SKY, dtype=np.int16)
     face = np.zeros((c.height, c.width), dtype=np.int8)
     with np.errstate(divide="ignore", invalid="ignore"):
-        down = dirs[1] < -1e-7
-        t_ground = np.float32(-view.origin[1]) / dirs[1]
-        t[down] = t_ground[down]
-        prim[down] = GROUND
+        if scene.road is None:
+            down = dirs[1] < -1e-7
+            t_ground = np.float32(-view.origin[1]) / dirs[1]
+            t[down] = t_ground[down]
+            prim[down] = GROUND
+        else:
+            _cast_road(scene.road, view.origin, dirs, t, prim)
         for k, box in enumerate(scene.boxes):
             rect = _rect(view, _box_corners(box))
             if rect is not None:
                 _cast_box(box, k + 1, view.origin, dirs, rect, t, prim, face)
         for k, pole in enumerate(scene.poles):
-            corners = _box_corners(Box(pole.x, pole.z, (pole.radius, pole.height / 2, pole.radius), 0.0, 0, (0, 0, 0), 0))
+            corners = _box_corners(Box(pole.x, pole.z, (pole.radius, pole.height / 2, pole.radius), 0.0, 0,
+                                       (0, 0, 0), 0, pole.base))
             rect = _rect(view, corners)
             if rect is not None:
                 _cast_pole(pole, len(scene.boxes) + k + 1, view.origin, dirs, rect, t, prim)
     return Hits(t, prim, face, dirs)
 
 
+def _cast_road(road, origin: np.ndarray, dirs, t: np.ndarray, prim: np.ndarray) -> None:
+    """The curved road's hits (road.Road.intersect) into t / prim: GROUND, SIDEWALK or KERB."""
+    t_road, part = road.intersect(origin, dirs)
+    hit = np.isfinite(t_road)
+    t[hit] = t_road[hit].astype(np.float32)
+    raised = np.array([False, road.kerb_left > 0, road.kerb_right > 0, True, True])
+    kind = np.where(part >= 3, KERB, np.where(raised[part], SIDEWALK, GROUND)).astype(np.int16)
+    prim[hit] = kind[hit]
+
+
 def _box_corners(box: Box) -> np.ndarray:
-    """(8, 3) world corners of a box standing on Y = 0."""
+    """(8, 3) world corners of a box standing on Y = box.base."""
     hx, hy, hz = box.half
     local = np.array([[sx * hx, hy + sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    return local @ _rot(1, box.yaw).T + np.array([box.x, 0.0, box.z])
+    return local @ _rot(1, box.yaw).T + np.array([box.x, box.base, box.z])
 
 
 def _rect(view: View, corners: np.ndarray) -> tuple[slice, slice] | None:
@@ -115,7 +134,7 @@ def _cast_box(box: Box, pid: int, origin: np.ndarray, dirs, rect, t, prim, face)
     cy, sy = math.cos(box.yaw), math.sin(box.yaw)
     dx, dy, dz = (d[rows, cols] for d in dirs)
     # world -> box frame (rotation about Y by -yaw), origin relative to the footprint centre
-    ox, oy, oz = origin[0] - box.x, origin[1] - box.half[1], origin[2] - box.z
+    ox, oy, oz = origin[0] - box.x, origin[1] - (box.base + box.half[1]), origin[2] - box.z
     local_o = (cy * ox - sy * oz, oy, sy * ox + cy * oz)
     local_d = (np.float32(cy) * dx - np.float32(sy) * dz, dy, np.float32(sy) * dx + np.float32(cy) * dz)
     t_near = np.full(dx.shape, -np.inf, dtype=np.float32)
@@ -150,6 +169,6 @@ def _cast_pole(pole: Pole, pid: int, origin: np.ndarray, dirs, rect, t, prim) ->
     root = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * np.maximum(a, 1e-12))
     y = np.float32(origin[1]) + root * dy
     t_sub = t[rows, cols]
-    hit = (disc > 0) & (root > 1e-3) & (y >= 0) & (y <= pole.height) & (root < t_sub)
+    hit = (disc > 0) & (root > 1e-3) & (y >= pole.base) & (y <= pole.base + pole.height) & (root < t_sub)
     t_sub[hit] = root[hit]
     prim[rows, cols][hit] = pid

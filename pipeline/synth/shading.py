@@ -13,7 +13,8 @@ import math
 import cv2
 import numpy as np
 
-from pipeline.synth.raycast import GROUND, SKY, Hits, View
+from pipeline.synth.raycast import GROUND, KERB, SIDEWALK, SKY, TERRAIN, Hits, View
+from pipeline.synth.road import Road
 from pipeline.synth.scene import Box, Material, Pole, Scene
 
 __all__ = ["shade"]
@@ -60,8 +61,13 @@ def shade(scene: Scene, view: View, hits: Hits) -> np.ndarray:
     dnorm = np.sqrt(hits.dirs[0].ravel() ** 2 + hits.dirs[1].ravel() ** 2 + hits.dirs[2].ravel() ** 2)
     fp_front = np.where(np.isfinite(t), t, 0) * dnorm / np.float32(view.calib.fx)
 
-    idx = np.flatnonzero(prim == GROUND)
-    _ground(scene, pts[idx], fp_front[idx], d[idx] / dnorm[idx, None], albedo, normal, s, param, idx)
+    if scene.road is None:
+        idx = np.flatnonzero(prim == GROUND)
+        _ground(scene, pts[idx], fp_front[idx], d[idx] / dnorm[idx, None], albedo, normal, s, param, idx)
+    else:
+        idx = np.flatnonzero(np.isin(prim, TERRAIN))
+        _curved_ground(scene, scene.road, prim[idx], pts[idx], fp_front[idx], d[idx] / dnorm[idx, None],
+                       albedo, normal, s, param, idx)
     objects = np.flatnonzero(prim > 0)
     order = objects[np.argsort(prim[objects], kind="stable")]
     bounds = np.searchsorted(prim[order], np.arange(1, len(scene.boxes) + len(scene.poles) + 2))
@@ -80,7 +86,7 @@ def shade(scene: Scene, view: View, hits: Hits) -> np.ndarray:
     # The road is foreshortened vertically in the image, and both views see each row at nearly the
     # same distance, so its vertical aliasing agrees between the views: filter it less than
     # surfaces foreshortened sideways (facades along the road), whose aliasing would not.
-    cos = np.where(prim == GROUND, np.sqrt(cos), cos)
+    cos = np.where((prim == GROUND) | (prim == SIDEWALK), np.sqrt(cos), cos)
     fp = fp_front / np.maximum(cos, 0.15)
     texture = 1 + _noise(s, param, fp, (h, w))
     sun = _SUN.astype(np.float32)
@@ -139,11 +145,50 @@ def _ground(scene: Scene, p, fp_front, dhat, albedo, normal, s, param, idx) -> N
     param[idx] = (6.0, 0.22, 0.0)
 
 
+def _curved_ground(scene: Scene, road: Road, prim, p, fp_front, dhat, albedo, normal, s, param, idx) -> None:
+    """A curved road's terrain: lanes, flush strips and aprons (a lighter asphalt), kerb faces of
+    concrete, paved sidewalks then earth (raised); normals from the height field's slopes."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    fp_long = fp_front / np.maximum(np.abs(dhat[:, 1]), 0.02)
+    lane, edge_l, edge_r = scene.lane_width, road.edge_left, road.edge_right
+    lane_l, lane_r = road.lane_limits()  # a solid line runs along each
+    col = np.tile(np.asarray(scene.asphalt, np.float32), (len(p), 1))
+    flush = (prim == GROUND) & ((x < -lane_l) | (x > lane_r))
+    col[flush] = np.minimum(col[flush] * 1.18 + 6, 255)
+    lanes = (prim == GROUND) & ~flush
+    dashes = _band(x - lane / 2 + 0.075, lane, 0, 0.15, fp_front) * _band(z, 12.0, 0, 4.0, fp_long)
+    dashes *= (x > -lane_l + 0.6) & (x < lane_r - 0.6)
+    lines = np.maximum(_band(x + lane_l + 0.075, 1000.0, 0, 0.15, fp_front),
+                       _band(x - lane_r + 0.075, 1000.0, 0, 0.15, fp_front))
+    paint = np.maximum(dashes, lines) * (prim == GROUND)
+    col = _mix(col, (225, 225, 215), paint.astype(np.float32))
+    walk = prim == SIDEWALK
+    beyond = np.where(x < 0, -edge_l - x, x - edge_r)  # metres past the kerb line
+    paving = walk & (beyond < scene.sidewalk_width)
+    joints = np.maximum(_band(z, 0.6, 0, 0.03, fp_long), _band(x, 0.6, 0, 0.03, fp_front))
+    col[paving] = _mix(np.full((int(paving.sum()), 3), 165, np.float32), (110, 110, 110), joints[paving])
+    col[walk & ~paving] = (120, 105, 85)
+    kerb = prim == KERB
+    col[kerb] = _mix(np.full((int(kerb.sum()), 3), 190, np.float32), (120, 120, 115),
+                     _band(z[kerb], 1.0, 0, 0.02, fp_front[kerb]))
+    albedo[idx] = col
+    # normal of Y = h(X, Z): (-dh/dX, 1, -dh/dZ), normalised; the kerb face's faces the road
+    slope_z = road.profile_slope(z).astype(np.float32)
+    slope_x = np.where(lanes | (flush & (x >= -edge_l) & (x <= edge_r)),
+                       -2 * road.camber_k * (x - road.crown_x), 0).astype(np.float32)
+    n = np.stack([-slope_x, np.ones_like(x), -slope_z], axis=1)
+    n[kerb] = np.stack([np.where(x[kerb] < 0, 1.0, -1.0), np.zeros(int(kerb.sum())), np.zeros(int(kerb.sum()))], axis=1)
+    normal[idx] = n / np.linalg.norm(n, axis=1, keepdims=True)
+    s[idx, 0] = np.where(kerb, z, x)
+    s[idx, 1] = np.where(kerb, y, z)
+    param[idx] = np.where(kerb[:, None], np.float32([5.0, 0.15, 3.0]), np.float32([6.0, 0.22, 0.0]))
+
+
 def _box(box: Box, p, face, fp, albedo, normal, s, param, idx) -> None:
     """Cars, people, facades and walls: patterns in the box's own frame (lx, ly = height, lz)."""
     c, sn = math.cos(box.yaw), math.sin(box.yaw)
     ox, oz = p[:, 0] - box.x, p[:, 2] - box.z
-    lx, ly, lz = c * ox - sn * oz, p[:, 1], sn * ox + c * oz
+    lx, ly, lz = c * ox - sn * oz, p[:, 1] - box.base, sn * ox + c * oz
     axis = face // 2
     sign = np.where(face % 2 == 1, -1.0, 1.0).astype(np.float32)  # the normal faces the ray
     local_n = np.zeros((len(p), 3), np.float32)
@@ -183,6 +228,6 @@ def _pole(pole: Pole, p, albedo, normal, s, param, idx) -> None:
     r = np.maximum(np.hypot(rx, rz), 1e-6)
     normal[idx] = np.stack([rx / r, np.zeros_like(r), rz / r], axis=1)
     s[idx, 0] = np.arctan2(rz, rx) * pole.radius
-    s[idx, 1] = p[:, 1]
+    s[idx, 1] = p[:, 1] - pole.base
     albedo[idx] = pole.color
     param[idx] = (10.0, 0.15, pole.tex_offset)

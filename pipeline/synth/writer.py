@@ -6,6 +6,8 @@
     stereo2015: training/image_2|image_3/<6 digits>_10.png, training/disp_occ_0|disp_noc_0/<id>_10.png,
                 training/calib_cam_to_cam/<id>.txt
     both:       gt/depth/<frame_id>.npy, gt/semantic/<frame_id>.png, gt/synth.json (config, provenance)
+    curved:     gt/surface/<frame_id>.png (render.SURFACE_NAMES); synth.json's frames[i]["road"] holds
+                the frame's road.Road fields
 
 The whole root is rendered into a temporary directory beside OUT and renamed into place at the end.
 """
@@ -31,11 +33,13 @@ from pipeline.base.io_utils import atomic_path, atomic_write_text, config_hash
 from pipeline.base.pngio import write_gray, write_rgb, write_uint16_scaled
 from pipeline.synth.config import SynthConfig, SynthError
 from pipeline.synth.render import RenderedFrame, render_frame
+from pipeline.synth.road import sample_road
 from pipeline.synth.scene import drive_style, sample_scene
 
 __all__ = ["write_synth", "frame_plan", "calib_text", "RAW_DATE_NAME"]
 
 RAW_DATE_NAME = "2011_09_26"
+_ROAD_STREAM = 1  # a curved road's draws: a stream of their own beside the scene's [seed, group, index + 1]
 
 
 def frame_plan(config: SynthConfig) -> list[dict[str, Any]]:
@@ -107,8 +111,12 @@ def _render_all(root: Path, config: SynthConfig, progress: bool) -> dict:
         if group not in styles:
             styles[group] = drive_style(np.random.default_rng([config.seed, group]))
         rng = np.random.default_rng([config.seed, group, item["index"] + 1])
+        road = None
+        if config.road == "curved":
+            road = sample_road(np.random.default_rng([config.seed, group, item["index"] + 1, _ROAD_STREAM]),
+                               styles[group]["lane_width"])
         scene = sample_scene(rng, styles[group], *(math.radians(a) for a in
-                             (config.pitch_std_deg, config.roll_std_deg, config.yaw_std_deg)))
+                             (config.pitch_std_deg, config.roll_std_deg, config.yaw_std_deg)), road=road)
         start = time.perf_counter()
         rendered = render_frame(scene, calib, config.camera_height)
         render_s += time.perf_counter() - start
@@ -116,6 +124,8 @@ def _render_all(root: Path, config: SynthConfig, progress: bool) -> dict:
         frames_meta.append(dict(frame_id=item["frame_id"], pitch_deg=math.degrees(scene.pitch),
                                 roll_deg=math.degrees(scene.roll), yaw_deg=math.degrees(scene.yaw),
                                 objects=len(scene.boxes) + len(scene.poles)))
+        if road is not None:
+            frames_meta[-1]["road"] = road.to_dict()
     meta = dict(generator="qseg synth", qseg_version=__version__, config=config.to_dict(),
                 config_hash=config_hash(config.to_dict()), camera_height=config.camera_height,
                 calibration=dict(zip(("fx", "fy", "cx", "cy", "baseline"), calib.as_array().tolist())),
@@ -140,3 +150,5 @@ def _write_frame(root: Path, item: dict, r: RenderedFrame, calib: Calibration, c
         with open(tmp, "wb") as f:
             np.save(f, r.depth.astype(np.float32))
     write_gray(root / "gt" / "semantic" / f"{item['frame_id']}.png", r.semantic)
+    if r.surface is not None:
+        write_gray(root / "gt" / "surface" / f"{item['frame_id']}.png", r.surface)
