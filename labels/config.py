@@ -25,16 +25,17 @@ class LabelConfig:
     Distances in metres.  Obstacles: close <= close_max < middle <= middle_max < far, measured as
     the optical-axis depth Z (`distance="z"`) or the Euclidean range (`distance="range"`).
     Ground: points within `ground_tolerance + camera_height * disparity_tolerance * Z / (fx * baseline)`
-    of the fitted road plane: the second term is the height error a disparity error of
-    disparity_tolerance px causes on the road at depth Z (exact depth wants ~0.1 px, stereo ~1 px),
+    of the fitted road surface (labels.road; at most kerb_height above it): the second term is the
+    height error a disparity error of disparity_tolerance px causes on the road at depth Z (exact
+    depth wants ~0.1 px, stereo ~1 px),
     with Z <= ground_max_depth when set (None: the road runs to the horizon; the tolerance is a
     height, i.e. a relative depth error, so it holds at any distance); valid pixels with no finite
     depth are too far to resolve and count as far.
-    Road plane: RANSAC over points with Z in [fit_min_depth, fit_max_depth] below the principal
-    row, inlier threshold `fit_threshold` + the same disparity term; the rig prior is a normal
-    along +y (camera y points down) at camera_height; a fit more than max_tilt_deg from that normal
-    or more than max_height_error from that height, or with fewer than min_inliers inliers, is
-    replaced by the prior.  Geometry: crop to multiples of 2**(num_levels-1), or resize to `resize`.
+    Road surface (labels.road_fit, docs/ROAD.md): fitted to points with Z in [fit_min_depth,
+    fit_max_depth] below the principal row (at most fit_points of them, on a fixed pixel grid),
+    inlier band `fit_threshold` + the same disparity term; the rig prior is a level road at
+    camera_height; a fit more than max_tilt_deg from level or more than max_height_error from that
+    height, or with fewer than min_inliers inliers, is replaced by the prior.  Geometry: crop to multiples of 2**(num_levels-1), or resize to `resize`.
     """
 
     num_levels: int = field(default=6, metadata={"help": "Quadtree levels L (cells of 2^(L-1) px on top)."})

@@ -7,22 +7,14 @@ Camera coordinates: x right, y down, z forward (metres).  The road under a point
 profile: a linear spline over `LabelConfig.road_knots` (depths), extended linearly beyond the first
 and last knot: the longitudinal profile, i.e. grade changes (a v-disparity road profile, Labayrade et
 al. 2002, written in metres).  roll: the road's tilt across, seen from the camera; camber: its crown
-or dip across (a parabola, flat beyond +-camber_width; Saleem et al. 2017 fit such polynomial ground
+across (a parabola, > 0 for a crown, flat beyond +-camber_width; Saleem et al. 2017 fit such polynomial ground
 manifolds).  The signed height of a point
 is s = Y - Y_road(X, Z): positive below the road, negative above it (a kerb, a sidewalk, an obstacle).
 
 The fit is deterministic: no random draw, no seed; the same depth gives the same surface whatever the
-frame is called, the worker or the order of frames (`fit_road`):
-  1. candidates: pixels of a fixed grid (every `stride`-th row and column, from the image's corner)
-     below the principal row with a trusted depth in [fit_min_depth, fit_max_depth];
-  2. a plane by exhaustive search near the rig prior (`labels.road_search`): the plane with the most
-     points within the inlier band, less the points well below it.  Nothing is seen through the road,
-     so a plane with many points under it is not the road: that keeps the plane off a sidewalk that a
-     plane through road and sidewalk together would otherwise explain;
-  3. the surface refitted on that plane's inliers by robust (Tukey-weighted) least squares with a
-     smoothness penalty on the profile's slope changes, a few rounds, each on the inliers of the last.
-The rig prior (level road at camera_height) is the fallback when the depth cannot carry a fit; a
-surface that leaves the prior's limits falls back to the plane of step 2 (`source`).
+frame is called, the worker or the order of frames (`labels.road_fit.fit_road`; docs/ROAD.md has the
+steps and how they were chosen).  The rig prior (a level road at camera_height) is the fallback when
+the depth cannot carry a fit.
 """
 
 from __future__ import annotations
@@ -88,8 +80,8 @@ class RoadSurface:
     """The road height Y_road(X, Z) = profile(Z) + roll X + camber clip(X, +-camber_width)^2 [m, y down].
 
     knots (K,) depths [m] and profile (K,) the road height under X = 0 at each (a linear spline,
-    extended linearly beyond its outer knots); roll [m/m]; camber [1/m]: the road's crown (< 0) or
-    dip (> 0) across it, a parabola flat beyond +-camber_width [m].  source SURFACE, PLANE or PRIOR;
+    extended linearly beyond its outer knots); roll [m/m]; camber [1/m]: the road's crown across it
+    (> 0, y pointing down: the edges lie lower), a parabola flat beyond +-camber_width [m].  source SURFACE, PLANE or PRIOR;
     inliers: the points that supported the fit (0 for the prior)."""
 
     knots: np.ndarray
@@ -113,13 +105,6 @@ class RoadSurface:
         with np.errstate(invalid="ignore", over="ignore"):
             x = z * uu
             return z * vv - self.road_y(x, z)
-
-    def signed_height_at(self, z: np.ndarray, rows: np.ndarray, cols: np.ndarray, calib: Calibration) -> np.ndarray:
-        """s at depth z [m] (N,) on pixels (rows, cols) (N,)."""
-        u, v = rays(calib)
-        u, v = u.astype(z.dtype)[cols], v.astype(z.dtype)[rows]
-        with np.errstate(invalid="ignore", over="ignore"):
-            return z * v - self.road_y(z * u, z)
 
     @property
     def camera_height(self) -> float:

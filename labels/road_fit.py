@@ -2,10 +2,9 @@
 
     fit_road(depth, valid, calib, config) -> RoadSurface
 
-Four steps (the why is in `labels.road`): grid candidates; an exhaustive search near the rig prior
-for the best surface of four parameters (height, pitch, roll, camber) that prefers the lowest
-surface; the profile followed from near to far, bin by bin, by the same score; a robust, smoothed
-refit of the whole surface.
+The steps (the why is in `labels.road`): grid candidates; an exhaustive plane search near the rig
+prior that prefers the lowest surface; the profile walked from near to far, bin by bin, by the same
+score, then roll and camber, then the profile again; a robust, smoothed refit of the whole surface.
 """
 
 from __future__ import annotations
@@ -17,15 +16,16 @@ import numpy as np
 
 from labels.calibration import Calibration
 from labels.config import LabelConfig
-from labels.road import PLANE, PRIOR, SURFACE, RoadSurface, height_slope, prior_surface, rays, surface_from_plane, \
+from labels.road import PLANE, SURFACE, RoadSurface, height_slope, prior_surface, rays, surface_from_plane, \
     tolerance
 
 __all__ = ["fit_road", "road_candidates", "Candidates"]
 
-# The search (`_search`): the best plane near the rig prior (`_search_plane`: pitch and roll on grids of
-# PLANE_STEPS, each finer one over +-one coarser step around the best), its profile walked out from the
-# car (`_profile_pass`), roll and camber under it (`_lateral_pass`), the profile walked again.  Heights on a HEIGHT_STEP grid; roll and camber on
-# grids of LATERAL_STEPS, the finer over +-one coarser step around the best.  At a coarse step a point
+# The search (`_search`): the best plane near the rig prior (`_search_plane`: pitch and roll on grids
+# of PLANE_STEPS, each finer one over +-one coarser step around the best), its profile walked out from
+# the car (`_profile_pass`), roll and camber under it (`_lateral_pass`), the profile walked again.
+# Heights on a HEIGHT_STEP grid; roll and camber on grids of LATERAL_STEPS, the finer over +-one
+# coarser step around the best.  At a coarse step a point
 # counts for a cell if it lies within the band of any surface of the cell (the band widened by half a
 # step times its lateral distance, or its square for camber).
 HEIGHT_STEP = 0.01
@@ -221,16 +221,14 @@ def _subgrid(p: Candidates, every: int) -> Candidates:
 
 def _search(p: Candidates, config: LabelConfig) -> RoadSurface:
     """The surface of the search: the best plane, its profile walked out from the car, roll and
-    camber under that profile, the profile walked again (source PLANE until the refit; inliers: the
-    points within its band).  The plane's coarse levels and the lateral pass see every
+    camber under that profile, the profile walked again (source PLANE until the refit).  The plane's coarse levels and the lateral pass see every
     SEARCH_STRIDE-th candidate row and column, the rest all candidates."""
     search = _subgrid(p, SEARCH_STRIDE)
     search = search if len(search.z) >= config.min_inliers else p
     s = _search_plane(p, search, config)
     s = _profile_pass(p, s, config, 2 * HEIGHT_STEP)
     s = _lateral_pass(search, s, config)
-    s = _profile_pass(p, s, config, 2 * HEIGHT_STEP)
-    return replace(s, inliers=int((np.abs(p.y - s.road_y(p.x, p.z)) <= p.tol).sum()))
+    return _profile_pass(p, s, config, 2 * HEIGHT_STEP)
 
 
 def _hats(knots: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -253,9 +251,9 @@ def _slope_changes(knots: np.ndarray) -> np.ndarray:
     return d
 
 
-def _refit(p: Candidates, start: RoadSurface, config: LabelConfig) -> tuple[RoadSurface, np.ndarray]:
+def _refit(p: Candidates, start: RoadSurface, config: LabelConfig) -> RoadSurface:
     """Tukey-weighted least squares of the surface on the inliers of `start`, REFITS rounds with
-    the narrow band above and CENTRING with the full band: (surface, inlier mask of the last round).
+    the narrow band above and CENTRING with the full band.
 
     Unknowns: the profile's K heights, roll and camber.  Penalty: road_smoothness times the
     profile's slope changes, squared and scaled by the points' total weight (the same meaning at
@@ -265,7 +263,7 @@ def _refit(p: Candidates, start: RoadSurface, config: LabelConfig) -> tuple[Road
     k = len(knots)
     pen = np.zeros((k - 2, k + 2))
     pen[:, :k] = np.sqrt(config.road_smoothness) * _slope_changes(knots)
-    surface, inl = start, np.zeros(len(p.z), bool)
+    surface = start
     for round_ in range(REFITS + CENTRING):
         r = p.y - surface.road_y(p.x, p.z)
         # The band above the road is ABOVE_SHARE of the band below, but in the CENTRING last rounds: trimmed
@@ -288,7 +286,7 @@ def _refit(p: Candidates, start: RoadSurface, config: LabelConfig) -> tuple[Road
             coef[:-1] = np.linalg.solve(lhs[:-1, :-1], rhs[:-1])
         surface = RoadSurface(knots, coef[:k], float(coef[k]), float(coef[k + 1]), config.camber_width, SURFACE,
                               int(inl.sum()))
-    return surface, inl
+    return surface
 
 
 def _within_prior(s: RoadSurface, config: LabelConfig) -> bool:
@@ -301,13 +299,10 @@ def _within_prior(s: RoadSurface, config: LabelConfig) -> bool:
                 and np.all(np.abs(slopes) <= limit) and abs(s.roll) <= limit and abs(s.camber) <= config.max_camber)
 
 
-def _inliers_lie_flat(p: Candidates, start: RoadSurface, config: LabelConfig) -> bool:
-    """The searched surface's inliers span a road-like plane themselves: their own least-squares
-    (orthogonal) plane is within max_tilt_deg of level.  Points on a wall, all at one depth, fit a
-    steep surface of the search's family just as well, yet stand upright."""
-    inl = np.abs(p.y - start.road_y(p.x, p.z)) <= p.tol
-    if inl.sum() < config.min_inliers:
-        return False
+def _inliers_lie_flat(p: Candidates, inl: np.ndarray, config: LabelConfig) -> bool:
+    """The searched surface's inliers `inl` (N,) bool span a road-like plane themselves: their own
+    least-squares (orthogonal) plane is within max_tilt_deg of level.  Points on a wall, all at one
+    depth, fit a steep surface of the search's family just as well, yet stand upright."""
     pts = np.stack([p.x[inl], p.y[inl], p.z[inl]], 1)
     diff = pts - pts.mean(axis=0)
     _, vecs = np.linalg.eigh(diff.T @ diff)  # 3x3 scatter: its least eigenvector is the normal
@@ -325,9 +320,11 @@ def fit_road(depth: np.ndarray, valid: np.ndarray, calib: Calibration, config: L
     if len(p.z) < config.min_inliers:
         return prior_surface(config)
     start = _search(p, config)
-    if start.inliers < config.min_inliers or not _inliers_lie_flat(p, start, config):
+    inl = np.abs(p.y - start.road_y(p.x, p.z)) <= p.tol
+    if inl.sum() < config.min_inliers or not _inliers_lie_flat(p, inl, config):
         return prior_surface(config)
-    surface, _ = _refit(p, start, config)
+    start = replace(start, inliers=int(inl.sum()))
+    surface = _refit(p, start, config)
     if surface.source == SURFACE and _within_prior(surface, config):
         return surface
     return start if _within_prior(start, config) else prior_surface(config)

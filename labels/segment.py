@@ -53,9 +53,9 @@ def segment(depth: np.ndarray, valid: np.ndarray, calib: Calibration, road: Road
     zn = np.where(finite, z, np.float32(0))
     s = road.signed_height(zn, calib)
     raised = raised_blocks(s, finite, config)
-    ground, unresolved = road_classes(s, zn, height_slope(calib, config), config, raised)
-    ground &= finite
     slope = height_slope(calib, config)
+    ground, unresolved = road_classes(s, zn, slope, config, raised)
+    ground &= finite
     if slope * calib.fy < 0.5 and ground.any():  # precise depth: the wall test below
         # The road's own height noise, measured on the band (robust sigma of a half-normal |s|).
         noise = 1.4826 * float(np.median(np.abs(s[ground])))

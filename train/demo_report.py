@@ -9,17 +9,15 @@ checkpoints); no number in the report is typed in, except the paper's own, which
 
 from __future__ import annotations
 
-import json
-import math
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
 from labels.classes import CLASS_NAMES
 from pipeline.report import paper_figures as paper
+from pipeline.report.cells import load_json, num, pct
 from pipeline.report.demo_gates import demo_gate_results
 from pipeline.base.draw import colourise, draw_quadtree_borders, save_png, tile, titled
 from pipeline.shard_tools.inspect_shard import render_frame
@@ -93,53 +91,41 @@ def write_figures(out: Path) -> list[Path]:
     return written
 
 
-def _load(path: Path) -> Any:
-    return json.loads(path.read_text()) if path.exists() else None
-
-
-def _pct(value: Any) -> str:
-    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100 * value:.1f}"
-
-
-def _num(value: Any, digits: int = 3) -> str:
-    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
-
-
 def _depth_section(out: Path) -> list[str]:
     lines = ["## 1. Stereo depth on held-out test frames", "",
              "| backend | frames | EPE (px) | D1-all (%) | bad-3 (%) | abs rel | RMSE (m) | s/frame |",
              "|---|---|---|---|---|---|---|---|"]
     for name, file in (("stereonet (self-supervised)", "stereonet-eval.json"), ("sgbm", "sgbm-eval.json")):
-        data = _load(out / file)
+        data = load_json(out / file)
         if data:
             s = data["summary"]
-            lines.append(f"| {name} | {s['frames']} | {_num(s['epe'], 2)} | {_pct(s['d1_all'])} | {_pct(s['bad3'])} "
-                         f"| {_num(s['abs_rel'])} | {_num(s['rmse'], 2)} | {_num(s['seconds'], 3)} |")
+            lines.append(f"| {name} | {s['frames']} | {num(s['epe'], 2)} | {pct(s['d1_all'])} | {pct(s['bad3'])} "
+                         f"| {num(s['abs_rel'], 3)} | {num(s['rmse'], 2)} | {num(s['seconds'], 3)} |")
     return lines + [""]
 
 
 def _labels_section(out: Path) -> list[str]:
-    stats, noise = _load(out / "stats.json"), _load(out / "label-noise.json")
+    stats, noise = load_json(out / "stats.json"), load_json(out / "label-noise.json")
     lines = ["## 2. Labels made from stereonet depth", ""]
     if stats:
         overall = stats.get("overall", stats)
         lines += [f"{overall['frames']} frames. Class distribution (% of valid pixels), "
-                  f"ignore {_pct(overall['ignore_fraction'])} % of all pixels:", "",
+                  f"ignore {pct(overall['ignore_fraction'])} % of all pixels:", "",
                   "| " + " | ".join(CLASS_NAMES) + " |", "|" + "---|" * len(CLASS_NAMES),
-                  "| " + " | ".join(_pct(overall["class_fraction"][c]) for c in CLASS_NAMES) + " |", "",
+                  "| " + " | ".join(pct(overall["class_fraction"][c]) for c in CLASS_NAMES) + " |", "",
                   "Image area decided per quadtree level (%), reference maps (the paper's predicted "
                   f"Q5 decides {paper.TABLE3_LEVEL_PERCENT['sparse18'][0]} % (ResNet-18) and "
                   f"{paper.TABLE3_LEVEL_PERCENT['sparse50'][0]} % (ResNet-50), section 5):", "",
                   "| " + " | ".join(overall["level_area_fraction"]) + " | pixels/leaf |",
                   "|" + "---|" * (len(overall["level_area_fraction"]) + 1),
-                  "| " + " | ".join(_pct(v) for v in overall["level_area_fraction"].values())
-                  + f" | {_num(overall['pixels_per_leaf'], 1)} |", "", "![stats](stats.png)", ""]
+                  "| " + " | ".join(pct(v) for v in overall["level_area_fraction"].values())
+                  + f" | {num(overall['pixels_per_leaf'], 1)} |", "", "![stats](stats.png)", ""]
     if noise:
         lines += ["**Label noise**: the stereonet labels scored against labels made from the scenes' exact "
                   f"disparity ({noise['frames']} frames; coverage of the exact labels' valid pixels "
-                  f"{_pct(noise['coverage'])} %):", "",
+                  f"{pct(noise['coverage'])} %):", "",
                   "| " + " | ".join(CLASS_NAMES) + " | mIoU |", "|" + "---|" * (len(CLASS_NAMES) + 1),
-                  "| " + " | ".join(_pct(noise["iou"][c]) for c in CLASS_NAMES) + f" | {_pct(noise['miou'])} |", ""]
+                  "| " + " | ".join(pct(noise["iou"][c]) for c in CLASS_NAMES) + f" | {pct(noise['miou'])} |", ""]
     return lines
 
 
@@ -151,18 +137,18 @@ def _table1(out: Path) -> list[str]:
         for suffix, structure, reference in (("", "predicted", "stereonet labels"),
                                              ("-oracle", "oracle", "stereonet labels"),
                                              ("-gt", "predicted", "exact labels")):
-            data = _load(out / f"eval-{arch}{suffix}.json")
+            data = load_json(out / f"eval-{arch}{suffix}.json")
             if data:
                 t1 = data["table1"]
                 lines.append(f"| {arch} ResNet-18 | {structure} | {reference} | "
-                             + " | ".join(_pct(t1["iou"][c]) for c in CLASS_NAMES) + f" | {_pct(t1['miou'])} |")
+                             + " | ".join(pct(t1["iou"][c]) for c in CLASS_NAMES) + f" | {pct(t1['miou'])} |")
     lines += [f"| {name} | predicted | its stereo labels | "
               + " | ".join(f"{paper.TABLE1_IOU[key][c]:.1f}" for c in CLASS_NAMES) + f" | {paper.TABLE1_IOU[key]['miou']:.1f} |"
               for name, key in PAPER_ROWS]
     lines += ["", "The paper's rows are its Table I on KITTI (real images, its own stereo network and class "
               "thresholds); ours are synthetic scenes, a short CPU run: the rows sit side by side for scale, "
               "they do not measure the same thing."]
-    sparse, dense = _load(out / "eval-sparse.json"), _load(out / "eval-dense.json")
+    sparse, dense = load_json(out / "eval-sparse.json"), load_json(out / "eval-dense.json")
     if sparse and dense and dense["table1"]["miou"]:
         ratio = sparse["table1"]["miou"] / dense["table1"]["miou"]
         lines += ["", f"Sparse mIoU is {100 * ratio:.1f} % of dense mIoU (predicted structure, same steps)."]
@@ -172,7 +158,7 @@ def _table1(out: Path) -> list[str]:
 def _table2(out: Path) -> list[str]:
     lines = ["## 4. Table II: confusion (% of each predicted row; columns = reference)", ""]
     for arch in ARCHS:
-        data = _load(out / f"eval-{arch}.json")
+        data = load_json(out / f"eval-{arch}.json")
         if not data:
             continue
         t2 = data["table2"]
@@ -180,20 +166,20 @@ def _table2(out: Path) -> list[str]:
                   "|---|" + "---|" * len(t2["cols"])]
         for name, row, counts in zip(t2["rows"], t2["percent"], t2["counts"]):
             if name != "other" or sum(counts):
-                lines.append(f"| {name} | " + " | ".join(_num(v, 1) for v in row) + " |")
+                lines.append(f"| {name} | " + " | ".join(num(v, 1) for v in row) + " |")
         lines.append("")
     return lines + _table2_diagonal(out)
 
 
 def _table2_diagonal(out: Path) -> list[str]:
     """The diagonal (% of each predicted class that is right), ours beside the paper's."""
-    ours = [(f"{arch} ResNet-18 (this run)", _load(out / f"eval-{arch}.json")) for arch in ARCHS]
+    ours = [(f"{arch} ResNet-18 (this run)", load_json(out / f"eval-{arch}.json")) for arch in ARCHS]
     ours = [(name, data) for name, data in ours if data]
     heads = [name for name, _ in ours] + [name for name, _ in PAPER_ROWS]
     lines = ["Diagonal of Table II beside the paper's:", "", "| class | " + " | ".join(heads) + " |",
              "|---|" + "---|" * len(heads)]
     for c in CLASS_NAMES:
-        cells = [_num(data["table2"]["percent"][data["table2"]["rows"].index(c)][data["table2"]["cols"].index(c)], 1)
+        cells = [num(data["table2"]["percent"][data["table2"]["rows"].index(c)][data["table2"]["cols"].index(c)], 1)
                  for _, data in ours]
         cells += [f"{paper.TABLE2_DIAGONAL[key][c]:.2f}" for _, key in PAPER_ROWS]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
@@ -204,13 +190,13 @@ def _table3_4(out: Path) -> list[str]:
     lines = ["## 5. Table III: image area decided per level (%)", ""]
     rows = []
     for arch in ARCHS:
-        data = _load(out / f"eval-{arch}.json")
+        data = load_json(out / f"eval-{arch}.json")
         if data:
             t3 = data["table3"]
             if not rows:
                 lines += ["| | " + " | ".join(t3["levels"]) + " |", "|---|" + "---|" * len(t3["levels"])]
-                rows.append("| reference | " + " | ".join(_num(v, 1) for v in t3["reference_percent"]) + " |")
-            rows.append(f"| {arch} predicted | " + " | ".join(_num(v, 1) for v in t3["predicted_percent"]) + " |")
+                rows.append("| reference | " + " | ".join(num(v, 1) for v in t3["reference_percent"]) + " |")
+            rows.append(f"| {arch} predicted | " + " | ".join(num(v, 1) for v in t3["predicted_percent"]) + " |")
     if rows:
         rows += [f"| paper {name.removeprefix('paper ')} predicted | "
                  + " | ".join(f"{v:.1f}" for v in paper.TABLE3_LEVEL_PERCENT[key]) + " |"
@@ -226,7 +212,7 @@ def _table4(out: Path) -> list[str]:
              "| model | params (M) | GFLOPs (2 per multiply-add) | at | peak memory | ms/frame |",
              "|---|---|---|---|---|---|"]
     for arch in ARCHS:
-        data = _load(out / f"eval-{arch}.json")
+        data = load_json(out / f"eval-{arch}.json")
         if data:
             t4, (h, w) = data["table4"], data["image_size"]
             lines.append(f"| {arch} ResNet-18 (this run) | {t4['params_m']:.2f} | {t4['gflops_per_frame']:.2f} "

@@ -9,12 +9,9 @@ other number comes from scores.json (train.kitti_demo score), eval-<arch>-{gt,fu
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import platform
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -24,23 +21,12 @@ from labels.quadtree import QuadtreeLevel, compile_quadtree
 from pipeline.base.draw import colourise, draw_quadtree_borders, save_png, tile, titled
 from pipeline.base.io_utils import atomic_write_text
 from pipeline.report import paper_figures as paper
+from pipeline.report.cells import load_json, num, pct
 from train.kitti_demo import ARCHS, TRAIN_SHARDS, _frames, gt_frame_dirs
 
 __all__ = ["write_figures", "render_report", "write_report"]
 
 PAPER_KEYS = {"sparse": "sparse18", "dense": "dense18"}
-
-
-def _load(path: Path) -> Any:
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
-def _pct(v: Any) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.1f}"
-
-
-def _num(v: Any, digits: int = 1) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
 def write_figures(out: Path) -> list[Path]:
@@ -71,7 +57,7 @@ def write_figures(out: Path) -> list[Path]:
 def _training_lines(out: Path) -> list[str]:
     lines = []
     for name in TRAIN_SHARDS:
-        idx = _load(out / name / "index.json")
+        idx = load_json(out / name / "index.json")
         if idx:
             splits = {}
             for shard in idx["shards"]:
@@ -80,13 +66,13 @@ def _training_lines(out: Path) -> list[str]:
             lines.append(f"- `{name}`: {idx['num_frames']} frames ({', '.join(f'{k} {v}' for k, v in sorted(splits.items()))}), "
                          f"{idx['image_width']}x{idx['image_height']}")
     for arch in ARCHS:
-        run, cfg = out / f"train-{arch}", _load(out / f"train-{arch}" / "config.json")
+        run, cfg = out / f"train-{arch}", load_json(out / f"train-{arch}" / "config.json")
         steps, seconds = _last_row(run / "train.csv")
         if cfg and steps:
             lv = _last_row(run / "val.csv")[1] if (run / "val.csv").is_file() else {}
             lines.append(f"- {arch}: {steps['step']:.0f} steps of batch {cfg['data']['batch_size']}, "
-                         f"{_num(seconds.get('elapsed_s'), 0)} s wall (of its last process, when resumed); validation (raw drive's held-out frames, fused "
-                         f"labels) mIoU {_pct(lv.get('val_miou'))} %, close {_pct(lv.get('iou_close'))} %; augmentation hflip "
+                         f"{num(seconds.get('elapsed_s'), 0)} s wall (of its last process, when resumed); validation (raw drive's held-out frames, fused "
+                         f"labels) mIoU {pct(lv.get('val_miou'))} %, close {pct(lv.get('iou_close'))} %; augmentation hflip "
                          f"{cfg['data']['hflip']}, jitter {cfg['data']['jitter']}, scale {cfg['data'].get('scale_jitter', 0)}; "
                          f"class balance {cfg['optim'].get('class_balance', 0)}, weights {cfg['optim'].get('class_weights') or '-'}")
     return lines
@@ -116,19 +102,19 @@ def _per_frame(scores: dict) -> list[str]:
         cells = []
         for n in names:
             r = f["maps"].get(n)
-            cells += [_pct(r["vs_gt"]["miou"]), _pct(r["vs_gt"]["iou"]["close"])] if r else ["-", "-"]
+            cells += [pct(r["vs_gt"]["miou"]), pct(r["vs_gt"]["iou"]["close"])] if r else ["-", "-"]
         ref = f.get("fused_label_vs_gt")
-        lines.append(f"| {f['frame_id']} | " + " | ".join(cells) + f" | {_pct(ref['miou']) if ref else '-'} |")
+        lines.append(f"| {f['frame_id']} | " + " | ".join(cells) + f" | {pct(ref['miou']) if ref else '-'} |")
     s = scores["summary"]
-    lines.append("| **mean** | " + " | ".join(f"{_pct(s[n]['miou_vs_gt'])} | {_pct(s[n]['close_iou_vs_gt'])}"
+    lines.append("| **mean** | " + " | ".join(f"{pct(s[n]['miou_vs_gt'])} | {pct(s[n]['close_iou_vs_gt'])}"
                                             for n in names) + " | |")
     lines += ["", "Against the frames' own fused labels (mIoU %):", "",
               "| frame | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for f in scores["frames"]:
         lines.append(f"| {f['frame_id']} | " + " | ".join(
-            _pct(f["maps"][n]["vs_fused"]["miou"]) if n in f["maps"] and f["maps"][n]["vs_fused"] else "-"
+            pct(f["maps"][n]["vs_fused"]["miou"]) if n in f["maps"] and f["maps"][n]["vs_fused"] else "-"
             for n in names) + " |")
-    lines.append("| **mean** | " + " | ".join(_pct(s[n]["miou_vs_fused"]) for n in names) + " |")
+    lines.append("| **mean** | " + " | ".join(pct(s[n]["miou_vs_fused"]) for n in names) + " |")
     return lines + [""]
 
 
@@ -146,13 +132,13 @@ def _ground(scores: dict) -> list[str]:
         def cell(g):
             if not g:
                 return "-"
-            return f"recall {_pct(g['recall'])}" if g["road_only"] else f"{_pct(g['iou'])}"
+            return f"recall {pct(g['recall'])}" if g["road_only"] else f"{pct(g['iou'])}"
         refs = f["reference_ground_vs_road"]
         lines.append(f"| {f['frame_id']} | " + " | ".join(cell(f["maps"][n]["ground_vs_road"]) for n in names
                                                            if n in f["maps"])
                      + f" | {cell(refs.get('gt'))} | {cell(refs.get('fused'))} |")
     s = scores["summary"]
-    lines.append("| **mean IoU (semantic maps)** | " + " | ".join(_pct(s[n]["ground_iou_vs_road"]) for n in names)
+    lines.append("| **mean IoU (semantic maps)** | " + " | ".join(pct(s[n]["ground_iou_vs_road"]) for n in names)
                  + " | | |")
     return lines + [""]
 
@@ -163,19 +149,19 @@ def _tables(out: Path) -> list[str]:
              "|---|---|" + "---|" * (len(CLASS_NAMES) + 2)]
     for arch in ARCHS:
         for ref in ("gt", "fused"):
-            d = _load(out / f"eval-{arch}-{ref}.json")
+            d = load_json(out / f"eval-{arch}-{ref}.json")
             if d:
                 t1 = d["table1"]
                 lines.append(f"| {arch} ResNet-18 | {'--depth gt' if ref == 'gt' else 'own fused'} labels | "
-                             + " | ".join(_pct(t1["iou"][c]) for c in CLASS_NAMES)
-                             + f" | {_pct(t1['miou'])} | {_pct(d['boundary']['miou'])} |")
+                             + " | ".join(pct(t1["iou"][c]) for c in CLASS_NAMES)
+                             + f" | {pct(t1['miou'])} | {pct(d['boundary']['miou'])} |")
     for arch, key in PAPER_KEYS.items():
         t = paper.TABLE1_IOU[key]
         lines.append(f"| paper {arch} ResNet-18 | its stereo labels (KITTI test split) | "
                      + " | ".join(f"{t[c]:.1f}" for c in CLASS_NAMES) + f" | {t['miou']:.1f} | - |")
     lines += ["", "## Table II: confusion against the `--depth gt` labels (% of each predicted row)", ""]
     for arch in ARCHS:
-        d = _load(out / f"eval-{arch}-gt.json")
+        d = load_json(out / f"eval-{arch}-gt.json")
         if not d:
             continue
         t2 = d["table2"]
@@ -183,17 +169,17 @@ def _tables(out: Path) -> list[str]:
                   "|---|" + "---|" * len(t2["cols"])]
         for name, row, counts in zip(t2["rows"], t2["percent"], t2["counts"]):
             if name != "other" or sum(counts):
-                lines.append(f"| {name} | " + " | ".join(_num(v) for v in row) + " |")
+                lines.append(f"| {name} | " + " | ".join(num(v, 1) for v in row) + " |")
         lines.append("")
     lines += ["Paper's diagonal (sparse18 / dense18): " + ", ".join(
         f"{c} {paper.TABLE2_DIAGONAL['sparse18'][c]:.1f} / {paper.TABLE2_DIAGONAL['dense18'][c]:.1f}"
         for c in CLASS_NAMES), "", "## Table III: image area decided per level (%)", ""]
-    d = _load(out / "eval-sparse-gt.json")
+    d = load_json(out / "eval-sparse-gt.json")
     if d:
         t3 = d["table3"]
         lines += ["| | " + " | ".join(t3["levels"]) + " |", "|---|" + "---|" * len(t3["levels"]),
-                  "| reference (`--depth gt`) | " + " | ".join(_num(v) for v in t3["reference_percent"]) + " |",
-                  "| sparse predicted | " + " | ".join(_num(v) for v in t3["predicted_percent"]) + " |",
+                  "| reference (`--depth gt`) | " + " | ".join(num(v, 1) for v in t3["reference_percent"]) + " |",
+                  "| sparse predicted | " + " | ".join(num(v, 1) for v in t3["predicted_percent"]) + " |",
                   "| paper sparse18 predicted | " + " | ".join(f"{v:.1f}" for v in paper.TABLE3_LEVEL_PERCENT["sparse18"])
                   + " |", ""]
     return lines
@@ -207,11 +193,11 @@ def _cost(out: Path, scores: dict) -> list[str]:
              "| model | params (M) | GFLOPs | CPU ms/frame | wall ms/frame | eval ms/frame | peak memory |",
              "|---|---|---|---|---|---|---|"]
     for arch in scores["archs"]:
-        c, d = scores["summary"][arch].get("cost", {}), _load(out / f"eval-{arch}-gt.json")
+        c, d = scores["summary"][arch].get("cost", {}), load_json(out / f"eval-{arch}-gt.json")
         t4 = d["table4"] if d else {}
-        lines.append(f"| {arch} ResNet-18 | {_num(t4.get('params_m'), 2)} | {_num(c.get('gflops'), 2)} "
-                     f"| {_num(c.get('cpu_ms'))} | {_num(c.get('wall_ms'))} | {_num(t4.get('ms_per_frame'))} "
-                     f"| {_num(t4.get('peak_memory_mb'), 0)} MiB |")
+        lines.append(f"| {arch} ResNet-18 | {num(t4.get('params_m'), 2)} | {num(c.get('gflops'), 2)} "
+                     f"| {num(c.get('cpu_ms'), 1)} | {num(c.get('wall_ms'), 1)} | {num(t4.get('ms_per_frame'), 1)} "
+                     f"| {num(t4.get('peak_memory_mb'), 0)} MiB |")
     for arch, key in PAPER_KEYS.items():
         p = paper.TABLE4_COST[key]
         lines.append(f"| paper {arch} ResNet-18 | {p['params_m']} | {p['gflops']:.0f} (convention, size not stated) "
@@ -225,15 +211,15 @@ def _acceptance(scores: dict) -> list[str]:
     if "sparse" not in s:
         return lines + ["No sparse network was scored.", ""]
     sp, pr = s["sparse"]["miou_vs_gt"], s["prior"]["miou_vs_gt"]
-    lines.append(f"- sparse >= prior + 15 points: sparse {_pct(sp)} %, prior {_pct(pr)} %: "
+    lines.append(f"- sparse >= prior + 15 points: sparse {pct(sp)} %, prior {pct(pr)} %: "
                  f"{'holds' if sp >= pr + 0.15 else 'does NOT hold'} ({100 * (sp - pr):+.1f} points)")
     if "dense" in s:
         de = s["dense"]["miou_vs_gt"]
-        lines.append(f"- sparse within 3 points of dense (at most 3 below it): dense {_pct(de)} %: "
+        lines.append(f"- sparse within 3 points of dense (at most 3 below it): dense {pct(de)} %: "
                      f"{'holds' if sp >= de - 0.03 else 'does NOT hold'} (sparse - dense {100 * (sp - de):+.1f} "
                      "points; equal steps)")
     g = s["sparse"]["ground_iou_vs_road"]
-    lines.append(f"- ground IoU vs human road >= 0.80 (frames with semantic maps): {_num(g, 3)}: "
+    lines.append(f"- ground IoU vs human road >= 0.80 (frames with semantic maps): {num(g, 3)}: "
                  f"{'holds' if g == g and g >= 0.80 else 'does NOT hold'}")
     return lines + [""]
 
@@ -252,7 +238,7 @@ def _machine() -> str:
 
 
 def render_report(out: Path) -> str:
-    scores = _load(out / "scores.json")
+    scores = load_json(out / "scores.json")
     if scores is None:
         raise FileNotFoundError(f"{out / 'scores.json'}: missing (python -m train.kitti_demo score {out})")
     h, w = scores["image_size"]

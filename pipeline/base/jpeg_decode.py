@@ -27,7 +27,7 @@ import numpy as np
 
 from labels.errors import FrameError
 
-__all__ = ["decode_jpeg"]
+__all__ = ["decode_jpeg", "stderr_captured"]
 
 _LOCK = threading.Lock()
 os.register_at_fork(before=_LOCK.acquire, after_in_parent=_LOCK.release, after_in_child=_LOCK.release)
@@ -38,7 +38,7 @@ def decode_jpeg(data: bytes | np.ndarray, flags: int, path: object) -> np.ndarra
     """cv2.imdecode of JPEG bytes `data` with cv2 `flags`; FrameError naming `path` when the data
     does not decode or libjpeg warns about it (damaged entropy-coded data, a premature end)."""
     buffer = np.frombuffer(data, dtype=np.uint8) if isinstance(data, (bytes, bytearray)) else data
-    with _stderr_captured() as said:
+    with stderr_captured() as said:
         image = cv2.imdecode(buffer, flags)
     message = " ".join(said[0].split())
     if message:
@@ -49,7 +49,7 @@ def decode_jpeg(data: bytes | np.ndarray, flags: int, path: object) -> np.ndarra
 
 
 @contextlib.contextmanager
-def _stderr_captured() -> Iterator:
+def stderr_captured() -> Iterator:
     """Point fd 2 at an in-memory file for the block; yields a one-item list that
     holds, after the block, the text written there."""
     said = [""]

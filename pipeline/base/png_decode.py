@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from labels.errors import FrameError
-from pipeline.base.jpeg_decode import _stderr_captured as stderr_captured  # fd 2, under the decoders' one lock
+from pipeline.base.jpeg_decode import stderr_captured  # fd 2, under the decoders' one lock
 
 __all__ = ["decode_png", "read_png"]
 
